@@ -1,0 +1,1 @@
+"""One subpackage per service: a pure ``core`` and a thin Zenoh ``node``."""
