@@ -184,7 +184,7 @@ def _convert(tp: Any, value: Any, path: str, meta: Any = None) -> Any:
             _convert(key_tp, k, f"{path}<key>"): _convert(val_tp, v, f"{path}[{k!r}]")
             for k, v in value.items()
         }
-    if dataclasses.is_dataclass(tp):
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         return _build(tp, value, path)
     raise TypeError(f"unsupported annotation at {path}: {tp}")
 

@@ -91,12 +91,16 @@ class Odometry(Message):
 
 @dataclass(frozen=True, eq=False)
 class Pose(Message):
-    """Estimated pose (world frame) and average velocity over a short window."""
+    """Estimated pose (world frame) and average velocity over a short window.
+
+    DESIGN §5 calls the forward speed ``v``, but ``v`` is already the header's schema version,
+    so on the wire it is ``speed`` (px/sample).
+    """
 
     x: float = 0.0
     y: float = 0.0
     theta_rad: float = 0.0
-    v: float = 0.0
+    speed: float = 0.0
     omega_rad: float = 0.0
 
     TYPE: ClassVar[str] = "Pose"
@@ -179,9 +183,12 @@ class Tracks(Message):
 
 @dataclass(frozen=True, eq=False)
 class VelocityCommand(Message):
-    """Forward speed px/sample and turn rad/sample, with a short human-readable reason."""
+    """Forward speed px/sample and turn rad/sample, with a short human-readable reason.
 
-    v: float = 0.0
+    ``speed`` is DESIGN §5's ``v``, renamed because ``v`` is the header's schema version.
+    """
+
+    speed: float = 0.0
     omega_rad: float = 0.0
     reason: str = ""
 

@@ -30,7 +30,7 @@ class Classifier(ABC):
     def classify(self, obs: Observation) -> list[Detection]:
         """Process sample ``obs.seq`` and return this sample's objects."""
 
-    def reset(self) -> None:
+    def reset(self) -> None:  # noqa: B027 - stateless classifiers need not override it
         """Forget all history (a new run, or after a gap in the samples)."""
 
     def load_weights(self, path: Path) -> None:

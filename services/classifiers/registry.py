@@ -24,7 +24,8 @@ def load(name: str) -> type[Classifier]:
     """The classifier class registered as `name`; ValueError naming the known ones if absent."""
     matches = [ep for ep in entry_points(group=GROUP) if ep.name == name]
     if not matches:
-        raise ValueError(f"unknown classifier {name!r}; registered: {', '.join(available()) or 'none'}")
+        known = ", ".join(available()) or "none"
+        raise ValueError(f"unknown classifier {name!r}; registered: {known}")
     cls = matches[0].load()
     if not (isinstance(cls, type) and issubclass(cls, Classifier)):
         raise ValueError(f"entry point {name!r} ({matches[0].value}) is not a Classifier subclass")

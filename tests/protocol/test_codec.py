@@ -1,0 +1,162 @@
+"""Codec tier: round trips, foreign decoders, and rejection of bad input with named fields."""
+
+from __future__ import annotations
+
+import contextlib
+import math
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import protocol as p
+
+from .samples import every_message
+
+
+@pytest.mark.parametrize("msg", every_message(), ids=lambda m: m.TYPE)
+def test_round_trip(msg: p.Message) -> None:
+    assert p.decode(p.encode(msg)) == msg
+
+
+def test_every_message_type_has_a_sample() -> None:
+    assert {m.TYPE for m in every_message()} == set(p.MESSAGE_TYPES)
+
+
+@pytest.mark.parametrize("msg", every_message(), ids=lambda m: m.TYPE)
+def test_plain_msgpack_reads_every_message(msg: p.Message) -> None:
+    # A user's own code with nothing but msgpack must see the header and plain arrays.
+    raw = msgpack.unpackb(p.encode(msg), raw=False)
+    assert raw["v"] == p.SCHEMA_VERSION
+    assert raw["type"] == msg.TYPE
+    assert (raw["robot"], raw["seq"], raw["stamp"]) == ("r1", 7, 0.7)
+    for value in raw.values():
+        assert isinstance(value, int | float | str | list | dict | bool | type(None))
+
+
+@pytest.mark.parametrize("msg", every_message(), ids=lambda m: m.TYPE)
+def test_expected_type_is_enforced(msg: p.Message) -> None:
+    other = p.Odometry if not isinstance(msg, p.Odometry) else p.Pose
+    with pytest.raises(p.ProtocolError, match="field 'type': expected"):
+        p.decode(p.encode(msg), expected=other)
+
+
+def _tamper(msg: p.Message, **changes: object) -> bytes:
+    raw = msgpack.unpackb(p.encode(msg), raw=False)
+    raw.update(changes)
+    return msgpack.packb(raw)
+
+
+def _scan() -> p.Scan:
+    return next(m for m in every_message() if isinstance(m, p.Scan))
+
+
+@pytest.mark.parametrize(
+    ("changes", "fragment"),
+    [
+        ({"v": 2}, "field 'v': unknown schema version 2"),
+        ({"v": "1"}, "field 'v': missing or not an integer"),
+        ({"type": "Bogus"}, "field 'type': unknown message type 'Bogus'"),
+        ({"seq": 1.5}, "field 'Scan.seq': expected an integer"),
+        ({"seq": True}, "field 'Scan.seq': expected an integer"),
+        ({"robot": 3}, "field 'Scan.robot': expected a string"),
+        ({"stamp": float("nan")}, "field 'Scan.stamp': NaN is not allowed"),
+        ({"ranges": [1.0, float("nan"), 2.0]}, "field 'Scan.ranges': NaN is not allowed"),
+        ({"ranges": [1.0, "x", 2.0]}, "field 'Scan.ranges': not a rectangular array"),
+        ({"ranges": [1.0, 2.0]}, "field 'Scan': Scan: ranges has 2 beams"),
+        ({"bearings_rad": [0.0, float("inf"), 1.0]}, "field 'Scan.bearings_rad': must be finite"),
+        ({"max_range": float("inf")}, "field 'Scan.max_range': must be finite"),
+        ({"ranges": 5}, "field 'Scan.ranges': expected an array"),
+    ],
+)
+def test_bad_fields_are_named(changes: dict[str, object], fragment: str) -> None:
+    with pytest.raises(p.ProtocolError) as info:
+        p.decode(_tamper(_scan(), **changes))
+    assert fragment in str(info.value)
+
+
+def test_missing_field_is_named() -> None:
+    raw = msgpack.unpackb(p.encode(_scan()), raw=False)
+    del raw["ranges"]
+    with pytest.raises(p.ProtocolError, match="field 'Scan.ranges': missing"):
+        p.decode(msgpack.packb(raw))
+
+
+def test_nested_field_path_is_named() -> None:
+    feats = next(m for m in every_message() if isinstance(m, p.Features))
+    raw = msgpack.unpackb(p.encode(feats), raw=False)
+    raw["objects"][1]["endpoints"][0] = [1.0]
+    with pytest.raises(p.ProtocolError, match=r"Features\.objects\[1\]\.endpoints\[0\]"):
+        p.decode(msgpack.packb(raw))
+
+
+def test_oversized_array_is_rejected() -> None:
+    n = 250_000
+    data = _tamper(_scan(), ranges=[1.0] * n, bearings_rad=[0.0] * n)
+    with pytest.raises(p.ProtocolError, match="payload: not valid msgpack"):
+        p.decode(data)
+
+
+def test_unknown_extra_keys_are_ignored() -> None:
+    # Forward compatibility inside one major version: a newer minor may add fields.
+    assert p.decode(_tamper(_scan(), future_field=[1, 2])) == _scan()
+
+
+def test_inf_is_legal_only_where_declared() -> None:
+    assert math.isinf(p.decode(p.encode(_scan())).ranges[1])
+    pw = p.PointWindow(robot="r1", seq=0, stamp=0.0, points=np.array([[np.inf, 0, 0, 0]]))
+    with pytest.raises(p.ProtocolError, match="PointWindow.points': must be finite"):
+        p.decode(p.encode(pw))
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.binary(max_size=512))
+def test_arbitrary_bytes_raise_only_protocol_error(data: bytes) -> None:
+    with contextlib.suppress(p.ProtocolError):
+        p.decode(data)
+
+
+_scalars = st.one_of(
+    st.none(),
+    st.booleans(),
+    st.integers(min_value=-(2**63), max_value=2**64 - 1),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.text(max_size=8),
+    st.binary(max_size=8),
+)
+_values = st.recursive(
+    _scalars,
+    lambda inner: st.lists(inner, max_size=5)
+    | st.dictionaries(st.text(max_size=6), inner, max_size=5),
+    max_leaves=25,
+)
+
+
+@st.composite
+def _plausible_maps(draw: st.DrawFn) -> dict[str, object]:
+    # Start from a valid message and corrupt it, so the fuzzer reaches deep validation paths.
+    base = draw(st.sampled_from(every_message()))
+    raw: dict[str, object] = msgpack.unpackb(p.encode(base), raw=False)
+    for key in draw(st.lists(st.sampled_from(sorted(raw)), max_size=3)):
+        if draw(st.booleans()):
+            raw[key] = draw(_values)
+        else:
+            raw.pop(key, None)
+    return raw
+
+
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.one_of(_plausible_maps(), st.dictionaries(st.text(max_size=8), _values, max_size=8)))
+def test_arbitrary_maps_raise_only_protocol_error(raw: dict[str, object]) -> None:
+    try:
+        data = msgpack.packb(raw)
+    except (OverflowError, TypeError, ValueError):
+        return  # not encodable by msgpack at all, so it cannot arrive on the wire
+    try:
+        msg = p.decode(data)
+    except p.ProtocolError:
+        return
+    assert isinstance(msg, p.Message)
+    assert p.decode(p.encode(msg)) == msg
