@@ -1,0 +1,1 @@
+"""Fusion service: votes across the live classifiers and tracks the fused objects."""

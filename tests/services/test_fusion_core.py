@@ -1,0 +1,114 @@
+"""Fusion core on plain detections: voting rules, association, tracking lifecycle, hysteresis."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from services.fusion.core import Fusion, FusionConfig, associate, vote
+from services.types import Detection
+
+
+def det(x: float, y: float, label: str = "dynamic") -> Detection:
+    return Detection(center=(x, y), label=label, confidence=0.9)  # type: ignore[arg-type]
+
+
+def test_majority_with_four_three_and_two_methods() -> None:
+    w = {m: 1.0 for m in ("sta", "mba", "cba1", "cba2")}
+    four = {"sta": "dynamic", "mba": "dynamic", "cba1": "dynamic", "cba2": "static"}
+    assert vote(four, "majority", w)[0] == "dynamic"
+    assert vote({"mba": "dynamic", "cba1": "static", "cba2": "dynamic"}, "majority", w)[0] == (
+        "dynamic"
+    )
+    assert vote({"mba": "dynamic", "cba1": "static", "cba2": "static"}, "majority", w)[0] == (
+        "static"
+    )
+    # Two methods split: not a majority.
+    assert vote({"mba": "dynamic", "cba1": "static"}, "majority", w)[0] == "static"
+    assert vote({"mba": "dynamic", "cba1": "dynamic"}, "majority", w)[0] == "dynamic"
+
+
+def test_any_and_unanimous() -> None:
+    w = {"a": 1.0, "b": 1.0}
+    split = {"a": "dynamic", "b": "static"}
+    assert vote(split, "any", w)[0] == "dynamic"
+    assert vote(split, "unanimous", w)[0] == "static"
+    assert vote({"a": "dynamic", "b": "dynamic"}, "unanimous", w) == ("dynamic", 1.0)
+
+
+def test_weighted_lowers_sta_while_rotating() -> None:
+    reports = {"sta": [det(10, 10)], "mba": [det(10, 11, "static")]}
+    cfg = FusionConfig(vote_rule="weighted", weights={"sta": 1.0, "mba": 0.8})
+    straight = Fusion(cfg).update(reports, omega_rad=0.0)
+    turning = Fusion(cfg).update(reports, omega_rad=math.radians(10))
+    assert straight[0].label == "dynamic"
+    assert turning[0].label == "static"
+
+
+def test_association_groups_methods_within_gate() -> None:
+    groups = associate(
+        {"mba": [det(0, 0), det(100, 0)], "cba1": [det(3, 0), det(200, 0)]}, gate_px=15
+    )
+    members = sorted(sorted(m) for _, m in groups)
+    assert members == [["cba1"], ["cba1", "mba"], ["mba"]]
+
+
+def test_silence_of_a_dynamic_only_method_is_a_static_vote() -> None:
+    tracks = Fusion().update({"sta": [], "mba": [det(0, 0)], "cba1": [det(1, 0)]})
+    assert tracks[0].votes == {"sta": "static", "mba": "dynamic", "cba1": "dynamic"}
+    assert tracks[0].label == "dynamic"
+
+
+def test_tracks_estimate_velocity_and_confirm() -> None:
+    fusion = Fusion()
+    out = []
+    for t in range(8):
+        out = fusion.update({"mba": [det(10 + 3.0 * t, 50)], "cba1": [det(10 + 3.0 * t, 51)]})
+    assert len(out) == 1
+    assert out[0].state == "confirmed"
+    assert out[0].id == 1
+    assert out[0].velocity[0] == pytest.approx(3.0, abs=0.5)
+    assert out[0].covariance.shape == (4, 4)
+
+
+def test_lifecycle_coasting_then_deleted() -> None:
+    cfg = FusionConfig(max_coast_samples=2)
+    fusion = Fusion(cfg)
+    for t in range(4):
+        fusion.update({"mba": [det(10 + t, 50)]})
+    states = [[tr.state for tr in fusion.update({"mba": []})] for _ in range(3)]
+    assert states == [["coasting"], ["coasting"], []]
+    # A tentative track is dropped at its first miss.
+    fusion.update({"mba": [det(300, 300)]})
+    assert fusion.update({"mba": []}) == []
+
+
+def test_hysteresis_keeps_a_confirmed_dynamic_track_on_one_dissent() -> None:
+    fusion = Fusion(FusionConfig(label_hysteresis=2))
+    for t in range(5):
+        fusion.update({"mba": [det(10 + 3 * t, 50)], "cba1": [det(10 + 3 * t, 50)]})
+    dissent = {"mba": [det(25, 50, "static")], "cba1": [det(25, 50, "static")]}
+    assert fusion.update(dissent)[0].label == "dynamic"
+    again = {"mba": [det(28, 50, "static")], "cba1": [det(28, 50, "static")]}
+    assert fusion.update(again)[0].label == "static"
+
+
+def test_rule_changes_at_runtime_and_bad_rule_is_rejected() -> None:
+    fusion = Fusion()
+    fusion.set_rule("any")
+    assert fusion.config.vote_rule == "any"
+    with pytest.raises(ValueError, match="vote rule 'most'"):
+        fusion.set_rule("most")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="vote_rule"):
+        FusionConfig(vote_rule="most")  # type: ignore[arg-type]
+
+
+def test_two_objects_keep_their_ids() -> None:
+    fusion = Fusion()
+    for t in range(5):
+        out = fusion.update({"mba": [det(3.0 * t, 0), det(100, 3.0 * t)]})
+    ids = {tr.id: tr.position for tr in out}
+    assert len(ids) == 2
+    assert np.allclose(sorted(ids), [1, 2])
