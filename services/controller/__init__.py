@@ -1,0 +1,1 @@
+"""Avoidance controller: steers to the goal around static edges and predicted dynamic tracks."""

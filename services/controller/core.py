@@ -1,0 +1,174 @@
+"""Avoidance controller: a dynamic window over (v, ω) with a time-to-collision cost.
+
+The paper shows avoidance only as an illustration (Fig. 27); this is dynobs' choice, the
+dynamic-window approach (Fox, Burgard & Thrun 1997) adapted to moving obstacles:
+
+- Candidate commands are a grid of forward speeds in [0, max_speed] and turn rates in
+  [-max_turn, max_turn] per sample (the robot's limits; the simulator clips to the same).
+- Each candidate is rolled out for ``horizon_samples`` with the unicycle midpoint rule.
+  Obstacles are the feature extractor's edges (static, sampled as points) and the fused
+  tracks. A *dynamic* track is predicted forward by its velocity, so the rollout is tested
+  against where the object will be at each future sample; a static track stays put.
+  ``treat_all_static`` predicts every track as standing still — the switch that shows what
+  classification buys.
+- The first future sample at which the robot's disc comes within ``safety_margin_px`` of an
+  obstacle is the candidate's time to collision (TTC). Costs: heading error to the goal at the
+  end of the rollout, progress toward the goal, 1/TTC, and low clearance. The cheapest wins.
+- Within ``goal_tolerance_px`` of the goal the robot stops.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from services.types import PoseEstimate, Segment
+
+
+@dataclass(frozen=True)
+class ObstacleTrack:
+    """A fused track as the controller needs it: where it is, how it moves, what it is."""
+
+    position: tuple[float, float]
+    velocity: tuple[float, float]
+    dynamic: bool
+    radius_px: float = 6.0
+    """Assumed extent of a track around its centre (walkers are ~6 px in the paper's scenes)."""
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Dynamic-window parameters; robot limits match sim's defaults (RobotSpec)."""
+
+    robot_radius_px: float = 5.0
+    """Paper §3: the robot is a circle of radius 5 px."""
+    max_speed: float = 6.0
+    """px/sample."""
+    cruise_speed: float = 3.2
+    """px/sample, the paper's typical robot speed (§2.1)."""
+    max_turn_rad: float = float(np.radians(30.0))
+    """rad/sample."""
+    speed_steps: int = 7
+    turn_steps: int = 15
+    horizon_samples: int = 10
+    """How far ahead commands are rolled out."""
+    safety_margin_px: float = 3.0
+    """Extra clearance beyond touching that counts as a collision in the rollout."""
+    goal_tolerance_px: float = 6.0
+    heading_weight: float = 1.0
+    progress_weight: float = 1.5
+    ttc_weight: float = 8.0
+    clearance_weight: float = 2.0
+    treat_all_static: bool = False
+    """Ignore track velocities: every object is predicted to stand still."""
+    edge_sample_px: float = 2.0
+    """Spacing of points sampled along static edges."""
+
+    def __post_init__(self) -> None:
+        for name in ("robot_radius_px", "max_speed", "max_turn_rad", "edge_sample_px"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name}: must be > 0")
+        if not 0 < self.cruise_speed <= self.max_speed:
+            raise ValueError("cruise_speed: must be in (0, max_speed]")
+        for name in ("speed_steps", "turn_steps", "horizon_samples"):
+            if getattr(self, name) < 2:
+                raise ValueError(f"{name}: must be >= 2")
+
+
+@dataclass(frozen=True)
+class Command:
+    speed: float
+    """px/sample."""
+    omega_rad: float
+    """rad/sample."""
+    reason: str
+
+
+def _edge_points(segments: Sequence[Segment], spacing_px: float) -> np.ndarray:
+    pts = []
+    for seg in segments:
+        (x0, y0), (x1, y1) = seg.endpoints
+        n = max(2, int(np.hypot(x1 - x0, y1 - y0) / spacing_px) + 1)
+        s = np.linspace(0.0, 1.0, n)
+        pts.append(np.column_stack([x0 + s * (x1 - x0), y0 + s * (y1 - y0)]))
+    return np.concatenate(pts) if pts else np.zeros((0, 2))
+
+
+def _rollouts(
+    pose: PoseEstimate, speeds: np.ndarray, turns: np.ndarray, horizon: int
+) -> np.ndarray:
+    """(C, H, 3) future (x, y, theta) for each candidate, samples 1..H."""
+    v = speeds[:, None]
+    w = turns[:, None]
+    k = np.arange(1, horizon + 1)[None, :]
+    theta_before = pose.theta_rad + w * (k - 1)
+    mid = theta_before + w / 2
+    x = pose.x + np.cumsum(v * np.cos(mid), axis=1)
+    y = pose.y + np.cumsum(v * np.sin(mid), axis=1)
+    return np.stack([x, y, theta_before + w], axis=2)
+
+
+def plan(
+    pose: PoseEstimate,
+    goal: tuple[float, float],
+    segments: Sequence[Segment],
+    tracks: Sequence[ObstacleTrack],
+    config: ControllerConfig,
+) -> Command:
+    """The best (speed, turn) for this sample; see the module docstring."""
+    cfg = config
+    to_goal = np.array(goal) - np.array([pose.x, pose.y])
+    dist_goal = float(np.hypot(*to_goal))
+    if dist_goal <= cfg.goal_tolerance_px:
+        return Command(0.0, 0.0, "goal reached")
+
+    speeds = np.linspace(0.0, cfg.max_speed, cfg.speed_steps)
+    turns = np.linspace(-cfg.max_turn_rad, cfg.max_turn_rad, cfg.turn_steps)
+    sv, tw = (a.ravel() for a in np.meshgrid(speeds, turns, indexing="ij"))
+    # Never plan to overshoot the goal within one sample.
+    sv = np.minimum(sv, dist_goal)
+    H = cfg.horizon_samples
+    traj = _rollouts(pose, sv, tw, H)  # (C, H, 3)
+
+    static_pts = _edge_points(segments, cfg.edge_sample_px)  # (S, 2)
+    clear = np.full(traj.shape[:2], np.inf)  # (C, H) clearance from robot rim
+    if len(static_pts):
+        d = np.linalg.norm(traj[:, :, None, :2] - static_pts[None, None], axis=3)
+        clear = np.minimum(clear, d.min(axis=2) - cfg.robot_radius_px)
+    if tracks:
+        k = np.arange(1, H + 1)[:, None]
+        pos = np.array([t.position for t in tracks])  # (T, 2)
+        vel = np.array(
+            [(0.0, 0.0) if (cfg.treat_all_static or not t.dynamic) else t.velocity for t in tracks]
+        )
+        future = pos[None] + k[:, :, None] * vel[None]  # (H, T, 2)
+        radii = np.array([t.radius_px for t in tracks])
+        d = np.linalg.norm(traj[:, :, None, :2] - future[None], axis=3) - radii  # (C, H, T)
+        clear = np.minimum(clear, d.min(axis=2) - cfg.robot_radius_px)
+
+    hit = clear < cfg.safety_margin_px
+    first_hit = np.where(hit.any(axis=1), hit.argmax(axis=1) + 1, H + 1)  # samples to collision
+    min_clear = np.clip(clear.min(axis=1), 0.0, 50.0)
+
+    end = traj[:, -1]
+    goal_dir = np.arctan2(goal[1] - end[:, 1], goal[0] - end[:, 0])
+    heading_err = np.abs(np.angle(np.exp(1j * (goal_dir - end[:, 2]))))
+    progress = (dist_goal - np.hypot(goal[0] - end[:, 0], goal[1] - end[:, 1])) / (
+        cfg.max_speed * H
+    )
+    cost = (
+        cfg.heading_weight * heading_err / np.pi
+        - cfg.progress_weight * progress
+        + cfg.ttc_weight * np.where(first_hit <= H, 1.0 / first_hit, 0.0)
+        + cfg.clearance_weight / (1.0 + min_clear)
+        + 0.1 * np.abs(sv - cfg.cruise_speed) / cfg.max_speed
+    )
+    best = int(np.argmin(cost))
+    reason = "goal"
+    if first_hit[best] <= H:
+        reason = f"avoid: contact in {int(first_hit[best])} samples"
+    elif bool(hit.any()):
+        reason = "avoid"
+    return Command(float(sv[best]), float(tw[best]), reason)
