@@ -30,15 +30,13 @@ from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
+from services import tracking
 from services.types import Detection, Label
 
 VoteRule = Literal["majority", "weighted", "any", "unanimous"]
 VOTE_RULES: tuple[VoteRule, ...] = ("majority", "weighted", "any", "unanimous")
 TrackState = Literal["tentative", "confirmed", "coasting"]
-
-_UNASSIGNED_COST = 1e9
 
 
 @dataclass(frozen=True)
@@ -151,14 +149,11 @@ def associate(
         if candidates:
             cand = np.array([c.center for c in candidates])
             dist = np.linalg.norm(centers[:, None, :] - cand[None, :, :], axis=2)
-            cost = np.where(dist <= gate_px, dist, _UNASSIGNED_COST)
-            rows, cols = linear_sum_assignment(cost)
-            for r, c in zip(rows, cols, strict=True):
-                if cost[r, c] < _UNASSIGNED_COST:
-                    members = candidates[c].members
-                    members[method] = dets[r]
-                    candidates[c].center = np.mean([m.center for m in members.values()], axis=0)
-                    assigned.add(int(r))
+            for r, c in tracking.gated_assignment(dist, gate_px).items():
+                members = candidates[c].members
+                members[method] = dets[r]
+                candidates[c].center = np.mean([m.center for m in members.values()], axis=0)
+                assigned.add(r)
         for i, det in enumerate(dets):
             if i not in assigned:
                 candidates.append(_Candidate(np.asarray(det.center, float), {method: det}))
@@ -249,42 +244,22 @@ class Fusion:
         return [self._publish(t) for t in self._tracks]
 
     def _predict(self) -> None:
-        F = np.array([[1, 0, 1, 0], [0, 1, 0, 1], [0, 0, 1, 0], [0, 0, 0, 1]], float)
-        q = self.config.process_noise**2
-        # Discrete white-noise acceleration model, dt = 1 sample.
-        G = np.array([[0.5, 0], [0, 0.5], [1, 0], [0, 1]])
-        Q = q * G @ G.T
         for t in self._tracks:
-            t.x = F @ t.x
-            t.P = F @ t.P @ F.T + Q
+            t.x, t.P = tracking.predict(t.x, t.P, self.config.process_noise)
 
     def _assign(self, centers: list[np.ndarray]) -> dict[int, int]:
         """Track index -> candidate index, gated on the Mahalanobis distance."""
         if not self._tracks or not centers:
             return {}
-        R = np.eye(2) * self.config.measurement_noise_px**2
         C = np.array(centers)
-        cost = np.full((len(self._tracks), len(centers)), _UNASSIGNED_COST)
-        for i, t in enumerate(self._tracks):
-            r = C - t.x[:2]
-            d2 = np.einsum("ij,jk,ik->i", r, np.linalg.inv(t.P[:2, :2] + R), r)
-            cost[i] = np.where(d2 <= self.config.track_gate_chi2, d2, _UNASSIGNED_COST)
-        rows, cols = linear_sum_assignment(cost)
-        return {
-            int(r): int(c)
-            for r, c in zip(rows, cols, strict=True)
-            if cost[r, c] < _UNASSIGNED_COST
-        }
+        noise = self.config.measurement_noise_px
+        cost = np.array([tracking.mahalanobis2(t.x, t.P, C, noise) for t in self._tracks])
+        return tracking.gated_assignment(cost, self.config.track_gate_chi2)
 
     def _correct(
         self, t: _Track, center: np.ndarray, votes: dict[str, Label], label: Label, conf: float
     ) -> None:
-        H = np.array([[1, 0, 0, 0], [0, 1, 0, 0]], float)
-        R = np.eye(2) * self.config.measurement_noise_px**2
-        S = H @ t.P @ H.T + R
-        K = t.P @ H.T @ np.linalg.inv(S)
-        t.x = t.x + K @ (center - H @ t.x)
-        t.P = (np.eye(4) - K @ H) @ t.P
+        t.x, t.P = tracking.correct(t.x, t.P, center, self.config.measurement_noise_px)
         t.hits += 1
         t.misses = 0
         t.votes = votes
@@ -307,12 +282,10 @@ class Fusion:
         self, center: np.ndarray, votes: dict[str, Label], label: Label, conf: float
     ) -> None:
         cfg = self.config
-        P = np.diag(
-            [cfg.measurement_noise_px**2] * 2 + [cfg.initial_speed_std**2] * 2
-        ).astype(float)
+        x, P = tracking.initial_state(center, cfg.measurement_noise_px, cfg.initial_speed_std)
         t = _Track(
             id=self._next_id,
-            x=np.array([center[0], center[1], 0.0, 0.0]),
+            x=x,
             P=P,
             label=label,
             confirm_hits=cfg.confirm_hits,
