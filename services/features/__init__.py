@@ -1,0 +1,1 @@
+"""Feature extractor service (paper §2.1.1): pure core (:mod:`services.features.core`) and node."""
