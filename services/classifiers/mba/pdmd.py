@@ -1,0 +1,135 @@
+"""Perpendicular edge motion detection, MBA-PDMD (paper §2.2.2, Fig. 14, Eqs. 1–3).
+
+Signs. The paper writes both rates loosely; here both are rates of DEcrease of the distance d
+from the robot's centre to the object's centre, positive when the two get closer:
+
+    s̄ = (d_t − d_{t+N−1}) / (N − 1)                 observed average rate of decrease
+    ŝ = Σ_{i=1}^{N−1} (d_{i−1} − d̂_i) / (N − 1)      expected one for a static object, Eq. (3)
+
+with d̂_i from Eq. (1), d̂_i = −c_i cos ψ_i + sqrt((d_{i−1} − c_i sin ψ_i)(d_{i−1} + c_i sin ψ_i)),
+c_i the robot's displacement from sample i−1 to i and ψ_i the angle at sample i between that
+displacement and the direction to the object's centre. For d ≫ c this is the paper's closed
+form ŝ = Σ c_i cos ψ_i / (N − 1). The object is dynamic when s̄ > ŝ + Δ (Eq. 2), Δ = 1.6
+px/sample.
+
+Choices where the paper is silent, written down here and tested:
+
+- The exact root of Eq. (1) is used, not its d ≫ c limit: the limit understates a static
+  object's decrease by c² sin²ψ / (2d), up to 0.34 px/sample at c = 3.2, d = 15 (a fifth of Δ,
+  always towards "dynamic", and accumulated by the certainty). Where the root is imaginary
+  (c sin ψ > d: the robot's path crosses the object's centre) the limit is used.
+- ψ_i is measured from the chord of the robot's motion (its displacement vector), which is
+  what the law-of-cosines derivation of Eq. (1) uses; the paper's "heading" differs from it by
+  half the turn of the sample on an arc. cos ψ_i and sin ψ_i come from the dot and cross
+  products of the displacement with the unit vector towards the object.
+- Rates are divided by the elapsed samples t_last − t_first, so a track that missed a sample
+  still yields px/sample.
+- Certainty (end of §2.2.2): when 0 < s̄ − ŝ ≤ Δ the sample has p = (s̄ − ŝ)/Δ; s̄ − ŝ > Δ
+  sets the certainty to 1 at once. The paper says the certainties "are incremented" while the
+  inequality holds over successive instants and "reach unity in general within the subsequent
+  three samples": the certainty is the sum of p over the current run of successive samples
+  with 0 < s̄ − ŝ, counting only the last ``certainty_samples`` (3) of them, capped at 1; it is
+  dynamic at 1. As soon as s̄ − ŝ ≤ 0 the run is broken and the certainty is 0. Counting only
+  three samples keeps a small persistent bias (a single echo sliding over a face as the robot
+  approaches, ~0.3 px/sample) from adding up to a dynamic verdict over a long run.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+
+@dataclass(frozen=True)
+class PdmdConfig:
+    """Parameters of MBA-PDMD (§2.2.2)."""
+
+    delta_px: float = 1.6
+    """Δ in px/sample, Eq. (2): the paper's fixed tolerance for the sensors not hitting the
+    same spots of an object in successive samples."""
+    window_samples: int = 5
+    """N, the ensemble of Eq. (3). The paper does not give it; 5 matches the 5-sample window
+    the paper uses elsewhere (CBA, Fig. 15) and turns a 3 px jump of the centre (beam
+    quantisation of the ring at ~40 px) into 0.75 px/sample, half of Δ."""
+
+    certainty_samples: int = 3
+    """How many successive partial certainties are summed (§2.2.2: unity "within the
+    subsequent three samples")."""
+
+    def __post_init__(self) -> None:
+        if self.certainty_samples < 1:
+            raise ValueError(f"certainty_samples must be >= 1, got {self.certainty_samples}")
+        if not (self.delta_px > 0 and math.isfinite(self.delta_px)):
+            raise ValueError(f"delta_px must be a positive finite px/sample, got {self.delta_px}")
+        if self.window_samples < 2:
+            raise ValueError(f"window_samples must be at least 2, got {self.window_samples}")
+
+
+def pdmd_rates(
+    t_samples: ArrayLike, centers_xy: ArrayLike, robot_xy: ArrayLike
+) -> tuple[float, float]:
+    """(s̄, ŝ) in px/sample over the given window, Eqs. (1)–(3); both are rates of decrease.
+
+    For a static point object both are equal (up to the centre's jitter) whatever the robot's
+    path, turning included.
+
+    Row i: sample ``t_samples[i]`` (increasing), the object's centre and the robot's centre,
+    world frame. Needs at least two rows.
+    """
+    t = np.asarray(t_samples, dtype=float).reshape(-1)
+    centers = np.asarray(centers_xy, dtype=float).reshape(-1, 2)
+    robot = np.asarray(robot_xy, dtype=float).reshape(-1, 2)
+    if not (len(t) == len(centers) == len(robot)):
+        raise ValueError(
+            f"t_samples, centers_xy and robot_xy must have equal lengths, got "
+            f"{len(t)}, {len(centers)}, {len(robot)}"
+        )
+    if len(t) < 2:
+        raise ValueError(f"PDMD needs at least two samples, got {len(t)}")
+    elapsed = float(t[-1] - t[0])
+    if elapsed <= 0:
+        raise ValueError("t_samples must be strictly increasing")
+    to_object = centers - robot
+    d = np.hypot(to_object[:, 0], to_object[:, 1])
+    s_bar = float(d[0] - d[-1]) / elapsed
+    motion = np.diff(robot, axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        unit = np.nan_to_num(to_object[1:] / d[1:, None])
+    c_cos = motion[:, 0] * unit[:, 0] + motion[:, 1] * unit[:, 1]
+    c_sin = motion[:, 0] * unit[:, 1] - motion[:, 1] * unit[:, 0]
+    d_prev = d[:-1]
+    radicand = (d_prev - c_sin) * (d_prev + c_sin)
+    root = np.sqrt(np.maximum(radicand, 0.0))
+    d_hat = np.where(radicand >= 0.0, -c_cos + root, d_prev - c_cos)
+    s_hat = float(np.sum(d_prev - d_hat)) / elapsed
+    return s_bar, s_hat
+
+
+def pdmd_partial(s_bar: float, s_hat: float, config: PdmdConfig = PdmdConfig()) -> float:
+    """This sample's evidence: (s̄ − ŝ)/Δ when positive, else 0; above 1 Eq. (2) holds.
+
+    Only approach is tested, as in Eq. (2): a receding object is left to PEMD and the other
+    methods (it is also the less urgent case for collision avoidance)."""
+    return max(0.0, (s_bar - s_hat) / config.delta_px)
+
+
+def pdmd_certainty(partials: Sequence[float], config: PdmdConfig = PdmdConfig()) -> float:
+    """The certainty after the given run of per-sample evidence (oldest first), §2.2.2.
+
+    1 when the latest sample satisfies Eq. (2); else the sum of the latest consecutive
+    positive partials, at most ``certainty_samples`` of them, capped at 1; 0 when the latest
+    is not positive."""
+    run: list[float] = []
+    for p in reversed(partials):
+        if p <= 0 or len(run) == config.certainty_samples:
+            break
+        run.append(p)
+    if not run:
+        return 0.0
+    if run[0] > 1.0:
+        return 1.0
+    return min(1.0, sum(run))
