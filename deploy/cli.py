@@ -1,0 +1,207 @@
+"""The ``dynobs`` console script: a thin dispatcher over subcommand modules.
+
+Built in: ``run`` (:mod:`deploy.launcher`), ``echo`` and ``status`` (here). Any other module
+listed in :data:`EXTENSIONS` that exists is imported lazily and contributes its own
+subcommands through ``add_parser(subparsers)``; each parser sets ``func`` (or the module
+exposes ``run(args)``), which returns the exit status. A module that fails to import is
+reported when its command is asked for, never breaks the other commands.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import importlib
+import importlib.util
+import json
+import math
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+from deploy.zenoh_config import DEFAULT_ROUTER_ENDPOINT
+from protocol import keys
+
+EXTENSIONS = (
+    "deploy.evaluate",
+    "deploy.bench",
+    "deploy.train",
+    "deploy.swap",
+    "deploy.record",
+    "deploy.replay",
+    "deploy.render",
+    "deploy.launch",
+)
+"""Modules that may add subcommands; missing ones are simply not offered."""
+
+BUILTIN = ("run", "echo", "status")
+
+
+def _session(connect: str) -> Any:
+    import zenoh
+
+    from deploy.zenoh_config import profile, to_zenoh
+
+    return zenoh.open(to_zenoh(profile("client", connect=[connect])))
+
+
+def _full_key(expr: str, robot: str) -> str:
+    """A key expression as given, or relative to ``dynobs/{robot}/`` when not absolute."""
+    root = keys.ROOT + "/"
+    return expr if expr.startswith(root) or expr.startswith("**") else (
+        f"{keys.robot_prefix(robot)}/{expr}"
+    )
+
+
+def _jsonish(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)
+    if isinstance(value, dict):
+        return {k: _jsonish(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_jsonish(v) for v in value]
+    if isinstance(value, bytes):
+        return f"<{len(value)} bytes>"
+    return value
+
+
+def format_message(key: str, payload: bytes) -> str:
+    """One line: the key and the message as JSON, or why the codec rejects it."""
+    from protocol import ProtocolError, decode, unpack
+
+    try:
+        decode(payload)
+        body = json.dumps(_jsonish(unpack(payload)), separators=(",", ":"))
+    except ProtocolError as exc:
+        body = f"<rejected: {exc}>"
+    return f"{key}: {body}"
+
+
+def echo(args: argparse.Namespace) -> int:
+    import queue
+
+    expr = _full_key(args.keyexpr, args.robot)
+    inbox: queue.Queue[tuple[str, bytes]] = queue.Queue(maxsize=10_000)
+
+    def on_sample(sample: Any) -> None:
+        # A console that cannot keep up loses lines, not the process.
+        with contextlib.suppress(queue.Full):
+            inbox.put_nowait((str(sample.key_expr), sample.payload.to_bytes()))
+
+    session = _session(args.connect)
+    try:
+        session.declare_subscriber(expr, on_sample)
+        shown = 0
+        while args.count is None or shown < args.count:
+            try:
+                key, payload = inbox.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            print(format_message(key, payload), flush=True)
+            shown += 1
+    except KeyboardInterrupt:
+        pass
+    finally:
+        session.close()
+    return 0
+
+
+def status(args: argparse.Namespace) -> int:
+    from services.runtime import alive_services, query_json
+
+    session = _session(args.connect)
+    try:
+        names = alive_services(session, args.robot, timeout_s=args.timeout_s)
+        replies = query_json(session, keys.admin("*", "status", args.robot), args.timeout_s)
+    finally:
+        session.close()
+    by_service = {str(v.get("service", k)): v for k, v in replies.items()}
+    if args.json:
+        print(json.dumps({"alive": sorted(names), "status": by_service}, indent=2))
+        return 0 if names else 1
+    if not names and not by_service:
+        print(f"no live services for robot {args.robot} at {args.connect}")
+        return 1
+    for name in sorted(names | set(by_service)):
+        st = by_service.get(name)
+        if st is None:
+            print(f"{name}: alive, no status reply")
+            continue
+        flag = "" if name in names else " (no liveliness token)"
+        extra = {k: v for k, v in st.items()
+                 if k not in ("service", "robot", "keys", "pid", "uptime_s", "last_error")}
+        print(f"{name}{flag}: pid {st.get('pid')} up {st.get('uptime_s')} s "
+              + " ".join(f"{k}={v}" for k, v in extra.items()))
+        prefix = keys.robot_prefix(args.robot) + "/"
+        for key, c in sorted(st.get("keys", {}).items()):
+            print(f"  {key.removeprefix(prefix):<28} received {c['received']:>6}  "
+                  f"published {c['published']:>6}  rejected {c['rejected']:>4}  "
+                  f"dropped {c['dropped']:>4}")
+        if st.get("last_error"):
+            print(f"  last error: {st['last_error']}")
+    return 0
+
+
+def build_parser(load_extensions: bool = True) -> tuple[argparse.ArgumentParser, list[str]]:
+    """The parser, and the warnings of extension modules that failed to import."""
+    from deploy import launcher
+
+    parser = argparse.ArgumentParser(prog="dynobs", description="dynobs: which things move?")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    launcher.add_parser(sub)
+
+    p = sub.add_parser("echo", help="print the messages on a key expression")
+    p.add_argument("keyexpr", help="key expression, absolute or relative to dynobs/{robot}/")
+    p.add_argument("--connect", default=DEFAULT_ROUTER_ENDPOINT, metavar="ENDPOINT")
+    p.add_argument("--robot", default=keys.DEFAULT_ROBOT)
+    p.add_argument("--count", type=int, default=None, help="stop after N messages")
+    p.set_defaults(func=echo)
+
+    p = sub.add_parser("status", help="status of every live service of a robot")
+    p.add_argument("robot", nargs="?", default=keys.DEFAULT_ROBOT)
+    p.add_argument("--connect", default=DEFAULT_ROUTER_ENDPOINT, metavar="ENDPOINT")
+    p.add_argument("--timeout-s", type=float, default=1.0)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=status)
+
+    problems: list[str] = []
+    if load_extensions:
+        for name in EXTENSIONS:
+            try:
+                if importlib.util.find_spec(name) is None:
+                    continue
+                module = importlib.import_module(name)
+            except Exception as exc:
+                problems.append(f"{name}: {type(exc).__name__}: {exc}")
+                continue
+            add = getattr(module, "add_parser", None)
+            if add is None:
+                continue
+            before = set(sub.choices)
+            add(sub)
+            run_fn = getattr(module, "run", None)
+            for cmd in set(sub.choices) - before:
+                if sub.choices[cmd].get_default("func") is None and run_fn is not None:
+                    sub.choices[cmd].set_defaults(func=run_fn)
+    return parser, problems
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args_list = list(sys.argv[1:] if argv is None else argv)
+    # The built-in commands do not pay for importing the others (torch, scipy ...).
+    first = next((a for a in args_list if not a.startswith("-")), None)
+    parser, problems = build_parser(load_extensions=first not in BUILTIN)
+    args = parser.parse_args(args_list)
+    func = getattr(args, "func", None)
+    if func is None:
+        for p in problems:
+            print(f"warning: {p}", file=sys.stderr)
+        parser.print_help()
+        return 2
+    try:
+        return int(func(args) or 0)
+    except Exception as exc:
+        if type(exc).__name__ != "ZError":
+            raise
+        print(f"dynobs {args.command}: cannot reach the Zenoh network: {exc}", file=sys.stderr)
+        return 1

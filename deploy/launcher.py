@@ -1,0 +1,373 @@
+"""``dynobs run``: an embedded Zenoh router and every service of the graph as its own process.
+
+Order of events: the router session opens (listening on ``--listen``); every service but the
+simulator starts (``sys.executable -m MODULE``) and the launcher waits for all their
+liveliness tokens (a node declares its token after its subscriptions, so then nothing can
+miss sample 0); the simulator starts with ``--linger`` and, in lockstep, ``--await`` for
+every output downstream of it. While it runs one status line per second is printed. When the
+simulator reports ``done`` the per-stage counts are read from the admin queryables and
+printed as a table, then every process gets SIGTERM (SIGKILL after a grace period).
+
+Exit status: 0 when every service exited 0, 1 when any failed (crashed, or had to be
+killed), 2 for a bad command line or graph, 130 after Ctrl-C.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import logging
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+from deploy.graph import DEFAULT_GRAPH, Graph, ServiceSpec, load_graph
+from deploy.zenoh_config import DEFAULT_ROUTER_ENDPOINT
+from protocol import keys
+
+log = logging.getLogger("dynobs.launcher")
+
+DEFAULT_SCENARIO = Path(__file__).resolve().parent.parent / "sim/scenarios/paper/fig18.toml"
+_print_lock = threading.Lock()
+
+
+def say(line: str, stream: IO[str] | None = None) -> None:
+    with _print_lock:
+        print(line, file=stream or sys.stdout, flush=True)
+
+
+@dataclass
+class Child:
+    """One service process and the thread that prefixes its output."""
+
+    name: str
+    proc: subprocess.Popen[str]
+    reader: threading.Thread
+    stopped_by_us: bool = False
+    killed: bool = False
+
+    @property
+    def returncode(self) -> int | None:
+        return self.proc.poll()
+
+
+def _pump(name: str, stream: IO[str], width: int) -> None:
+    for line in stream:
+        say(f"{name:>{width}} | {line.rstrip()}")
+    stream.close()
+
+
+def spawn(name: str, argv: Sequence[str], width: int) -> Child:
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen(
+        list(argv),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        stdin=subprocess.DEVNULL,
+        text=True,
+        env=env,
+        # Own process group: a terminal Ctrl-C reaches only the launcher, which then stops
+        # the services in order instead of all of them racing each other.
+        start_new_session=True,
+    )
+    assert proc.stdout is not None
+    reader = threading.Thread(target=_pump, args=(name, proc.stdout, width), daemon=True)
+    reader.start()
+    return Child(name, proc, reader)
+
+
+def stop_children(children: Sequence[Child], grace_s: float = 5.0) -> None:
+    """SIGTERM each live child, wait up to `grace_s` in all, SIGKILL what is left."""
+    for c in children:
+        if c.proc.poll() is None:
+            c.stopped_by_us = True
+            with contextlib.suppress(ProcessLookupError):
+                c.proc.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + grace_s
+    for c in children:
+        try:
+            c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            c.killed = True
+            c.proc.kill()
+            c.proc.wait()
+    for c in children:
+        c.reader.join(timeout=2.0)
+
+
+def loadable_methods(requested: Sequence[str] | None) -> list[str]:
+    """The classifier names to run: `requested`, or every registered one that builds.
+
+    Returns the classes' own ``name`` (the key they publish on); a requested method that does
+    not load is an error, a default one is skipped with a warning.
+    """
+    from services.classifiers import registry
+
+    names = list(requested) if requested is not None else registry.available()
+    out: list[str] = []
+    for n in names:
+        try:
+            cls = registry.load(n)
+            # Constructing catches what importing does not (e.g. missing STA weights), here
+            # rather than as a dead child process after everything else started.
+            registry.create(n)
+        except Exception as exc:
+            if requested is not None:
+                raise ValueError(f"--methods: {n}: {exc}") from exc
+            say(f"warning: classifier {n!r} does not load, skipped ({type(exc).__name__}: {exc})",
+                sys.stderr)
+            continue
+        if cls.name != n:
+            raise ValueError(f"classifier registered as {n!r} calls itself {cls.name!r}")
+        out.append(n)
+    return out
+
+
+@dataclass
+class RunOptions:
+    scenario: Path = DEFAULT_SCENARIO
+    methods: list[str] | None = None
+    """None = every registered classifier that loads."""
+    realtime: bool = False
+    listen: str = DEFAULT_ROUTER_ENDPOINT
+    robot: str = keys.DEFAULT_ROBOT
+    graph: Path = DEFAULT_GRAPH
+    start_timeout_s: float = 60.0
+    """How long the services may take to come up (torch imports are slow on a busy host)."""
+    await_timeout_s: float = 10.0
+    status_interval_s: float = 1.0
+    wait_for: tuple[str, ...] = ()
+    """Services outside the graph (a recorder, a viewer, a test probe) whose liveliness token
+    must be present before the simulator starts, so they miss nothing."""
+    extra_env: dict[str, str] = field(default_factory=dict)
+
+
+def plan(graph: Graph, opts: RunOptions, methods: Sequence[str]) -> tuple[Graph, list[str]]:
+    """The graph to run (templates expanded, missing optional services dropped) + warnings."""
+    g = graph.expand(methods)
+    warnings = []
+    missing = [s.name for s in g.services if s.optional and not s.installed()]
+    for name in missing:
+        warnings.append(f"optional service {name!r} ({g.service(name).module}) not installed")
+    g, starved = g.without(missing).prune()
+    for name in starved:
+        warnings.append(f"optional service {name!r} skipped: nothing publishes its inputs")
+    problems = g.check()
+    if problems:
+        raise ValueError("service graph: " + "; ".join(problems))
+    return g, warnings
+
+
+def command_for(spec: ServiceSpec, opts: RunOptions, g: Graph) -> list[str]:
+    argv = [sys.executable, "-m", spec.module, "--connect", opts.listen, "--robot", opts.robot]
+    argv += spec.command_args(scenario=str(opts.scenario))
+    if spec.name == "simulator":
+        argv.append("--linger")
+        if any(s.name == "controller" for s in g.services):
+            argv.append("--controlled")
+        if opts.realtime:
+            argv.append("--realtime")
+        else:
+            argv += ["--lockstep", "--await-timeout-s", str(opts.await_timeout_s)]
+            for k in g.lockstep_keys(opts.robot):
+                argv += ["--await", k]
+    return argv
+
+
+def status_line(statuses: dict[str, Any], elapsed_s: float) -> str:
+    parts = [f"[{elapsed_s:5.1f}s]"]
+    for _key, st in sorted(statuses.items()):
+        if "keys" not in st:
+            continue
+        pub = sum(c["published"] for c in st["keys"].values())
+        rej = sum(c["rejected"] for c in st["keys"].values())
+        parts.append(f"{st['service']} {pub}" + (f" (rej {rej})" if rej else ""))
+    return " | ".join(parts)
+
+
+def counts_table(statuses: dict[str, Any]) -> str:
+    """Per service and key: received / published / rejected / dropped."""
+    rows = [("service", "key", "received", "published", "rejected", "dropped")]
+    notes = []
+    for _, st in sorted(statuses.items(), key=lambda kv: str(kv[1].get("service", kv[0]))):
+        if "keys" not in st:
+            notes.append(f"{kv_name(st)}: {st.get('error', 'no status')}")
+            continue
+        prefix = keys.robot_prefix(st.get("robot", keys.DEFAULT_ROBOT)) + "/"
+        for k, c in sorted(st["keys"].items()):
+            rows.append((st["service"], k.removeprefix(prefix), str(c["received"]),
+                         str(c["published"]), str(c["rejected"]), str(c["dropped"])))
+        if st.get("lockstep_timeouts"):
+            notes.append(f"{st['service']}: {st['lockstep_timeouts']} lockstep timeouts, "
+                         f"missing {st.get('lockstep_missing')}")
+        if st.get("last_error"):
+            notes.append(f"{st['service']}: last error: {st['last_error']}")
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(cell.ljust(w) if i < 2 else cell.rjust(w)
+                       for i, (cell, w) in enumerate(zip(r, widths, strict=True)))
+             for r in rows]
+    return "\n".join(lines + notes)
+
+
+def kv_name(st: dict[str, Any]) -> str:
+    return str(st.get("service", "?"))
+
+
+def _sigterm_as_interrupt(_signum: int, _frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
+def run(opts: RunOptions) -> int:
+    """The whole ``dynobs run``; see the module docstring for the order and exit status."""
+    if threading.current_thread() is threading.main_thread():
+        # The services live in their own process groups; a SIGTERM to the launcher must still
+        # stop them, so treat it like Ctrl-C.
+        signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
+    import zenoh
+
+    from deploy.zenoh_config import profile, to_zenoh
+    from services.runtime import query_json
+
+    if not opts.scenario.is_file():
+        say(f"error: scenario {opts.scenario} not found", sys.stderr)
+        return 2
+    try:
+        methods = loadable_methods(opts.methods)
+        g, warnings = plan(load_graph(opts.graph), opts, methods)
+    except ValueError as exc:
+        say(f"error: {exc}", sys.stderr)
+        return 2
+    for w in warnings:
+        say(f"warning: {w}", sys.stderr)
+    width = max(len(s.name) for s in g.services)
+    say(f"dynobs run: {opts.scenario.name}, methods {', '.join(methods) or 'none'}, "
+        f"{'realtime' if opts.realtime else 'lockstep'}, router {opts.listen}")
+
+    session = zenoh.open(to_zenoh(profile("router", listen=[opts.listen])))
+    children: list[Child] = []
+    interrupted = False
+    failed: list[str] = []
+    final: dict[str, Any] = {}
+    started = time.monotonic()
+
+    def alive() -> set[str]:
+        from services.runtime import alive_services
+
+        return alive_services(session, opts.robot, timeout_s=0.5)
+
+    def check_children() -> None:
+        for c in children:
+            rc = c.proc.poll()
+            if rc is not None and not c.stopped_by_us and c.name not in failed:
+                failed.append(c.name)
+                say(f"error: {c.name} exited with status {rc}", sys.stderr)
+
+    try:
+        others = [s for s in g.services if s.name != "simulator"]
+        for s in others:
+            children.append(spawn(s.name, command_for(s, opts, g), width))
+        deadline = time.monotonic() + opts.start_timeout_s
+        want = {s.name for s in others} | set(opts.wait_for)
+        while want - alive():
+            check_children()
+            if failed:
+                raise RuntimeError("a service failed to start")
+            if time.monotonic() > deadline:
+                failed.extend(sorted(want - alive()))
+                raise RuntimeError(f"services not up after {opts.start_timeout_s:g} s: "
+                                   f"{sorted(want - alive())}")
+            time.sleep(0.1)
+        sim_spec = g.service("simulator")
+        sim = spawn("simulator", command_for(sim_spec, opts, g), width)
+        children.append(sim)
+        admin_all = keys.admin("*", "status", opts.robot)
+        next_line = time.monotonic() + opts.status_interval_s
+        while True:
+            check_children()
+            if failed:
+                raise RuntimeError("a service failed")
+            st = query_json(session, keys.admin("simulator", "status", opts.robot), 0.5)
+            sim_status: dict[str, Any] = next(iter(st.values()), {})
+            if sim_status.get("done"):
+                break
+            if time.monotonic() >= next_line:
+                say(status_line(query_json(session, admin_all, 0.5), time.monotonic() - started))
+                next_line += opts.status_interval_s
+            time.sleep(0.2)
+        if opts.realtime:
+            # Let the last sample through the pipeline before reading the counts.
+            time.sleep(0.5)
+        final = query_json(session, admin_all, 1.0)
+    except KeyboardInterrupt:
+        interrupted = True
+        say("interrupted, stopping services", sys.stderr)
+    except RuntimeError as exc:
+        say(f"error: {exc}", sys.stderr)
+    finally:
+        if not final and not interrupted:
+            with contextlib.suppress(Exception):
+                final = query_json(session, keys.admin("*", "status", opts.robot), 1.0)
+        stop_children(children)
+        session.close()
+    if final:
+        say(counts_table(final))
+    for c in children:
+        if c.name in failed:
+            continue
+        if c.killed or (c.proc.returncode not in (0, None)):
+            failed.append(c.name)
+            say(f"error: {c.name} exited with status {c.proc.returncode}"
+                + (" after SIGKILL" if c.killed else ""), sys.stderr)
+    if interrupted:
+        return 130
+    if failed:
+        say(f"failed: {', '.join(failed)}", sys.stderr)
+        return 1
+    return 0
+
+
+def add_parser(subparsers: Any) -> None:
+    p = subparsers.add_parser("run", help="run the whole pipeline on this host",
+                              description=__doc__,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("scenario", nargs="?", type=Path, default=DEFAULT_SCENARIO)
+    p.add_argument("--methods", default=None,
+                   help="comma-separated classifiers (default: every registered one that "
+                        "loads; 'none' for the spine only)")
+    pace = p.add_mutually_exclusive_group()
+    pace.add_argument("--realtime", action="store_true")
+    pace.add_argument("--lockstep", action="store_true", help="(default)")
+    p.add_argument("--listen", default=DEFAULT_ROUTER_ENDPOINT, metavar="ENDPOINT")
+    p.add_argument("--robot", default=keys.DEFAULT_ROBOT)
+    p.add_argument("--graph", type=Path, default=DEFAULT_GRAPH)
+    p.add_argument("--start-timeout-s", type=float, default=60.0)
+    p.add_argument("--await-timeout-s", type=float, default=10.0)
+    p.add_argument("--wait-for", action="append", default=[], metavar="SERVICE",
+                   help="also wait for this external service's alive token (repeatable)")
+    p.set_defaults(func=run_from_args)
+
+
+def run_from_args(args: argparse.Namespace) -> int:
+    methods: list[str] | None = None
+    if args.methods is not None:
+        methods = [] if args.methods.strip() in ("", "none") else [
+            m.strip() for m in args.methods.split(",") if m.strip()
+        ]
+    return run(RunOptions(
+        scenario=args.scenario,
+        methods=methods,
+        realtime=args.realtime,
+        listen=args.listen,
+        robot=args.robot,
+        graph=args.graph,
+        start_timeout_s=args.start_timeout_s,
+        await_timeout_s=args.await_timeout_s,
+        wait_for=tuple(args.wait_for),
+    ))

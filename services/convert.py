@@ -1,0 +1,247 @@
+"""protocol messages <-> services.types: the only module that knows both shapes.
+
+Floats cross msgpack as float64 and arrays are copied as float64, so a core fed through
+these conversions sees the same numbers as the in-process runner (architecture.md).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from protocol import (
+    Feature,
+    Features,
+    GroundTruth,
+    ObjectReport,
+    Odometry,
+    Pose,
+    ReportedObject,
+    Scan,
+    TruthObject,
+)
+from services.types import Detection, PoseEstimate, ScanData, Segment
+
+if TYPE_CHECKING:
+    from sim.simulation import SimSample
+
+
+def _p2(p: Any) -> tuple[float, float]:
+    return (float(p[0]), float(p[1]))
+
+
+# ---------------------------------------------------------------------------- scan
+
+
+def scan_to_data(msg: Scan) -> ScanData:
+    return ScanData(
+        ranges_px=np.asarray(msg.ranges, dtype=np.float64),
+        bearings_rad=np.asarray(msg.bearings_rad, dtype=np.float64),
+        cone_rad=float(msg.cone_rad),
+        max_range_px=float(msg.max_range),
+        sensor_radius_px=float(msg.sensor_radius),
+    )
+
+
+def data_to_scan(scan: ScanData, robot: str, seq: int, stamp: float) -> Scan:
+    return Scan(
+        robot=robot,
+        seq=seq,
+        stamp=stamp,
+        ranges=np.asarray(scan.ranges_px, dtype=np.float64),
+        bearings_rad=np.asarray(scan.bearings_rad, dtype=np.float64),
+        cone_rad=float(scan.cone_rad),
+        max_range=float(scan.max_range_px),
+        sensor_radius=float(scan.sensor_radius_px),
+    )
+
+
+EMPTY_SCAN = ScanData(
+    ranges_px=np.zeros(0),
+    bearings_rad=np.zeros(0),
+    cone_rad=0.0,
+    max_range_px=0.0,
+    sensor_radius_px=0.0,
+)
+"""A scan with no beams, for an Observation of a classifier that does not read the scan."""
+
+
+# ---------------------------------------------------------------------------- pose
+
+
+def pose_to_estimate(msg: Pose) -> PoseEstimate:
+    return PoseEstimate(
+        x=msg.x, y=msg.y, theta_rad=msg.theta_rad, v=msg.speed, omega_rad=msg.omega_rad
+    )
+
+
+def estimate_to_pose(pose: PoseEstimate, robot: str, seq: int, stamp: float) -> Pose:
+    return Pose(
+        robot=robot,
+        seq=seq,
+        stamp=stamp,
+        x=float(pose.x),
+        y=float(pose.y),
+        theta_rad=float(pose.theta_rad),
+        speed=float(pose.v),
+        omega_rad=float(pose.omega_rad),
+    )
+
+
+# ---------------------------------------------------------------------------- points
+
+
+def window_points_xy(window: np.ndarray, seq: int, beam_count: int) -> np.ndarray:
+    """This sample's (B, 2) world points from the window rows ``[x, y, t, beam]`` with
+    ``t == seq``; NaN rows for beams without an echo (the layout project_scan returns)."""
+    out = np.full((beam_count, 2), np.nan)
+    rows = np.asarray(window, dtype=np.float64).reshape(-1, 4)
+    rows = rows[rows[:, 2] == seq]
+    if rows.size:
+        beams = rows[:, 3].astype(np.int64)
+        if beams.min() < 0 or beams.max() >= beam_count:
+            raise ValueError(
+                f"window: beam index out of range 0..{beam_count - 1} at t={seq}"
+            )
+        out[beams] = rows[:, :2]
+    return out
+
+
+# ---------------------------------------------------------------------------- features
+
+
+def feature_to_segment(f: Feature) -> Segment:
+    return Segment(
+        center=_p2(f.center),
+        endpoints=(_p2(f.endpoints[0]), _p2(f.endpoints[1])),
+        slope=float(f.slope),
+        intercept=float(f.intercept),
+        beams=tuple(int(b) for b in f.beams),
+    )
+
+
+def segment_to_feature(s: Segment) -> Feature:
+    slope = float(s.slope)
+    # Receivers reject NaN; failing here names the producer instead of every consumer.
+    if math.isnan(slope):
+        raise ValueError("segment slope is NaN")
+    return Feature(
+        center=_p2(s.center),
+        endpoints=(_p2(s.endpoints[0]), _p2(s.endpoints[1])),
+        slope=slope,
+        intercept=float(s.intercept),
+        beams=tuple(int(b) for b in s.beams),
+    )
+
+
+def segments_to_features(
+    segments: Iterable[Segment], robot: str, seq: int, stamp: float
+) -> Features:
+    return Features(
+        robot=robot,
+        seq=seq,
+        stamp=stamp,
+        objects=tuple(segment_to_feature(s) for s in segments),
+    )
+
+
+def features_to_segments(msg: Features) -> tuple[Segment, ...]:
+    return tuple(feature_to_segment(f) for f in msg.objects)
+
+
+# ---------------------------------------------------------------------------- detections
+
+
+def detection_to_reported(d: Detection) -> ReportedObject:
+    return ReportedObject(
+        center=_p2(d.center),
+        label=d.label,
+        confidence=float(d.confidence),
+        endpoints=(_p2(d.endpoints[0]), _p2(d.endpoints[1])) if d.endpoints else None,
+        beams=tuple(int(b) for b in d.beams) if d.beams is not None else None,
+        track=int(d.track) if d.track is not None else None,
+    )
+
+
+def reported_to_detection(o: ReportedObject) -> Detection:
+    return Detection(
+        center=_p2(o.center),
+        label=o.label,
+        confidence=float(o.confidence),
+        endpoints=(_p2(o.endpoints[0]), _p2(o.endpoints[1])) if o.endpoints else None,
+        beams=tuple(o.beams) if o.beams is not None else None,
+        track=o.track,
+    )
+
+
+def detections_to_report(
+    detections: Iterable[Detection],
+    method: str,
+    robot: str,
+    seq: int,
+    stamp: float,
+    compute_ms: float,
+) -> ObjectReport:
+    return ObjectReport(
+        robot=robot,
+        seq=seq,
+        stamp=stamp,
+        method=method,
+        objects=tuple(detection_to_reported(d) for d in detections),
+        compute_ms=float(compute_ms),
+    )
+
+
+# ---------------------------------------------------------------------------- simulator
+
+
+def sample_to_scan(sample: SimSample, robot: str, stamp: float) -> Scan:
+    return Scan(
+        robot=robot,
+        seq=int(sample.seq),
+        stamp=stamp,
+        ranges=np.asarray(sample.ranges_px, dtype=np.float64),
+        bearings_rad=np.asarray(sample.bearings_rad, dtype=np.float64),
+        cone_rad=float(sample.cone_rad),
+        max_range=float(sample.max_range_px),
+        sensor_radius=float(sample.sensor_radius_px),
+    )
+
+
+def sample_to_odometry(sample: SimSample, robot: str, stamp: float) -> Odometry:
+    return Odometry(
+        robot=robot,
+        seq=int(sample.seq),
+        stamp=stamp,
+        d_forward=float(sample.d_forward_px),
+        d_theta_rad=float(sample.d_theta_rad),
+    )
+
+
+def _truth_object(obj: Any) -> TruthObject:
+    polygon = getattr(obj, "polygon", None)
+    circle = getattr(obj, "circle", None)
+    return TruthObject(
+        id=str(obj.id),
+        dynamic=bool(obj.dynamic),
+        velocity=_p2(obj.velocity),
+        polygon=tuple(_p2(p) for p in polygon) if polygon is not None else None,
+        circle=(float(circle[0]), float(circle[1]), float(circle[2]))
+        if circle is not None
+        else None,
+    )
+
+
+def sample_to_truth(sample: SimSample, robot: str, stamp: float) -> GroundTruth:
+    x, y, th = sample.robot_pose
+    return GroundTruth(
+        robot=robot,
+        seq=int(sample.seq),
+        stamp=stamp,
+        objects=tuple(_truth_object(o) for o in sample.objects),
+        beam_owner=tuple(None if o is None else str(o) for o in sample.beam_owner),
+        robot_pose=(float(x), float(y), float(th)),
+    )

@@ -1,0 +1,94 @@
+"""Feature extractor node: ``map/points`` + ``sim/scan`` -> ``features/objects``.
+
+Per sample, the window rows with ``t == seq`` are put back on their beams as the (B, 2) array
+:func:`~services.features.core.extract_features` takes (NaN = no echo), exactly as the
+in-process runner does, so both paths give the same segments.
+
+``map/pose`` is not subscribed although DESIGN §1 draws it into this box: the core does not
+read the pose (the points are already in the world frame), and joining a third key per sample
+would only add latency and one more way to drop a sample.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+from collections.abc import Sequence
+
+from protocol import PointWindow, Scan, keys
+from services.convert import scan_to_data, segments_to_features, window_points_xy
+from services.features.core import FeatureConfig, extract_features
+from services.runtime import (
+    Node,
+    NodeConfig,
+    SeqJoiner,
+    add_node_arguments,
+    node_config_from_args,
+    setup_logging,
+)
+
+SERVICE = "features"
+
+
+def run(config: FeatureConfig, conf: NodeConfig) -> int:
+    with Node(SERVICE, conf, config=config) as node:
+        robot = conf.robot
+        node.subscribe(keys.points(robot), PointWindow)
+        node.subscribe(keys.scan(robot), Scan)
+        out = node.publisher(keys.features(robot))
+        node.announce()
+        joiner: SeqJoiner[PointWindow | Scan] = SeqJoiner({"points", "scan"})
+        while node.running:
+            got = node.receive(timeout_s=0.5)
+            if got is None:
+                continue
+            msg = got.msg
+            if msg.seq == 0 and joiner.last_seq is not None:
+                joiner = SeqJoiner({"points", "scan"})
+            done = joiner.add("scan" if isinstance(msg, Scan) else "points", msg.seq, msg)
+            node.set_status(unpaired=joiner.dropped)
+            if done is None:
+                continue
+            seq, parts = done
+            window, scan_msg = parts["points"], parts["scan"]
+            assert isinstance(window, PointWindow) and isinstance(scan_msg, Scan)
+            scan = scan_to_data(scan_msg)
+            try:
+                points_xy = window_points_xy(window.points, seq, scan.ranges_px.shape[0])
+                segments = extract_features(scan, points_xy, config)
+                features = segments_to_features(segments, robot, seq, time.time())
+            except ValueError as exc:
+                node.record_error(f"seq {seq}: {exc}", key="extract")
+                continue
+            out.put(features)
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m services.features.node", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_node_arguments(parser)
+    parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                        help="override a FeatureConfig field (repeatable)")
+    args = parser.parse_args(argv)
+    setup_logging(args.log_level)
+    overrides: dict[str, float | int] = {}
+    field_types = {f.name: f.type for f in dataclasses.fields(FeatureConfig)}
+    for item in args.set:
+        name, _, value = item.partition("=")
+        if name not in field_types:
+            parser.error(f"--set {item!r}: FeatureConfig has no field {name!r}")
+        try:
+            overrides[name] = int(value) if field_types[name] in (int, "int") else float(value)
+        except ValueError:
+            parser.error(f"--set {item!r}: {value!r} is not a number")
+    try:
+        config = FeatureConfig(**overrides)  # type: ignore[arg-type]
+    except (TypeError, ValueError) as exc:
+        parser.error(str(exc))
+    return run(config, node_config_from_args(args))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,118 @@
+"""Odometry/map builder node: ``sim/odom`` + ``sim/scan`` -> ``map/pose`` + ``map/points``.
+
+Odometry and scan of one sample are paired by ``seq``; :class:`~services.odometry.core.
+MapBuilder` integrates the increments from the scenario's start pose (``--scenario``, or
+``--start X,Y,DEG``) and projects the scan. Choices of this adapter:
+
+- A sample whose odometry or scan never arrives is dropped (counted as ``unpaired``): the
+  pose then misses that increment, which the log says, since integrating a guess would hide
+  it.
+- seq 0 after a later seq is a new run: the builder is reset to the start pose.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from protocol import Odometry, PointWindow, Scan, keys
+from services.convert import estimate_to_pose, scan_to_data
+from services.odometry.core import MapBuilder, MapBuilderConfig
+from services.runtime import (
+    Node,
+    NodeConfig,
+    SeqJoiner,
+    add_node_arguments,
+    node_config_from_args,
+    setup_logging,
+)
+
+log = logging.getLogger("dynobs.odometry")
+
+SERVICE = "odometry"
+
+
+def start_pose_of(scenario_path: Path) -> tuple[float, float, float]:
+    """x px, y px, theta rad of the scenario's ``[robot] start`` (degrees in the file)."""
+    from sim.scenario import load_scenario
+
+    x, y, heading_deg = load_scenario(scenario_path).robot.start
+    return (float(x), float(y), math.radians(float(heading_deg)))
+
+
+def run(config: MapBuilderConfig, conf: NodeConfig) -> int:
+    with Node(SERVICE, conf, config=config) as node:
+        robot = conf.robot
+        node.subscribe(keys.odom(robot), Odometry)
+        node.subscribe(keys.scan(robot), Scan)
+        pose_out = node.publisher(keys.pose(robot))
+        points_out = node.publisher(keys.points(robot))
+        node.announce()
+        builder = MapBuilder(config)
+        joiner: SeqJoiner[Odometry | Scan] = SeqJoiner({"odom", "scan"})
+        while node.running:
+            got = node.receive(timeout_s=0.5)
+            if got is None:
+                continue
+            msg = got.msg
+            if msg.seq == 0 and joiner.last_seq is not None:
+                log.info("seq 0 again: a new run, back to the start pose")
+                builder.reset()
+                joiner = SeqJoiner({"odom", "scan"})
+            part = "odom" if isinstance(msg, Odometry) else "scan"
+            done = joiner.add(part, msg.seq, msg)
+            node.set_status(unpaired=joiner.dropped)
+            if done is None:
+                continue
+            seq, parts = done
+            odom, scan = parts["odom"], parts["scan"]
+            assert isinstance(odom, Odometry) and isinstance(scan, Scan)
+            try:
+                pose, window = builder.update(
+                    seq, odom.d_forward, odom.d_theta_rad, scan_to_data(scan)
+                )
+            except ValueError as exc:
+                node.record_error(f"seq {seq}: {exc}", key="update")
+                continue
+            stamp = time.time()
+            pose_out.put(estimate_to_pose(pose, robot, seq, stamp))
+            points_out.put(
+                PointWindow(
+                    robot=robot, seq=seq, stamp=stamp, points=window,
+                    window=config.window_samples,
+                )
+            )
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m services.odometry.node", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    start = parser.add_mutually_exclusive_group(required=True)
+    start.add_argument("--scenario", type=Path, help="scenario file whose start pose to use")
+    start.add_argument("--start", metavar="X,Y,DEG", help="start pose: px, px, degrees")
+    parser.add_argument("--window-samples", type=int, default=MapBuilderConfig.window_samples)
+    add_node_arguments(parser)
+    args = parser.parse_args(argv)
+    setup_logging(args.log_level)
+    if args.scenario is not None:
+        start_pose = start_pose_of(args.scenario)
+    else:
+        try:
+            x, y, deg = (float(v) for v in args.start.split(","))
+        except ValueError:
+            parser.error(f"--start: expected X,Y,DEG, got {args.start!r}")
+        start_pose = (x, y, math.radians(deg))
+    try:
+        config = MapBuilderConfig(start_pose=start_pose, window_samples=args.window_samples)
+    except ValueError as exc:
+        parser.error(str(exc))
+    return run(config, node_config_from_args(args))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

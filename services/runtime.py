@@ -1,0 +1,542 @@
+"""What every service node shares (DESIGN §2): session config, liveliness token, admin
+queryables, signal handling, decode-and-count subscriptions, encoding publishers.
+
+A node is a loop over one inbox::
+
+    with Node("features", conf, config=feature_config) as node:
+        node.subscribe(keys.points(conf.robot), PointWindow)
+        out = node.publisher(keys.features(conf.robot))
+        while node.running:
+            got = node.receive(timeout_s=0.2)
+            ...
+
+Zenoh delivers samples on its own threads; the subscription callbacks only copy the payload
+into a bounded queue (never decode, never block), and :meth:`Node.receive` decodes in the
+node's thread. A payload the codec rejects is counted per key, logged at most once per second
+per key, and skipped: a bad publisher cannot kill a consumer (DESIGN §5).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import dataclasses
+import json
+import logging
+import math
+import os
+import queue
+import signal
+import threading
+import time
+from collections.abc import Callable, Collection, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType, TracebackType
+from typing import Any, Generic, TypeVar
+
+import numpy as np
+import zenoh
+
+from deploy.zenoh_config import DEFAULT_LEASE_MS, DEFAULT_ROUTER_ENDPOINT, Mode, profile, to_zenoh
+from protocol import Message, ProtocolError, decode, encode, keys
+
+log = logging.getLogger("dynobs.runtime")
+
+M = TypeVar("M", bound=Message)
+T = TypeVar("T")
+
+
+@dataclass(frozen=True)
+class NodeConfig:
+    """How a node joins the Zenoh network (DESIGN §4: everything under ``dynobs/{robot}``)."""
+
+    robot: str = keys.DEFAULT_ROBOT
+    """Robot id; several robots share one network by id."""
+    mode: Mode = "client"
+    """Zenoh session mode; services are clients of the launcher's router by default."""
+    connect: tuple[str, ...] = (DEFAULT_ROUTER_ENDPOINT,)
+    """Endpoints to connect to (the router)."""
+    listen: tuple[str, ...] = ()
+    """Endpoints to listen on (router/peer modes)."""
+    lease_ms: int = DEFAULT_LEASE_MS
+    """Transport lease; a dead process is noticed after about this long."""
+    inbox_size: int = 4096
+    """Samples buffered between Zenoh's threads and the node loop; overflow is counted."""
+
+    def __post_init__(self) -> None:
+        keys.robot_prefix(self.robot)  # raises ValueError naming the robot id
+        if self.mode not in ("client", "peer", "router"):
+            raise ValueError(f"mode: must be client, peer or router, got {self.mode!r}")
+        if self.mode == "client" and not self.connect:
+            raise ValueError("connect: a client needs at least one endpoint")
+        if self.lease_ms <= 0:
+            raise ValueError(f"lease_ms: must be positive, got {self.lease_ms}")
+        if self.inbox_size <= 0:
+            raise ValueError(f"inbox_size: must be positive, got {self.inbox_size}")
+
+    def zenoh_fragments(self) -> dict[str, Any]:
+        return profile(self.mode, self.connect, self.listen, self.lease_ms)
+
+
+def add_node_arguments(parser: argparse.ArgumentParser) -> None:
+    """The command-line options every node takes (``--connect``, ``--robot``, ...)."""
+    parser.add_argument(
+        "--connect",
+        action="append",
+        default=None,
+        metavar="ENDPOINT",
+        help=f"Zenoh endpoint to connect to (repeatable; default {DEFAULT_ROUTER_ENDPOINT})",
+    )
+    parser.add_argument("--listen", action="append", default=None, metavar="ENDPOINT")
+    parser.add_argument("--mode", choices=("client", "peer", "router"), default="client")
+    parser.add_argument("--robot", default=keys.DEFAULT_ROBOT, help="robot id (default r1)")
+    parser.add_argument("--lease-ms", type=int, default=DEFAULT_LEASE_MS)
+    parser.add_argument("--log-level", default="INFO")
+
+
+def node_config_from_args(args: argparse.Namespace) -> NodeConfig:
+    connect = tuple(args.connect) if args.connect else ()
+    if not connect and args.mode == "client":
+        connect = (DEFAULT_ROUTER_ENDPOINT,)
+    return NodeConfig(
+        robot=args.robot,
+        mode=args.mode,
+        connect=connect,
+        listen=tuple(args.listen or ()),
+        lease_ms=args.lease_ms,
+    )
+
+
+def setup_logging(level: str = "INFO") -> None:
+    """One line per record on stderr; the launcher prefixes it with the service name."""
+    logging.basicConfig(
+        level=getattr(logging, level.upper(), logging.INFO),
+        format="%(levelname)s %(name)s: %(message)s",
+    )
+
+
+def open_session(conf: NodeConfig) -> Any:
+    return zenoh.open(to_zenoh(conf.zenoh_fragments()))
+
+
+# ---------------------------------------------------------------------------- JSON helpers
+
+
+def to_jsonable(value: Any) -> Any:
+    """Plain JSON types for a config dataclass, numpy values, paths; non-finite floats as text
+    (strict JSON has no inf/NaN and a `jq` on the other end should not choke)."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: to_jsonable(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, Mapping):
+        return {str(k): to_jsonable(v) for k, v in value.items()}
+    if isinstance(value, np.ndarray):
+        return to_jsonable(value.tolist())
+    if isinstance(value, list | tuple | set | frozenset):
+        items = sorted(value, key=str) if isinstance(value, set | frozenset) else value
+        return [to_jsonable(v) for v in items]
+    if isinstance(value, np.generic):
+        return to_jsonable(value.item())
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)
+    if isinstance(value, Path):
+        return str(value)
+    if value is None or isinstance(value, bool | int | float | str):
+        return value
+    return repr(value)
+
+
+def query_json(session: Any, selector: str, timeout_s: float = 1.0) -> dict[str, Any]:
+    """Every JSON reply to `selector`, by replying key; error replies as ``{"error": ...}``."""
+    out: dict[str, Any] = {}
+    for reply in session.get(selector, timeout=timeout_s):
+        ok = reply.ok
+        if ok is not None:
+            try:
+                out[str(ok.key_expr)] = json.loads(ok.payload.to_bytes())
+            except ValueError as exc:
+                out[str(ok.key_expr)] = {"error": f"reply is not JSON: {exc}"}
+        else:
+            err = reply.err
+            replier = reply.replier_id
+            name = f"<error from {replier}>" if replier is not None else "<error>"
+            out[name] = {"error": err.payload.to_string() if err is not None else "unknown"}
+    return out
+
+
+def alive_services(
+    session: Any, robot: str = keys.DEFAULT_ROBOT, timeout_s: float = 1.0
+) -> set[str]:
+    """Names of the services whose liveliness token ``alive/{service}`` is present."""
+    names: set[str] = set()
+    for reply in session.liveliness().get(keys.alive("*", robot), timeout=timeout_s):
+        if reply.ok is not None:
+            name = keys.service_from_alive_key(str(reply.ok.key_expr))
+            if name:
+                names.add(name)
+    return names
+
+
+# ---------------------------------------------------------------------------- pieces
+
+
+class RateLimitedLog:
+    """Log the first occurrence per key, then at most once per `interval_s` with a count."""
+
+    def __init__(self, logger: logging.Logger, interval_s: float = 1.0) -> None:
+        self._logger = logger
+        self._interval_s = interval_s
+        self._last: dict[str, float] = {}
+        self._suppressed: dict[str, int] = {}
+
+    def warning(self, key: str, message: str) -> bool:
+        """Log `message` unless `key` logged less than `interval_s` ago; True if logged."""
+        now = time.monotonic()
+        last = self._last.get(key)
+        if last is not None and now - last < self._interval_s:
+            self._suppressed[key] = self._suppressed.get(key, 0) + 1
+            return False
+        skipped = self._suppressed.pop(key, 0)
+        suffix = f" ({skipped} similar suppressed)" if skipped else ""
+        self._logger.warning("%s%s", message, suffix)
+        self._last[key] = now
+        return True
+
+
+class SeqJoiner(Generic[T]):
+    """Collect the parts of one sample that arrive on different keys, by ``seq``.
+
+    :meth:`add` returns ``(seq, parts)`` once every needed part of `seq` is there. Cores want
+    samples in order, so when `seq` completes every older incomplete sample is dropped (it
+    can never be used any more) and counted in :attr:`dropped`. At most `max_pending` samples
+    wait; beyond that the oldest is dropped, so a key that went silent cannot grow memory.
+    """
+
+    def __init__(self, needed: Collection[str], max_pending: int = 64) -> None:
+        if not needed:
+            raise ValueError("needed: at least one part is required")
+        if max_pending <= 0:
+            raise ValueError(f"max_pending: must be positive, got {max_pending}")
+        self.needed = frozenset(needed)
+        self.max_pending = max_pending
+        self.dropped = 0
+        self.last_seq: int | None = None
+        self._pending: dict[int, dict[str, T]] = {}
+
+    def add(self, part: str, seq: int, value: T) -> tuple[int, dict[str, T]] | None:
+        if part not in self.needed:
+            raise ValueError(f"part {part!r} is not one of {sorted(self.needed)}")
+        if self.last_seq is not None and seq <= self.last_seq:
+            # Older than what the core already processed: too late to be used.
+            self.dropped += 1
+            return None
+        parts = self._pending.setdefault(seq, {})
+        parts[part] = value
+        if parts.keys() < self.needed:
+            while len(self._pending) > self.max_pending:
+                del self._pending[min(self._pending)]
+                self.dropped += 1
+            return None
+        del self._pending[seq]
+        for old in [s for s in self._pending if s < seq]:
+            del self._pending[old]
+            self.dropped += 1
+        self.last_seq = seq
+        return seq, parts
+
+    @property
+    def pending(self) -> int:
+        return len(self._pending)
+
+
+@dataclass
+class KeyCounters:
+    received: int = 0
+    published: int = 0
+    rejected: int = 0
+    dropped: int = 0
+    """Samples lost because the inbox was full."""
+
+
+@dataclass(frozen=True)
+class Received(Generic[M]):
+    """One decoded message from a subscription."""
+
+    key: str
+    msg: M
+    received_at: float
+    """time.time() when Zenoh handed the sample over (before queueing and decoding)."""
+
+
+@dataclass(frozen=True)
+class AdminRequest:
+    """What an extra admin handler sees of a query on ``admin/{service}/{what}``."""
+
+    what: str
+    parameters: dict[str, str]
+    payload: bytes | None
+
+
+AdminHandler = Callable[[AdminRequest], Any]
+"""Returns a JSON-able reply; runs on a Zenoh thread, so it must be quick and thread-safe.
+A raised exception becomes an error reply naming it."""
+
+
+class Outlet:
+    """A publisher that encodes messages with the one codec and counts them."""
+
+    def __init__(self, node: Node, key: str, publisher: Any) -> None:
+        self.key = key
+        self._node = node
+        self._publisher = publisher
+
+    def put(self, msg: Message) -> None:
+        self._publisher.put(encode(msg))
+        self._node._count(self.key, "published")
+
+    @property
+    def matching(self) -> bool:
+        """True once at least one subscriber on this key is known to the network."""
+        return bool(self._publisher.matching_status.matching)
+
+
+_STOP = object()
+
+
+@dataclass
+class _Subscription:
+    key: str
+    msg_type: type[Message] | None
+    handle: Any = field(default=None, repr=False)
+
+
+class Node:
+    """One service's presence on the network; use as a context manager.
+
+    On entry: opens the session, declares ``alive/{service}`` and the admin queryables
+    ``admin/{service}/status`` and ``admin/{service}/config``, and (in the main thread)
+    makes SIGINT/SIGTERM request a clean stop. On exit: undeclares everything, closes the
+    session and restores the previous signal handlers; nothing is left running.
+    """
+
+    def __init__(
+        self,
+        service: str,
+        conf: NodeConfig | None = None,
+        config: Any = None,
+        handle_signals: bool = True,
+    ) -> None:
+        keys.alive(service)  # raises ValueError for a bad service name
+        self.service = service
+        self.conf = conf or NodeConfig()
+        self.robot = self.conf.robot
+        self._config_json = to_jsonable(config) if config is not None else {}
+        self._handle_signals = handle_signals
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._counters: dict[str, KeyCounters] = {}
+        self._inbox: queue.Queue[Any] = queue.Queue(maxsize=self.conf.inbox_size)
+        self._subs: dict[str, _Subscription] = {}
+        self._admin: dict[str, AdminHandler] = {}
+        self._declared: list[Any] = []
+        self._extra: dict[str, Any] = {}
+        self._last_error: str | None = None
+        self._errors = 0
+        self._ratelog = RateLimitedLog(logging.getLogger(f"dynobs.{service}"))
+        self._started = time.monotonic()
+        self._old_handlers: dict[int, Any] = {}
+        self.session: Any = None
+
+    # -- lifecycle
+
+    def __enter__(self) -> Node:
+        if self._handle_signals and threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old_handlers[sig] = signal.signal(sig, self._on_signal)
+        try:
+            self.session = open_session(self.conf)
+            self._started = time.monotonic()
+            self.add_admin("status", lambda _req: self.status())
+            self.add_admin("config", lambda _req: self._config_json)
+        except BaseException:
+            self._close()
+            raise
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self._close()
+
+    def _close(self) -> None:
+        self._stop.set()
+        for handle in reversed(self._declared):
+            try:
+                handle.undeclare()
+            except Exception as err:  # the session may already be gone; closing is best-effort
+                log.debug("undeclare failed: %s", err)
+        self._declared.clear()
+        if self.session is not None:
+            self.session.close()
+            self.session = None
+        for sig, old in self._old_handlers.items():
+            signal.signal(sig, old)
+        self._old_handlers.clear()
+
+    def _on_signal(self, signum: int, _frame: FrameType | None) -> None:
+        log.info("%s: %s, stopping", self.service, signal.Signals(signum).name)
+        self.stop()
+
+    def stop(self) -> None:
+        """Ask the loop to end; wakes a blocked :meth:`receive`. Safe from any thread."""
+        self._stop.set()
+        # A full inbox wakes receive() by itself.
+        with contextlib.suppress(queue.Full):
+            self._inbox.put_nowait(_STOP)
+
+    @property
+    def running(self) -> bool:
+        return not self._stop.is_set()
+
+    def wait(self, timeout_s: float) -> bool:
+        """Sleep up to `timeout_s` or until stopped; True if stopped."""
+        return self._stop.wait(timeout_s)
+
+    def announce(self) -> None:
+        """Declare the liveliness token: call after every subscription and publisher exists,
+        so that whoever sees ``alive/{service}`` can rely on them (the router learns
+        declarations of one session in order)."""
+        token = self.session.liveliness().declare_token(keys.alive(self.service, self.robot))
+        self._declared.append(token)
+
+    # -- data
+
+    def subscribe(self, key: str, msg_type: type[Message] | None) -> None:
+        """Receive `key` (a key expression, wildcards allowed) through :meth:`receive`,
+        decoded as `msg_type`; None accepts any message type the codec knows."""
+        if key in self._subs:
+            raise ValueError(f"already subscribed to {key}")
+        sub = _Subscription(key, msg_type)
+        self._counter(key)
+        sub.handle = self.session.declare_subscriber(key, lambda s, k=key: self._enqueue(k, s))
+        self._declared.append(sub.handle)
+        self._subs[key] = sub
+
+    def _enqueue(self, key: str, sample: Any) -> None:
+        try:
+            item = (key, str(sample.key_expr), sample.payload.to_bytes(), time.time())
+            self._inbox.put_nowait(item)
+        except queue.Full:
+            self._count(key, "dropped")
+            self._ratelog.warning(f"full:{key}", f"inbox full, dropped a sample on {key}")
+
+    def receive(self, timeout_s: float = 0.5) -> Received[Any] | None:
+        """The next valid message on any subscription, or None on timeout or stop.
+
+        A message the codec rejects is counted (``rejected``), logged rate-limited and
+        skipped; receive() then keeps waiting for the rest of `timeout_s`.
+        """
+        deadline = time.monotonic() + timeout_s
+        while self.running:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return None
+            try:
+                item = self._inbox.get(timeout=remaining)
+            except queue.Empty:
+                return None
+            if item is _STOP:
+                return None
+            sub_key, sample_key, payload, received_at = item
+            sub = self._subs[sub_key]
+            try:
+                msg = decode(payload, expected=sub.msg_type)
+            except ProtocolError as exc:
+                self._count(sub_key, "rejected")
+                self.record_error(f"rejected on {sample_key}: {exc}", key=f"reject:{sub_key}")
+                continue
+            self._count(sub_key, "received")
+            return Received(sample_key, msg, received_at)
+        return None
+
+    def publisher(self, key: str, block: bool = True) -> Outlet:
+        """An encoding publisher on `key`.
+
+        `block` (default) applies back-pressure instead of dropping when the transport queue
+        is full: every spine message matters to the cores (a lost odometry increment is a
+        pose error), and subscribers here never block since they only enqueue.
+        """
+        cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+        pub = self.session.declare_publisher(key, congestion_control=cc)
+        self._declared.append(pub)
+        self._counter(key)
+        return Outlet(self, key, pub)
+
+    # -- admin and status
+
+    def add_admin(self, what: str, handler: AdminHandler) -> None:
+        """Serve ``admin/{service}/{what}`` with `handler` (the hook for swap and friends)."""
+        if what in self._admin:
+            raise ValueError(f"admin/{self.service}/{what} is already served")
+        key = keys.admin(self.service, what, self.robot)
+        self._admin[what] = handler
+
+        def on_query(query: Any) -> None:
+            payload = query.payload.to_bytes() if query.payload is not None else None
+            request = AdminRequest(what, dict(query.parameters), payload)
+            try:
+                body = json.dumps(to_jsonable(handler(request)))
+            except Exception as exc:
+                query.reply_err(f"{type(exc).__name__}: {exc}")
+                return
+            query.reply(key, body)
+
+        self._declared.append(self.session.declare_queryable(key, on_query))
+
+    def set_status(self, **fields: Any) -> None:
+        """Extra fields for the status reply (e.g. ``done=True``, ``lockstep_timeouts=3``)."""
+        with self._lock:
+            self._extra.update(fields)
+
+    def record_error(self, message: str, key: str = "error") -> None:
+        """Remember `message` as last_error and log it, at most once per second per `key`."""
+        with self._lock:
+            self._last_error = message
+            self._errors += 1
+        self._ratelog.warning(key, f"{self.service}: {message}")
+
+    def status(self) -> dict[str, Any]:
+        with self._lock:
+            return {
+                "service": self.service,
+                "robot": self.robot,
+                "pid": os.getpid(),
+                "uptime_s": round(time.monotonic() - self._started, 3),
+                "keys": {k: dataclasses.asdict(c) for k, c in self._counters.items()},
+                "errors": self._errors,
+                "last_error": self._last_error,
+                **self._extra,
+            }
+
+    def _counter(self, key: str) -> KeyCounters:
+        with self._lock:
+            return self._counters.setdefault(key, KeyCounters())
+
+    def _count(self, key: str, what: str) -> None:
+        with self._lock:
+            c = self._counters.setdefault(key, KeyCounters())
+            setattr(c, what, getattr(c, what) + 1)
+
+
+def run_main(
+    main: Callable[[Sequence[str] | None], int], argv: Sequence[str] | None = None
+) -> None:
+    """``raise SystemExit(main(argv))`` with KeyboardInterrupt as a clean stop (exit 0)."""
+    try:
+        code = main(argv)
+    except KeyboardInterrupt:
+        code = 0
+    raise SystemExit(code)

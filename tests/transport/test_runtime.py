@@ -1,0 +1,167 @@
+"""services.runtime: counters, admin queryables, rejected input, clean shutdown."""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import signal
+import time
+
+import msgpack
+import numpy as np
+import pytest
+
+from deploy import cli
+from protocol import Odometry, Pose, Scan, decode, encode, keys
+from services.runtime import Node, NodeConfig, RateLimitedLog, SeqJoiner, query_json, to_jsonable
+from tests.transport.helpers import client, endpoint, output, process, router, wait_until
+
+
+def _scan(seq: int) -> Scan:
+    return Scan(robot="r1", seq=seq, stamp=time.time(), ranges=np.full(24, np.inf),
+                bearings_rad=np.radians((np.arange(24) - 11) * 15.0), cone_rad=np.radians(10),
+                max_range=100.0, sensor_radius=5.0)
+
+
+# ---------------------------------------------------------------------------- pure parts
+
+
+def test_seq_joiner_completes_in_order_and_drops_what_can_no_longer_be_used() -> None:
+    j: SeqJoiner[str] = SeqJoiner({"a", "b"}, max_pending=3)
+    assert j.add("a", 0, "a0") is None
+    assert j.add("a", 1, "a1") is None
+    assert j.add("b", 1, "b1") == (1, {"a": "a1", "b": "b1"})
+    assert j.dropped == 1  # seq 0 never got its "b" and is older than 1
+    assert j.add("b", 0, "late") is None and j.dropped == 2
+    for s in range(2, 7):
+        j.add("a", s, "x")
+    assert j.pending == 3 and j.dropped == 4
+    with pytest.raises(ValueError, match="part 'c'"):
+        j.add("c", 9, "x")
+
+
+def test_rate_limited_log_suppresses_and_then_reports_the_count(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    rl = RateLimitedLog(logging.getLogger("t"), interval_s=0.05)
+    with caplog.at_level(logging.WARNING):
+        assert rl.warning("k", "bad")
+        assert not rl.warning("k", "bad")
+        assert rl.warning("other", "bad too")
+        time.sleep(0.06)
+        assert rl.warning("k", "bad")
+    assert [r.getMessage() for r in caplog.records] == [
+        "bad", "bad too", "bad (1 similar suppressed)"
+    ]
+
+
+def test_to_jsonable_makes_strict_json() -> None:
+    out = to_jsonable({"a": (1.0, float("inf")), "b": np.arange(2), "c": frozenset({"y", "x"})})
+    assert json.loads(json.dumps(out, allow_nan=False)) == {
+        "a": [1.0, "inf"], "b": [0, 1], "c": ["x", "y"]
+    }
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [({"robot": "r 1"}, "robot"), ({"mode": "client", "connect": ()}, "connect"),
+     ({"lease_ms": 0}, "lease_ms"), ({"mode": "bogus"}, "mode")],
+)
+def test_node_config_rejects_bad_values_naming_the_field(kwargs: dict, field: str) -> None:
+    with pytest.raises(ValueError, match=field):
+        NodeConfig(**kwargs)
+
+
+# ---------------------------------------------------------------------------- in process
+
+
+def test_node_counts_rejects_garbage_and_serves_status_and_config() -> None:
+    port = 27402
+    conf = NodeConfig(connect=(endpoint(port),))
+    with router(port), client(port) as other, Node(
+        "probe", conf, config={"limit_px": float("inf")}, handle_signals=False
+    ) as node:
+        node.subscribe(keys.scan(), Scan)
+        out = node.publisher(keys.pose())
+        node.announce()
+        pub = other.declare_publisher(keys.scan())
+        assert wait_until(lambda: pub.matching_status.matching, 5.0)
+        pub.put(b"\xc1 not msgpack")
+        pub.put(msgpack.packb({"v": 1, "type": "Scan", "robot": "r1"}))  # fields missing
+        pub.put(encode(_scan(3)))
+        got = node.receive(timeout_s=5.0)
+        assert got is not None and got.msg.seq == 3 and got.key == keys.scan()
+        out.put(Pose(robot="r1", seq=3, stamp=0.0, x=1.0))
+
+        status = query_json(other, keys.admin("probe", "status"), 2.0)[keys.admin("probe")]
+        assert status["keys"][keys.scan()] == {
+            "received": 1, "published": 0, "rejected": 2, "dropped": 0
+        }
+        assert status["keys"][keys.pose()]["published"] == 1
+        assert "Scan.ranges" in status["last_error"] or "missing" in status["last_error"]
+        assert status["uptime_s"] >= 0
+        config = query_json(other, keys.admin("probe", "config"), 2.0)
+        assert config[keys.admin("probe", "config")] == {"limit_px": "inf"}
+
+        node.add_admin("echo", lambda req: {"params": req.parameters})
+        reply = query_json(other, keys.admin("probe", "echo") + "?x=1", 2.0)
+        assert reply[keys.admin("probe", "echo")] == {"params": {"x": "1"}}
+
+
+def test_stop_wakes_a_blocked_receive() -> None:
+    port = 27403
+    with router(port), Node("probe", NodeConfig(connect=(endpoint(port),)),
+                            handle_signals=False) as node:
+        node.subscribe(keys.scan(), Scan)
+        node.stop()
+        started = time.monotonic()
+        assert node.receive(timeout_s=30.0) is None
+        assert time.monotonic() - started < 5.0
+        assert not node.running
+
+
+# ---------------------------------------------------------------------------- real process
+
+
+def test_node_process_survives_bad_input_reports_it_and_exits_0_on_sigterm(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    port = 27404
+    poses: queue.Queue[bytes] = queue.Queue()
+    with router(port), client(port) as s, process(
+        ["-m", "services.odometry.node", "--start", "10,20,90", "--connect", endpoint(port)]
+    ) as proc:
+        s.declare_subscriber(keys.pose(), lambda smp: poses.put(smp.payload.to_bytes()))
+        up = wait_until(lambda: keys.alive("odometry") in [
+            str(r.ok.key_expr) for r in s.liveliness().get(keys.alive("*"), timeout=0.5) if r.ok
+        ], 30.0)
+        assert up, output(proc, 1.0)
+        odom = s.declare_publisher(keys.odom())
+        scan = s.declare_publisher(keys.scan())
+        assert wait_until(lambda: scan.matching_status.matching, 5.0)
+        scan.put(b"garbage")
+        odom.put(msgpack.packb([1, 2, 3]))  # valid msgpack, not a map
+        odom.put(msgpack.packb({"v": 99, "type": "Odometry"}))  # unknown schema version
+        for seq in range(3):
+            odom.put(encode(Odometry(robot="r1", seq=seq, stamp=0.0, d_forward=float(seq > 0))))
+            scan.put(encode(_scan(seq)))
+        seqs = [decode(poses.get(timeout=10.0), expected=Pose).seq for _ in range(3)]
+        assert seqs == [0, 1, 2]
+
+        st = query_json(s, keys.admin("odometry", "status"), 2.0)[keys.admin("odometry")]
+        assert st["keys"][keys.scan()]["rejected"] == 1
+        assert st["keys"][keys.odom()]["rejected"] == 2
+        assert st["keys"][keys.pose()]["published"] == 3
+        assert st["errors"] == 3 and st["last_error"].startswith("rejected on")
+
+        assert cli.main(["status", "--connect", endpoint(port)]) == 0
+        printed = capsys.readouterr().out
+        assert "odometry: pid" in printed and "rejected    2" in printed
+
+        proc.send_signal(signal.SIGTERM)
+        log = output(proc, 5.0)
+        assert proc.returncode == 0, log
+        # The first rejection per key is logged; the second on odom within 1 s is not.
+        assert "expected a msgpack map, got list" in log
+        assert "unknown schema version 99" not in log
