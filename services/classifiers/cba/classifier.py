@@ -1,0 +1,173 @@
+"""CBA-I and CBA-II as :class:`Classifier` s (paper §2.3, §2.4, §3.1).
+
+Per sample both read the map builder's window (rows ``[x, y, t, beam]`` of the last five
+samples, world frame) and cluster on x, y only (§2.3). They differ only in how the clusters
+are formed:
+
+- CBA-I: CBA1.CLUS (§2.3.1); the steady-state v_th of each cluster is the walk's own.
+- CBA-II: Gustafson-Kessel with K = 8 (§2.4, §3.1), hard assignment by largest membership,
+  then the reassignment of wrongly assigned vectors (§2.4). Its clusters have no walk, so
+  the steady-state v_th that CCM needs is the mean nearest-neighbour spacing inside each
+  cluster (where the forgetting-factor average of the walk settles), floored in CCM at the
+  sensor-noise scale.
+
+and share everything after: the noise rule drops outlier clusters, compatible clusters merge
+(§2.3.2, Eqs. 4-5), merged dynamic objects are decoupled (§3.1), and each final cluster is
+classified by its eigenvalue ratio, or time-based PEMD when it is line-like (§2.3.2-3).
+
+Each reported :class:`Detection` carries the cluster centre (the mean over the window, the
+paper's z_k), the extreme projections on the principal axis as endpoints, the label, its
+confidence and the beams that saw it. Both classifiers keep no state between samples: the
+window is the memory (rows with a non-finite coordinate are ignored).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+import numpy as np
+
+from services.classifiers.base import Classifier, Input
+from services.types import Detection, Observation, PoseEstimate
+
+from .classify import ClassifyConfig, ClusterReport, classify_groups, drop_noise
+from .clus import ClusConfig, cba1_clus
+from .gk import GkConfig, gustafson_kessel
+from .merging import CcmConfig, merge_compatible
+from .reassign import ReassignConfig, reassign
+from .stats import clusters_from_labels, mean_nn_distance_px
+
+
+@dataclass(frozen=True)
+class Cba1Config:
+    """Everything CBA-I is configured by."""
+
+    clus: ClusConfig = field(default_factory=ClusConfig)
+    """CBA1.CLUS, §2.3.1."""
+    ccm: CcmConfig = field(default_factory=CcmConfig)
+    """Compatible cluster merging, §2.3.2."""
+    classify: ClassifyConfig = field(default_factory=ClassifyConfig)
+    """Noise rule, decoupling, CBA-I_CLAS and PEMD, §2.3.2-3, §3.1."""
+
+    def __post_init__(self) -> None:
+        for name, kind in (("clus", ClusConfig), ("ccm", CcmConfig), ("classify", ClassifyConfig)):
+            if not isinstance(getattr(self, name), kind):
+                raise ValueError(f"{name} must be a {kind.__name__}")
+
+
+@dataclass(frozen=True)
+class Cba2Config:
+    """Everything CBA-II is configured by."""
+
+    gk: GkConfig = field(default_factory=GkConfig)
+    """Gustafson-Kessel clustering, §2.4 (K = 8 as in §3.1)."""
+    reassign: ReassignConfig = field(default_factory=ReassignConfig)
+    """Reassignment of wrongly assigned vectors, §2.4."""
+    ccm: CcmConfig = field(default_factory=CcmConfig)
+    """Compatible cluster merging, §2.3.2."""
+    classify: ClassifyConfig = field(default_factory=ClassifyConfig)
+    """Noise rule, decoupling, CBA-I_CLAS and PEMD, §2.3.2-3, §3.1."""
+
+    def __post_init__(self) -> None:
+        for name, kind in (
+            ("gk", GkConfig),
+            ("reassign", ReassignConfig),
+            ("ccm", CcmConfig),
+            ("classify", ClassifyConfig),
+        ):
+            if not isinstance(getattr(self, name), kind):
+                raise ValueError(f"{name} must be a {kind.__name__}")
+
+
+def _finite_rows(points: np.ndarray) -> np.ndarray:
+    pts = np.asarray(points, dtype=float).reshape(-1, 4)
+    out: np.ndarray = pts[np.all(np.isfinite(pts), axis=1)]
+    return out
+
+
+def _shared_tail(
+    points: np.ndarray, labels: np.ndarray, v_th_px: np.ndarray, pose: PoseEstimate | None,
+    ccm: CcmConfig, classify: ClassifyConfig,
+) -> list[ClusterReport]:
+    xy = points[:, :2]
+    clusters = [
+        c for c in clusters_from_labels(xy, labels) if c.n >= classify.min_points
+    ]
+    v_ss = [float(v_th_px[labels[c.indices[0]]]) for c in clusters]
+    groups = merge_compatible(xy, points[:, 2], clusters, v_ss, ccm)
+    return classify_groups(points, drop_noise(groups, classify.min_points), pose, classify)
+
+
+def cba1_analyse(
+    points: np.ndarray, pose: PoseEstimate | None, config: Cba1Config = Cba1Config()
+) -> list[ClusterReport]:
+    """The whole CBA-I chain on a window ``points`` (N, 4): CLUS, noise, CCM, decoupling,
+    classification."""
+    pts = _finite_rows(points)
+    if len(pts) == 0:
+        return []
+    res = cba1_clus(pts[:, :2], config.clus)
+    return _shared_tail(pts, res.labels, res.v_th_px, pose, config.ccm, config.classify)
+
+
+def cba2_labels(xy: np.ndarray, config: Cba2Config = Cba2Config()) -> np.ndarray:
+    """GK hard labels after the §2.4 reassignment, renumbered 0..K'-1 (empty clusters gone)."""
+    labels = reassign(xy, gustafson_kessel(xy, config.gk).labels, config.reassign)
+    _, compact = np.unique(labels, return_inverse=True)
+    out: np.ndarray = compact.reshape(-1)
+    return out
+
+
+def cba2_analyse(
+    points: np.ndarray, pose: PoseEstimate | None, config: Cba2Config = Cba2Config()
+) -> list[ClusterReport]:
+    """The whole CBA-II chain on a window ``points`` (N, 4): GK, reassignment, noise, CCM,
+    decoupling, classification."""
+    pts = _finite_rows(points)
+    if len(pts) == 0:
+        return []
+    xy = pts[:, :2]
+    labels = cba2_labels(xy, config)
+    v_ss = np.array(
+        [mean_nn_distance_px(xy[labels == k]) for k in range(int(labels.max()) + 1)]
+    )
+    return _shared_tail(pts, labels, v_ss, pose, config.ccm, config.classify)
+
+
+def to_detection(report: ClusterReport) -> Detection:
+    """The :class:`Detection` a node publishes for one classified cluster."""
+    c = report.stats.center
+    return Detection(
+        center=(float(c[0]), float(c[1])),
+        label=report.label,
+        confidence=float(report.confidence),
+        endpoints=report.endpoints,
+        beams=report.beams,
+    )
+
+
+class Cba1Classifier(Classifier):
+    """CBA-I (§2.3): one-pass self-organising clustering of the last five samples."""
+
+    name: ClassVar[str] = "cba1"
+    inputs: ClassVar[frozenset[Input]] = frozenset({"points", "pose"})
+
+    def __init__(self, config: Cba1Config | None = None) -> None:
+        self.config = config if config is not None else Cba1Config()
+
+    def classify(self, obs: Observation) -> list[Detection]:
+        return [to_detection(r) for r in cba1_analyse(obs.points, obs.pose, self.config)]
+
+
+class Cba2Classifier(Classifier):
+    """CBA-II (§2.4): Gustafson-Kessel clustering of the last five samples."""
+
+    name: ClassVar[str] = "cba2"
+    inputs: ClassVar[frozenset[Input]] = frozenset({"points", "pose"})
+
+    def __init__(self, config: Cba2Config | None = None) -> None:
+        self.config = config if config is not None else Cba2Config()
+
+    def classify(self, obs: Observation) -> list[Detection]:
+        return [to_detection(r) for r in cba2_analyse(obs.points, obs.pose, self.config)]

@@ -1,0 +1,318 @@
+"""What CBA-I and CBA-II share after clustering: noise rule, dynamic decoupling, CBA-I_CLAS.
+
+- **Noise clusters** (§3.1, Fig. 23b): a cluster with fewer than ``min_points`` vectors is an
+  outlier and is not reported. Our rule: three. A real object in the five-sample window is
+  seen by at least one beam in most samples; an isolated echo, or a pair, is not an object.
+- **Dynamic decoupling** (§3.1, Fig. 24): the vectors of a cluster are split by timestamp, and
+  each sample's vectors into single-linkage components (link <= ``decouple_link_px``). If the
+  cluster subdivides in more than two samples, the components of the first two successive
+  subdivided samples seed the new clusters — each component of the later sample joins the
+  seed with the nearest centroid (the paper's nearest-neighbour criterion) — and every other
+  vector goes to the seed set it is Mahalanobis-closest to. (If no two subdivided samples are
+  successive, the first two subdivided samples are used.)
+- **CBA-I_CLAS** (§2.3.2): sqrt(lambda_2)/sqrt(lambda_1) > kappa = 0.3 is dynamic.
+  Confidence is the margin |ratio - kappa| squashed into 0.5..1 by
+  ``0.5 + 0.5 tanh(|ratio - kappa| / ratio_scale)``.
+- **Time-based PEMD** (§2.3.3 with MBA-PEMD of §2.2.2): a line-like cluster is dynamic if one
+  of its ends passes the place its other end held ``eps < n_th`` samples earlier. Per sample
+  t the cluster's vectors are projected on its principal axis phi_1, giving a rear
+  ``lo(t)`` and front ``hi(t)``. Moving along +phi_1 means lo(t + eps) > lo(t) + L(t)/n;
+  along -phi_1, hi(t + eps) < hi(t) - L(t)/n, with L = hi - lo. The services' own PEMD over
+  endpoint histories (MBA) tracks objects between samples; here the history is the time
+  component of the vectors of one cluster, so it is this small projection instead.
+  The relation of Fig. 13(b) (length -> 1/n) and n_th are the MBA's, imported from
+  :mod:`services.classifiers.mba.pemd` (``crossing_ratio``, ``n_th_samples``) so both methods
+  judge an edge alike. Its ``pemd_over_history`` is not used: it tests x and y separately on
+  endpoint tracks, whereas a cluster has one principal axis for all its samples, so here the
+  test is the projection on that axis (the same inequality, rotation invariant).
+  Choice where the paper is silent: a static edge whose visible ends are set by the beams,
+  not by the object's corners, slides along itself as the robot drives past it. So the end
+  must move farther than the robot itself moved along the edge's axis in those eps samples
+  (from the pose's average speed and heading). Confidence: ``0.5 + 0.5 tanh(excess /
+  (L/n))``, excess being how far the end went beyond what was required.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from services.classifiers.mba.pemd import PemdConfig, crossing_ratio, n_th_samples
+from services.types import Label, PoseEstimate
+
+from .stats import ClusterStats, cluster_stats, regularised_covariance
+
+Rule = Literal["eigen", "pemd"]
+
+
+@dataclass(frozen=True)
+class ClassifyConfig:
+    """Noise rule, decoupling and CBA-I_CLAS parameters (§2.3.2, §2.3.3, §3.1)."""
+
+    kappa: float = 0.3
+    """CBA-I_CLAS threshold on sqrt(lambda_2)/sqrt(lambda_1) (§2.3.2)."""
+    ratio_scale: float = 0.1
+    """Width of the tanh squashing the ratio margin into a 0.5..1 confidence."""
+    min_points: int = 3
+    """Noise rule: clusters with fewer vectors are outliers and are dropped (§3.1)."""
+    decouple_link_px: float = 15.0
+    """Single-linkage distance inside one sample's vectors of a cluster (§3.1 decoupling);
+    above the ring's beam spacing on a near object, below the gap between two objects."""
+    decouple_min_split_samples: int = 3
+    """Decouple when the cluster subdivides in at least this many samples ("more than
+    two", §3.1)."""
+    pemd: PemdConfig = field(default_factory=PemdConfig)
+    """Fig. 13(b) relation, n_th and minimum edge length, shared with the MBA (§2.2.2)."""
+    pemd_min_points_per_sample: int = 1
+    """A sample contributes ends to PEMD only if it holds this many vectors of the cluster
+    (one: on the sonar ring a narrow edge is often seen by a single beam per sample)."""
+    pemd_min_shift_px: float = 4.0
+    """Floor of the distance L/n an end must cross: above the ring's echo jitter after the
+    cone correction (a few px), below what a walker covers in the n_th window."""
+    pemd_grazing_sin: float = 0.34
+    """|sin| below which the ray to a cluster counts as running along its axis (20 deg)."""
+    prior_std_px: float = 2.0
+    """Regularisation of the decoupling Mahalanobis distance (as ClusConfig.prior_std_px)."""
+    prior_weight: float = 2.0
+    """Pseudo-vector weight of that prior (as ClusConfig.prior_weight)."""
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.kappa < 1.0:
+            raise ValueError(f"kappa must be in (0, 1), got {self.kappa}")
+        if not self.ratio_scale > 0:
+            raise ValueError(f"ratio_scale must be > 0, got {self.ratio_scale}")
+        if self.min_points < 1:
+            raise ValueError(f"min_points must be >= 1, got {self.min_points}")
+        if not self.decouple_link_px > 0:
+            raise ValueError(f"decouple_link_px must be > 0, got {self.decouple_link_px}")
+        if self.decouple_min_split_samples < 1:
+            raise ValueError(
+                f"decouple_min_split_samples must be >= 1, got {self.decouple_min_split_samples}"
+            )
+        if not isinstance(self.pemd, PemdConfig):
+            raise ValueError(f"pemd must be a PemdConfig, got {type(self.pemd).__name__}")
+        if self.pemd_min_points_per_sample < 1:
+            raise ValueError(
+                f"pemd_min_points_per_sample must be >= 1, got {self.pemd_min_points_per_sample}"
+            )
+        if not self.pemd_min_shift_px > 0:
+            raise ValueError(f"pemd_min_shift_px must be > 0, got {self.pemd_min_shift_px}")
+        if not 0.0 <= self.pemd_grazing_sin < 1.0:
+            raise ValueError(f"pemd_grazing_sin must be in [0, 1), got {self.pemd_grazing_sin}")
+        if not self.prior_std_px > 0:
+            raise ValueError(f"prior_std_px must be > 0, got {self.prior_std_px}")
+        if not self.prior_weight > 0:
+            raise ValueError(f"prior_weight must be > 0, got {self.prior_weight}")
+
+
+@dataclass(frozen=True)
+class ClusterReport:
+    """One classified cluster."""
+
+    stats: ClusterStats
+    label: Label
+    confidence: float
+    rule: Rule
+    """Which test decided: the eigenvalue ratio, or PEMD on a line-like cluster."""
+    endpoints: tuple[tuple[float, float], tuple[float, float]]
+    """Extreme projections on phi_1, lowest first."""
+    beams: tuple[int, ...]
+
+
+def drop_noise(groups: Sequence[np.ndarray], min_points: int) -> list[np.ndarray]:
+    """The groups that are big enough to be objects (the noise rule)."""
+    return [g for g in groups if g.size >= min_points]
+
+
+def _components(xy: np.ndarray, link_px: float) -> list[np.ndarray]:
+    """Single-linkage components of a handful of points (one sample of one cluster)."""
+    n = len(xy)
+    if n == 1:
+        return [np.zeros(1, dtype=np.intp)]
+    d = xy[:, None, :] - xy[None, :, :]
+    close = np.einsum("ijk,ijk->ij", d, d) <= link_px * link_px
+    # Label propagation: each point takes the smallest label among its links until stable;
+    # at most n rounds, usually two or three for the few points one sample holds.
+    lab = np.arange(n)
+    for _ in range(n):
+        new = np.min(np.where(close, lab[None, :], n), axis=1)
+        if np.array_equal(new, lab):
+            break
+        lab = new
+    return [np.flatnonzero(lab == c) for c in np.unique(lab)]
+
+
+def decouple(
+    xy: np.ndarray, t: np.ndarray, indices: np.ndarray, config: ClassifyConfig = ClassifyConfig()
+) -> list[np.ndarray]:
+    """Split a cluster that holds several dynamic objects (§3.1, Fig. 24); see module doc."""
+    pts = xy[indices]
+    tt = t[indices]
+    times = np.unique(tt)
+    split: list[tuple[float, list[np.ndarray]]] = []
+    for u in times:
+        local = np.flatnonzero(tt == u)
+        comps = _components(pts[local], config.decouple_link_px)
+        if len(comps) >= 2:
+            split.append((float(u), [local[c] for c in comps]))
+    if len(split) < config.decouple_min_split_samples:
+        return [indices]
+    first = 0
+    for a in range(len(split) - 1):
+        if split[a + 1][0] - split[a][0] <= 1.0 + 1e-9:
+            first = a
+            break
+    seeds = [list(c) for c in split[first][1]]
+    seed_centres = np.array([pts[c].mean(axis=0) for c in split[first][1]])
+    for comp in split[first + 1][1]:
+        near = int(np.argmin(np.linalg.norm(seed_centres - pts[comp].mean(axis=0), axis=1)))
+        seeds[near].extend(comp.tolist())
+    owner = np.full(len(pts), -1, dtype=np.intp)
+    d2 = np.empty((len(seeds), len(pts)))
+    for s, members in enumerate(seeds):
+        m = np.asarray(members, dtype=np.intp)
+        owner[m] = s
+        centre = pts[m].mean(axis=0)
+        d = pts[m] - centre
+        cov = regularised_covariance(
+            len(m), d.T @ d / len(m), config.prior_std_px, config.prior_weight
+        )
+        diff = pts - centre
+        d2[s] = np.einsum("ni,ij,nj->n", diff, np.linalg.inv(cov), diff)
+    rest = owner < 0
+    owner[rest] = np.argmin(d2[:, rest], axis=0)
+    return [indices[owner == s] for s in range(len(seeds)) if np.any(owner == s)]
+
+
+def squash(margin: float, scale: float) -> float:
+    """Map a non-negative margin to a confidence in 0.5..1."""
+    return float(0.5 + 0.5 * np.tanh(max(margin, 0.0) / scale))
+
+
+def static_slide_px(axis: np.ndarray, center: np.ndarray, pose: PoseEstimate | None,
+                    grazing_sin: float) -> float:
+    """Along-axis shift per sample of the echoes of a *static* surface lying along ``axis``.
+
+    A beam of fixed bearing from a robot that moves by d hits a static line (tangent tau,
+    normal n) at a point shifted by d - (d.n)/(r.n) r, r being the ray direction. Its part along
+    tau is what a static wall's ends slide by each sample. When the ray from the robot to the
+    cluster runs nearly along the axis (|r.n| < grazing_sin), the cluster cannot be a surface
+    along its axis seen by that ray; it is the track of the echoes on a face across the axis,
+    and a static face's echoes do not move: 0.
+    """
+    if pose is None:
+        return 0.0
+    tau = axis
+    n = np.array([-axis[1], axis[0]])
+    d = pose.v * np.array([np.cos(pose.theta_rad), np.sin(pose.theta_rad)])
+    r = center - np.array([pose.x, pose.y])
+    norm = float(np.hypot(r[0], r[1]))
+    if norm <= 0.0:
+        return 0.0
+    r = r / norm
+    rn = float(r @ n)
+    if abs(rn) < grazing_sin:
+        return 0.0
+    return float(d @ tau - (d @ n) * (r @ tau) / rn)
+
+
+def pemd_time(
+    xy: np.ndarray, t: np.ndarray, stats: ClusterStats, pose: PoseEstimate | None,
+    config: ClassifyConfig = ClassifyConfig(),
+) -> float | None:
+    """Time-based PEMD on one line-like cluster (§2.3.3); the confidence if dynamic, else None.
+
+    ``xy`` and ``t`` are the cluster's own vectors and timestamps. Per sample the rear and
+    front ends are the extreme projections on phi_1 (one vector: both ends at it). For each
+    pair of samples eps < n_th apart, an end of a static edge either stays (a corner) or
+    slides as the beams do (:func:`static_slide_px`); only motion beyond both counts. The edge
+    is dynamic when the rear end gets past rear + L/n, or the front end before front - L/n,
+    L/n floored at ``pemd_min_shift_px`` so echo jitter alone cannot pass. Our addition: the
+    other end must have moved as far the same way, since on the ring a beam entering or
+    leaving a static edge jumps one end by a beam spacing while a moving edge carries both.
+    """
+    axis = stats.major_axis
+    s = (xy - stats.center) @ axis
+    times = np.unique(t)
+    lo: list[float] = []
+    hi: list[float] = []
+    ts: list[float] = []
+    for u in times:
+        su = s[t == u]
+        if su.size >= config.pemd_min_points_per_sample:
+            ts.append(float(u))
+            lo.append(float(su.min()))
+            hi.append(float(su.max()))
+    if len(ts) < 2:
+        return None
+    slide = static_slide_px(axis, stats.center, pose, config.pemd_grazing_sin)
+    best: float | None = None
+    for a in range(len(ts)):
+        length = hi[a] - lo[a]
+        need = max(length * crossing_ratio(length, config.pemd), config.pemd_min_shift_px)
+        n_th = n_th_samples(max(length, need), config.pemd)
+        for b in range(a + 1, len(ts)):
+            eps = ts[b] - ts[a]
+            if eps >= n_th:
+                break
+            # A static end either stays (the object's corner) or slides with the beams, so
+            # only motion outside [min(0, slide), max(0, slide)] counts. Both ends must move:
+            # a beam entering or leaving a static edge jumps one end, a moving edge carries
+            # both.
+            expected = slide * eps
+            top, bottom = max(0.0, expected), min(0.0, expected)
+            forward = min(lo[b] - lo[a], hi[b] - hi[a]) - top
+            backward = bottom - max(lo[b] - lo[a], hi[b] - hi[a])
+            moved = max(forward, backward)
+            excess = moved - need
+            if excess > 0.0:
+                conf = squash(excess, need)
+                best = conf if best is None else max(best, conf)
+    return best
+
+
+def classify_cluster(
+    xy: np.ndarray, t: np.ndarray, beams: np.ndarray, indices: np.ndarray,
+    pose: PoseEstimate | None, config: ClassifyConfig = ClassifyConfig(),
+) -> ClusterReport:
+    """CBA-I_CLAS (§2.3.2) then, for a line-like cluster, time-based PEMD (§2.3.3)."""
+    st = cluster_stats(xy, indices)
+    ratio = st.std_ratio
+    s = (xy[indices] - st.center) @ st.major_axis
+    e0 = st.center + st.major_axis * float(s.min())
+    e1 = st.center + st.major_axis * float(s.max())
+    endpoints = ((float(e0[0]), float(e0[1])), (float(e1[0]), float(e1[1])))
+    beam_ids = tuple(sorted({int(b) for b in beams[indices]}))
+    label: Label
+    rule: Rule = "eigen"
+    if ratio > config.kappa:
+        label = "dynamic"
+        conf = squash(ratio - config.kappa, config.ratio_scale)
+    else:
+        pemd = pemd_time(xy[indices], t[indices], st, pose, config)
+        if pemd is not None:
+            label, conf, rule = "dynamic", pemd, "pemd"
+        else:
+            label = "static"
+            conf = squash(config.kappa - ratio, config.ratio_scale)
+    return ClusterReport(st, label, conf, rule, endpoints, beam_ids)
+
+
+def classify_groups(
+    points: np.ndarray, groups: Sequence[np.ndarray], pose: PoseEstimate | None,
+    config: ClassifyConfig = ClassifyConfig(),
+) -> list[ClusterReport]:
+    """Noise rule, decoupling and classification of the merged clusters of ``points`` (N, 4)."""
+    xy = points[:, :2]
+    t = points[:, 2]
+    beams = points[:, 3]
+    final: list[np.ndarray] = []
+    for g in drop_noise(groups, config.min_points):
+        final.extend(decouple(xy, t, g, config))
+    return [
+        classify_cluster(xy, t, beams, g, pose, config)
+        for g in drop_noise(final, config.min_points)
+    ]

@@ -1,0 +1,190 @@
+"""Gustafson-Kessel fuzzy clustering for CBA-II (paper §2.4), vectorised numpy.
+
+For K clusters with fuzzifier m, cluster volumes rho_i and data x_k in R^n (n = 2 here) each
+iteration computes
+
+    v_i  = sum_k u_ik^m x_k / sum_k u_ik^m                                 (centres)
+    F_i  = sum_k u_ik^m (x_k - v_i)(x_k - v_i)^T / sum_k u_ik^m            (fuzzy covariance)
+    A_i  = (rho_i det F_i)^(1/n) F_i^-1                                    (norm matrices)
+    D_ik^2 = (x_k - v_i)^T A_i (x_k - v_i)
+    u_ik = 1 / sum_j (D_ik / D_jk)^(2/(m-1))
+
+until max |U_new - U| < tol or the iteration cap. The 2x2 algebra (eigenvalues, inverse,
+determinant) is written out in closed form over all K clusters at once.
+
+Near-singular covariances (a cluster that has shrunk onto a few collinear vectors, which line
+data produces often) are conditioned as Babuska, van der Veen and Kaymak (2002, "Improved
+covariance estimation for Gustafson-Kessel clustering") do:
+
+1. blend with the covariance F0 of the whole data set:
+   F_i <- (1 - gamma) F_i + gamma (det F0)^(1/n) I;
+2. cap the eigenvalue ratio: an eigenvalue below lambda_max / max_condition is raised to it
+   along its own eigenvector.
+
+Initialisation is deterministic for a given seed: k-means++ seeding of K centres with
+``numpy.random.default_rng(seed)``, then the fuzzy partition those centres induce under the
+Euclidean norm.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class GkConfig:
+    """Gustafson-Kessel parameters; defaults from §2.4 and §3.1 where the paper fixes them."""
+
+    n_clusters: int = 8
+    """K, the number of clusters; §3.1 fixes it to 8 for Fig. 26."""
+    fuzzifier: float = 2.0
+    """m, the fuzziness exponent (the usual GK value; the paper does not vary it)."""
+    rho: float = 1.0
+    """rho_i, the cluster volume of every cluster."""
+    tol: float = 1e-3
+    """Stop when no membership changes by more than this between iterations."""
+    max_iter: int = 100
+    """Iteration cap."""
+    gamma: float = 0.0
+    """Babuska's weight of the data-covariance blend (0 = off; the cap alone suffices here)."""
+    max_condition: float = 1e4
+    """Babuska's cap on lambda_max / lambda_min of each F_i. 1e4 (a std ratio of 100) never
+    binds on a line with sensor noise but keeps a cluster squeezed onto two or three exactly
+    collinear vectors from producing an infinite norm."""
+    min_var_px2: float = 1e-6
+    """Absolute floor on lambda_max (px^2), for a cluster sitting on coincident vectors."""
+    seed: int = 0
+    """Seed of the k-means++ initialisation."""
+
+    def __post_init__(self) -> None:
+        if self.n_clusters < 1:
+            raise ValueError(f"n_clusters must be >= 1, got {self.n_clusters}")
+        if not self.fuzzifier > 1.0:
+            raise ValueError(f"fuzzifier must be > 1, got {self.fuzzifier}")
+        if not self.rho > 0:
+            raise ValueError(f"rho must be > 0, got {self.rho}")
+        if not self.tol > 0:
+            raise ValueError(f"tol must be > 0, got {self.tol}")
+        if self.max_iter < 1:
+            raise ValueError(f"max_iter must be >= 1, got {self.max_iter}")
+        if not 0.0 <= self.gamma <= 1.0:
+            raise ValueError(f"gamma must be in [0, 1], got {self.gamma}")
+        if not self.max_condition >= 1.0:
+            raise ValueError(f"max_condition must be >= 1, got {self.max_condition}")
+        if not self.min_var_px2 > 0:
+            raise ValueError(f"min_var_px2 must be > 0, got {self.min_var_px2}")
+
+
+@dataclass(frozen=True)
+class GkResult:
+    """Fuzzy partition and cluster prototypes."""
+
+    memberships: np.ndarray
+    """(K, N) u_ik; each column sums to 1."""
+    centers: np.ndarray
+    """(K, 2) v_i, px."""
+    covariances: np.ndarray
+    """(K, 2, 2) conditioned fuzzy covariances F_i, px^2."""
+    iterations: int
+    converged: bool
+
+    @property
+    def labels(self) -> np.ndarray:
+        """(N,) hard assignment: the cluster of largest membership."""
+        out: np.ndarray = np.argmax(self.memberships, axis=0)
+        return out
+
+
+def _kmeans_pp(xy: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
+    n = len(xy)
+    centers = np.empty((k, 2))
+    centers[0] = xy[rng.integers(n)]
+    d2 = np.sum((xy - centers[0]) ** 2, axis=1)
+    for c in range(1, k):
+        total = d2.sum()
+        j = int(rng.integers(n)) if total <= 0 else int(rng.choice(n, p=d2 / total))
+        centers[c] = xy[j]
+        d2 = np.minimum(d2, np.sum((xy - centers[c]) ** 2, axis=1))
+    return centers
+
+
+def _memberships(d2: np.ndarray, m: float) -> np.ndarray:
+    d2 = np.maximum(d2, 1e-12)
+    inv = d2 ** (-1.0 / (m - 1.0))
+    out: np.ndarray = inv / inv.sum(axis=0, keepdims=True)
+    return out
+
+
+def _condition(
+    a: np.ndarray, b: np.ndarray, c: np.ndarray, config: GkConfig, f0_scale: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Babuska's safeguards on the 2x2 covariances [[a, b], [b, c]], all clusters at once.
+
+    Returns the conditioned entries and their determinant.
+    """
+    if config.gamma > 0.0:
+        g = config.gamma
+        a = (1.0 - g) * a + g * f0_scale
+        b = (1.0 - g) * b
+        c = (1.0 - g) * c + g * f0_scale
+    half_tr = 0.5 * (a + c)
+    rad = np.sqrt(0.25 * (a - c) ** 2 + b * b)
+    lmax = np.maximum(half_tr + rad, config.min_var_px2)
+    lmin = half_tr - rad
+    lmin_new = np.maximum(lmin, lmax / config.max_condition)
+    # Raise lambda_min along its eigenvector: F + delta v v^T with v v^T = (F - lmax I) /
+    # (lmin - lmax). Equal eigenvalues (or the lmax floor) make F isotropic: add delta I.
+    delta = lmin_new - lmin
+    gap = lmin - lmax
+    distinct = np.abs(gap) > 1e-12 * np.maximum(lmax, 1.0)
+    w = np.where(distinct, delta / np.where(distinct, gap, -1.0), 0.0)
+    iso = np.where(distinct, 0.0, delta)
+    a2 = a + w * (a - lmax) + iso
+    b2 = b + w * b
+    c2 = c + w * (c - lmax) + iso
+    return a2, b2, c2, lmin_new * lmax
+
+
+def gustafson_kessel(xy: np.ndarray, config: GkConfig = GkConfig()) -> GkResult:
+    """Cluster ``xy`` (N, 2 px) into ``min(K, distinct points)`` fuzzy clusters (§2.4)."""
+    xy = np.asarray(xy, dtype=float)
+    n = len(xy)
+    if n == 0:
+        return GkResult(np.zeros((0, 0)), np.zeros((0, 2)), np.zeros((0, 2, 2)), 0, True)
+    k = min(config.n_clusters, len(np.unique(xy, axis=0)))
+    m = config.fuzzifier
+    rng = np.random.default_rng(config.seed)
+    centers = _kmeans_pp(xy, k, rng)
+    u = _memberships(np.sum((xy[None, :, :] - centers[:, None, :]) ** 2, axis=2), m)
+    d0 = xy - xy.mean(axis=0)
+    f0_scale = float(np.sqrt(max(np.linalg.det(d0.T @ d0 / n), 0.0)))
+    x = xy[:, 0]
+    y = xy[:, 1]
+    sqrt_rho = float(np.sqrt(config.rho))
+    a = b = c = np.zeros(k)
+    converged = False
+    iterations = 0
+    for it in range(1, config.max_iter + 1):
+        iterations = it
+        um = u**m
+        w = um.sum(axis=1)
+        centers = (um @ xy) / w[:, None]
+        dx = x[None, :] - centers[:, 0:1]
+        dy = y[None, :] - centers[:, 1:2]
+        a = np.einsum("kn,kn->k", um, dx * dx) / w
+        b = np.einsum("kn,kn->k", um, dx * dy) / w
+        c = np.einsum("kn,kn->k", um, dy * dy) / w
+        a, b, c, det = _condition(a, b, c, config, f0_scale)
+        # A_i = (rho det F_i)^(1/2) F_i^-1 with F^-1 = [[c, -b], [-b, a]] / det.
+        scale = (sqrt_rho / np.sqrt(det))[:, None]
+        d2 = scale * (c[:, None] * dx * dx - 2.0 * b[:, None] * dx * dy + a[:, None] * dy * dy)
+        u_new = _memberships(d2, m)
+        delta = float(np.max(np.abs(u_new - u)))
+        u = u_new
+        if delta < config.tol:
+            converged = True
+            break
+    cov = np.stack([np.stack([a, b], axis=1), np.stack([b, c], axis=1)], axis=1)
+    return GkResult(u, centers, cov, iterations, converged)

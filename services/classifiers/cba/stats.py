@@ -1,0 +1,122 @@
+"""Cluster statistics shared by CBA-I and CBA-II: centre, covariance, principal axes.
+
+Everything here is over plain ``(N, 2)`` arrays of world points in px. The covariance is the
+maximum-likelihood one (divided by n), so the square roots of its eigenvalues are the standard
+deviations along the principal axes that Table II of the paper lists.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def regularised_covariance(
+    n: int, cov_px2: np.ndarray, prior_std_px: float, prior_weight: float
+) -> np.ndarray:
+    """Covariance shrunk towards an isotropic prior, for the Mahalanobis distance of §2.3.1.
+
+    The paper does not say how a cluster of one or two vectors (zero or rank-one covariance)
+    yields a Mahalanobis distance. We treat the prior as ``prior_weight`` pseudo-vectors spread
+    isotropically with standard deviation ``prior_std_px``::
+
+        Sigma_reg = (n * S + w * s0^2 * I) / (n + w)
+
+    A fresh cluster then behaves like a disc of radius ~s0, and a grown one converges to its
+    own covariance S while keeping a floor ~ s0^2 * w / n across a line, so a noise-free line
+    never makes the distance infinite.
+    """
+    prior = prior_weight * prior_std_px**2
+    out: np.ndarray = (n * cov_px2 + prior * np.eye(2)) / (n + prior_weight)
+    return out
+
+
+@dataclass(frozen=True)
+class ClusterStats:
+    """One cluster's geometry: centre, covariance and its principal axes (§2.3.2)."""
+
+    indices: np.ndarray
+    """(n,) rows of the input point array that the cluster owns."""
+    center: np.ndarray
+    """(2,) mean of the owned points, px."""
+    cov_px2: np.ndarray
+    """(2, 2) maximum-likelihood covariance, px^2."""
+    eigvals_px2: np.ndarray
+    """(2,) eigenvalues in descending order: lambda_1 >= lambda_2."""
+    eigvecs: np.ndarray
+    """(2, 2) unit eigenvectors as columns, in the order of ``eigvals_px2``."""
+
+    @property
+    def n(self) -> int:
+        return int(self.indices.size)
+
+    @property
+    def std_ratio(self) -> float:
+        """sqrt(lambda_2) / sqrt(lambda_1), the shape measure of CBA-I_CLAS (§2.3.2)."""
+        l1, l2 = float(self.eigvals_px2[0]), float(self.eigvals_px2[1])
+        if l1 <= 0.0:
+            return 0.0
+        return float(np.sqrt(max(l2, 0.0) / l1))
+
+    @property
+    def major_axis(self) -> np.ndarray:
+        """phi_1, the first principal direction (along a line-like cluster)."""
+        out: np.ndarray = self.eigvecs[:, 0]
+        return out
+
+    @property
+    def minor_axis(self) -> np.ndarray:
+        """phi_n, the eigenvector of the smallest eigenvalue (a line's normal)."""
+        out: np.ndarray = self.eigvecs[:, 1]
+        return out
+
+
+def cluster_stats(xy: np.ndarray, indices: np.ndarray) -> ClusterStats:
+    """Centre, covariance and descending eigen-decomposition of the points ``xy[indices]``."""
+    pts = xy[indices]
+    center = pts.mean(axis=0)
+    d = pts - center
+    cov = d.T @ d / max(len(pts), 1)
+    vals, vecs = np.linalg.eigh(cov)
+    order = np.argsort(vals)[::-1]
+    return ClusterStats(
+        indices=np.asarray(indices, dtype=np.intp),
+        center=center,
+        cov_px2=cov,
+        eigvals_px2=np.clip(vals[order], 0.0, None),
+        eigvecs=vecs[:, order],
+    )
+
+
+def clusters_from_labels(xy: np.ndarray, labels: np.ndarray) -> list[ClusterStats]:
+    """One :class:`ClusterStats` per distinct non-negative label, in label order."""
+    out = []
+    for lab in np.unique(labels):
+        if lab < 0:
+            continue
+        out.append(cluster_stats(xy, np.flatnonzero(labels == lab)))
+    return out
+
+
+def mahalanobis_sq(xy: np.ndarray, center: np.ndarray, cov_px2: np.ndarray) -> np.ndarray:
+    """Squared Mahalanobis distance of each row of ``xy`` to ``center`` under ``cov_px2``."""
+    d = xy - center
+    inv = np.linalg.inv(cov_px2)
+    out: np.ndarray = np.einsum("ni,ij,nj->n", d, inv, d)
+    return out
+
+
+def mean_nn_distance_px(xy: np.ndarray) -> float:
+    """Mean Euclidean distance from each point to its nearest other point (0 for < 2 points).
+
+    Used as the steady-state v_th of a cluster that did not come out of CBA1.CLUS (CBA-II): the
+    forgetting-factor average of §2.3.1 settles at the typical step of the nearest-vector walk,
+    which is the nearest-neighbour spacing.
+    """
+    if len(xy) < 2:
+        return 0.0
+    from scipy.spatial import cKDTree
+
+    dist, _ = cKDTree(xy).query(xy, k=2)
+    return float(np.mean(dist[:, 1]))

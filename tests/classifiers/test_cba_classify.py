@@ -1,0 +1,130 @@
+"""CBA-I_CLAS, time-based PEMD, decoupling, noise rule and the two classifiers on a
+Fig. 23-like synthetic window (§2.3.2, §2.3.3, §3.1, Table II)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+
+from services.classifiers.cba import (
+    Cba1Classifier,
+    Cba2Classifier,
+    ClassifyConfig,
+    cba1_analyse,
+    cba2_analyse,
+    decouple,
+    pemd_time,
+)
+from services.classifiers.cba.stats import cluster_stats
+from services.types import Observation, PoseEstimate, ScanData
+
+from .cba_scenes import fig23_like, scanned
+
+POSE = PoseEstimate(200.0, 60.0, np.pi / 2, v=0.0)
+
+
+def _owner_of(report_indices: np.ndarray, owner: np.ndarray) -> int:
+    vals, counts = np.unique(owner[report_indices], return_counts=True)
+    return int(vals[np.argmax(counts)])
+
+
+@pytest.mark.parametrize("analyse,max_reports", [(cba1_analyse, 4), (cba2_analyse, 5)])
+def test_fig23_like_scene_is_classified_as_table_ii(analyse, max_reports) -> None:  # type: ignore[no-untyped-def]
+    rows, owner = fig23_like()
+    reports = analyse(rows, POSE)
+    # CBA-I: one cluster per object after CCM and the outlier (5) dropped. CBA-II: GK hands
+    # the outlier to the right wall's lower piece, whose tilted axis then fails the split
+    # test, so that wall may come out in two static pieces (the "grabbing" of §3.2.4).
+    assert len(reports) <= max_reports
+    assert all(_owner_of(r.stats.indices, owner) != 5 for r in reports)
+    by_obj: dict[int, list] = {}  # type: ignore[type-arg]
+    for r in reports:
+        by_obj.setdefault(_owner_of(r.stats.indices, owner), []).append(r)
+    assert sorted(by_obj) == [0, 1, 2, 3]
+    for wall in (0, 1, 2):
+        for r in by_obj[wall]:
+            assert r.stats.std_ratio < 0.3 and r.label == "static"
+    (moving,) = by_obj[3]  # the parallel pieces of the moving edge merged into one
+    assert moving.stats.n == int(np.sum(owner == 3))
+    assert moving.stats.std_ratio > 0.3
+    assert moving.label == "dynamic" and moving.rule == "eigen"
+    assert all(0.5 <= r.confidence <= 1.0 for r in reports)
+
+
+def test_detections_carry_centre_endpoints_and_beams() -> None:
+    rows, _ = fig23_like()
+    scan = ScanData(np.full(24, np.inf), np.zeros(24), 0.17, 100.0, 5.0)
+    for clf in (Cba1Classifier(), Cba2Classifier()):
+        dets = clf.classify(Observation(5, scan, POSE, rows))
+        assert 4 <= len(dets) <= 5
+        assert sum(d.label == "dynamic" for d in dets) == 1
+        for d in dets:
+            assert d.endpoints is not None and d.beams
+            (x0, y0), (x1, y1) = d.endpoints
+            mid = ((x0 + x1) / 2, (y0 + y1) / 2)
+            assert np.hypot(mid[0] - d.center[0], mid[1] - d.center[1]) < 25.0
+    assert Cba1Classifier.name == "cba1" and Cba2Classifier.name == "cba2"
+    assert Cba1Classifier.inputs == frozenset({"points", "pose"})
+
+
+def test_noise_rule_drops_small_clusters() -> None:
+    rows = np.array([[0.0, 0.0, 0.0, 0.0], [50.0, 50.0, 1.0, 1.0], [51.0, 50.0, 2.0, 2.0]])
+    assert cba1_analyse(rows, POSE) == []
+
+
+def test_pemd_catches_an_edge_sliding_along_itself() -> None:
+    rng = np.random.default_rng(7)
+    # A 12 px edge sliding down its own line at 3 px/sample, robot at rest: line-like.
+    rows = scanned((170.0, 130.0), (170.0, 142.0), (0.0, -3.0), rng, spacing_px=2.0)
+    st = cluster_stats(rows[:, :2], np.arange(len(rows)))
+    assert st.std_ratio < 0.3
+    assert pemd_time(rows[:, :2], rows[:, 2], st, POSE) is not None
+    still = scanned((170.0, 130.0), (170.0, 142.0), (0.0, 0.0), rng, spacing_px=2.0)
+    st2 = cluster_stats(still[:, :2], np.arange(len(still)))
+    assert pemd_time(still[:, :2], still[:, 2], st2, POSE) is None
+
+
+def test_pemd_ignores_a_static_wall_sliding_with_the_beams() -> None:
+    # The robot drives up past a long wall at 2.5 px/sample; each sample's echoes lie 2.5 px
+    # further up (beam-limited ends), exactly as a static wall looks on the ring.
+    rng = np.random.default_rng(8)
+    rows = scanned((155.0, 60.0), (155.0, 80.0), (0.0, 2.5), rng)
+    pose = PoseEstimate(200.0, 70.0, np.pi / 2, v=2.5)
+    st = cluster_stats(rows[:, :2], np.arange(len(rows)))
+    assert pemd_time(rows[:, :2], rows[:, 2], st, pose) is None
+    # Without knowing the robot moves, the same window would pass as sliding.
+    assert pemd_time(rows[:, :2], rows[:, 2], st, POSE) is not None
+
+
+def _crossing() -> tuple[np.ndarray, np.ndarray]:
+    rows, owner = [], []
+    for t in range(5):
+        for k, (x, y) in enumerate(((96.0 + 12 * t, 100.0), (124.0, 76.0 + 12 * t))):
+            for dx in (-1.0, 0.0, 1.0):
+                rows.append([x + dx, y + 0.3 * dx, float(t), 0.0])
+                owner.append(k)
+    return np.array(rows), np.array(owner)
+
+
+def test_decoupling_separates_two_crisscrossing_objects() -> None:
+    rows, owner = _crossing()
+    groups = decouple(rows[:, :2], rows[:, 2], np.arange(len(rows)))
+    assert len(groups) == 2
+    assert sorted(sorted(set(owner[g].tolist())) for g in groups) == [[0], [1]]
+
+
+def test_decoupling_leaves_one_object_alone() -> None:
+    rng = np.random.default_rng(9)
+    rows = scanned((50.0, 0.0), (50.0, 25.0), (-4.0, 0.0), rng)
+    groups = decouple(rows[:, :2], rows[:, 2], np.arange(len(rows)))
+    assert len(groups) == 1
+
+
+@pytest.mark.parametrize("field,value", [("kappa", 0.0), ("min_points", 0),
+                                         ("decouple_link_px", 0.0), ("pemd_min_shift_px", 0.0),
+                                         ("pemd_grazing_sin", 1.0)])
+def test_config_rejects_bad_values_naming_the_field(field: str, value: Any) -> None:
+    with pytest.raises(ValueError, match=field):
+        ClassifyConfig(**{field: value})

@@ -1,0 +1,77 @@
+"""Compatible cluster merging (§2.3.2, Eqs. 4-5) and its union-find."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+
+from services.classifiers.cba.merging import CcmConfig, UnionFind, merge_compatible
+from services.classifiers.cba.stats import cluster_stats
+
+from .cba_scenes import edge, scanned
+
+
+def _stats(rows: np.ndarray, parts: list[np.ndarray]):  # type: ignore[no-untyped-def]
+    return [cluster_stats(rows[:, :2], p) for p in parts]
+
+
+def test_union_find_is_transitive() -> None:
+    uf = UnionFind(5)
+    assert uf.union(0, 1)
+    assert uf.union(3, 1)
+    assert not uf.union(0, 3)
+    assert uf.groups() == [[0, 1, 3], [2], [4]]
+
+
+def test_split_cluster_merges_but_a_distant_collinear_wall_does_not() -> None:
+    rng = np.random.default_rng(1)
+    wall = scanned((0.0, 0.0), (0.0, 40.0), (0.0, 0.0), rng)
+    far = scanned((0.0, 70.0), (0.0, 100.0), (0.0, 0.0), rng)
+    rows = np.vstack([wall, far])
+    idx_wall = np.arange(len(wall))
+    lower = idx_wall[rows[idx_wall, 1] < 20.0]
+    upper = idx_wall[rows[idx_wall, 1] >= 20.0]
+    idx_far = len(wall) + np.arange(len(far))
+    groups = merge_compatible(rows[:, :2], rows[:, 2], _stats(rows, [lower, upper, idx_far]),
+                              [3.0, 3.0, 3.0])
+    assert [g.tolist() for g in groups] == [idx_wall.tolist(), idx_far.tolist()]
+
+
+def test_parallel_pieces_of_a_moving_edge_merge() -> None:
+    rng = np.random.default_rng(2)
+    rows = scanned((50.0, 0.0), (50.0, 25.0), (-4.0, 0.0), rng)
+    first = np.flatnonzero(rows[:, 2] == 0)
+    rest = np.flatnonzero(rows[:, 2] > 0)
+    # v_th small: the split test alone would not join them (they are 4 px apart).
+    groups = merge_compatible(rows[:, :2], rows[:, 2], _stats(rows, [first, rest]), [1.0, 1.0])
+    assert len(groups) == 1 and groups[0].size == len(rows)
+
+
+def test_facing_walls_of_a_corridor_stay_apart() -> None:
+    rng = np.random.default_rng(3)
+    left = scanned((0.0, 0.0), (0.0, 100.0), (0.0, 0.0), rng)
+    right = scanned((20.0, 0.0), (20.0, 100.0), (0.0, 0.0), rng)
+    rows = np.vstack([left, right])
+    parts = [np.arange(len(left)), len(left) + np.arange(len(right))]
+    # Eqs. (4)-(5) alone hold here (parallel, centres 20 px apart, 58 px of spread); the
+    # shared time stamps keep them apart.
+    groups = merge_compatible(rows[:, :2], rows[:, 2], _stats(rows, parts), [3.0, 3.0])
+    assert len(groups) == 2
+
+
+def test_perpendicular_touching_clusters_stay_apart() -> None:
+    a = edge((0.0, 0.0), (30.0, 0.0), 2.0, 0)
+    b = edge((32.0, 2.0), (32.0, 30.0), 2.0, 0)
+    rows = np.vstack([a, b])
+    parts = [np.arange(len(a)), len(a) + np.arange(len(b))]
+    groups = merge_compatible(rows[:, :2], rows[:, 2], _stats(rows, parts), [2.0, 2.0])
+    assert len(groups) == 2
+
+
+@pytest.mark.parametrize("field,value", [("k_split", 0.0), ("k1", 1.5), ("k3", -1.0),
+                                         ("max_shared_time_fraction", 2.0), ("min_points", 1)])
+def test_config_rejects_bad_values_naming_the_field(field: str, value: Any) -> None:
+    with pytest.raises(ValueError, match=field):
+        CcmConfig(**{field: value})
