@@ -30,8 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from services.classifiers.base import Classifier
-from services.classifiers.node import NO_POSE
-from services.convert import EMPTY_SCAN
+from services.convert import EMPTY_SCAN, NO_POSE
 from services.features.core import extract_features
 from services.fusion.core import FusedTrack, Fusion
 from services.odometry.core import MapBuilder, MapBuilderConfig

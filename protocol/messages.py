@@ -213,6 +213,8 @@ class GroundTruth(Message):
     objects: tuple[TruthObject, ...] = ()
     beam_owner: tuple[str | None, ...] = ()
     robot_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    robot_velocity: tuple[float, float] = (0.0, 0.0)
+    """True (speed px/sample, omega rad/sample): scoring splits by the real rotation."""
 
     TYPE: ClassVar[str] = "GroundTruth"
 

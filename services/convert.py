@@ -68,6 +68,9 @@ EMPTY_SCAN = ScanData(
 )
 """A scan with no beams, for an Observation of a classifier that does not read the scan."""
 
+NO_POSE = PoseEstimate(x=math.nan, y=math.nan, theta_rad=math.nan, v=math.nan, omega_rad=math.nan)
+"""The pose of an Observation for a classifier that does not read it: NaN, so it fails loudly."""
+
 
 # ---------------------------------------------------------------------------- pose
 
@@ -244,4 +247,5 @@ def sample_to_truth(sample: SimSample, robot: str, stamp: float) -> GroundTruth:
         objects=tuple(_truth_object(o) for o in sample.objects),
         beam_owner=tuple(None if o is None else str(o) for o in sample.beam_owner),
         robot_pose=(float(x), float(y), float(th)),
+        robot_velocity=(float(sample.robot_velocity[0]), float(sample.robot_velocity[1])),
     )

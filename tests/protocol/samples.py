@@ -92,5 +92,6 @@ def every_message() -> list[p.Message]:
             ),
             beam_owner=("box-1", None, "walker-1"),
             robot_pose=(200.0, 40.0, 1.57),
+            robot_velocity=(3.2, 0.05),
         ),
     ]
