@@ -24,8 +24,8 @@ from protocol import keys
 
 EXTENSIONS = (
     "deploy.evaluate",
-    "deploy.bench",
-    "deploy.train",
+    "bench.cli",
+    "services.classifiers.sta.train",
     "deploy.swap",
     "deploy.record",
     "deploy.replay",
@@ -191,11 +191,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     # The built-in commands do not pay for importing the others (torch, scipy ...).
     first = next((a for a in args_list if not a.startswith("-")), None)
     parser, problems = build_parser(load_extensions=first not in BUILTIN)
+    for p in problems:  # a subcommand whose module fails to import must not vanish silently
+        print(f"warning: {p}", file=sys.stderr)
     args = parser.parse_args(args_list)
     func = getattr(args, "func", None)
     if func is None:
-        for p in problems:
-            print(f"warning: {p}", file=sys.stderr)
         parser.print_help()
         return 2
     try:
