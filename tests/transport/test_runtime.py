@@ -105,8 +105,16 @@ def test_node_counts_rejects_garbage_and_serves_status_and_config() -> None:
         assert config[keys.admin("probe", "config")] == {"limit_px": "inf"}
 
         node.add_admin("echo", lambda req: {"params": req.parameters})
-        reply = query_json(other, keys.admin("probe", "echo") + "?x=1", 2.0)
-        assert reply[keys.admin("probe", "echo")] == {"params": {"x": "1"}}
+        # A queryable declared just now takes a moment to reach the router: ask until it answers.
+        echo_key = keys.admin("probe", "echo")
+        replies: list[dict[str, object]] = []
+
+        def answered() -> bool:
+            replies.append(query_json(other, echo_key + "?x=1", 0.5))
+            return bool(replies[-1])
+
+        assert wait_until(answered, 5.0)
+        assert replies[-1][echo_key] == {"params": {"x": "1"}}
 
 
 def test_stop_wakes_a_blocked_receive() -> None:
