@@ -1,10 +1,11 @@
 """The ``dynobs`` console script: a thin dispatcher over subcommand modules.
 
-Built in: ``run`` (:mod:`deploy.launcher`), ``echo`` and ``status`` (here). Any other module
+Built in: ``run`` (:mod:`deploy.launcher`), ``echo`` and ``status`` (here), and the ``train``
+group whose models come from modules with ``add_train_parser``. Any other module
 listed in :data:`EXTENSIONS` that exists is imported lazily and contributes its own
 subcommands through ``add_parser(subparsers)``; each parser sets ``func`` (or the module
 exposes ``run(args)``), which returns the exit status. A module that fails to import is
-reported when its command is asked for, never breaks the other commands.
+reported as a warning and never breaks the other commands.
 """
 
 from __future__ import annotations
@@ -165,7 +166,10 @@ def build_parser(load_extensions: bool = True) -> tuple[argparse.ArgumentParser,
     p.set_defaults(func=status)
 
     problems: list[str] = []
+    train_sub = None
     if load_extensions:
+        train = sub.add_parser("train", help="regenerate a learned model from simulated experience")
+        train_sub = train.add_subparsers(dest="what", metavar="MODEL", required=True)
         for name in EXTENSIONS:
             try:
                 if importlib.util.find_spec(name) is None:
@@ -174,6 +178,9 @@ def build_parser(load_extensions: bool = True) -> tuple[argparse.ArgumentParser,
             except Exception as exc:
                 problems.append(f"{name}: {type(exc).__name__}: {exc}")
                 continue
+            add_train = getattr(module, "add_train_parser", None)
+            if add_train is not None and train_sub is not None:
+                add_train(train_sub)
             add = getattr(module, "add_parser", None)
             if add is None:
                 continue
