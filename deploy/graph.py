@@ -76,6 +76,8 @@ class ServiceSpec:
     """A template instantiated once per classifier method."""
     optional: bool = False
     """Skipped (with a warning) when `module` is not installed."""
+    needs_goal: bool = False
+    """Started only for a goal-driven scenario (a scripted robot has nothing to steer to)."""
 
     def installed(self) -> bool:
         try:
@@ -210,7 +212,9 @@ def _port(raw: Any, where: str) -> Port:
     return Port(k, t, opt)
 
 
-_SERVICE_FIELDS = {"name", "module", "inputs", "outputs", "args", "doc", "per_method", "optional"}
+_SERVICE_FIELDS = {
+    "name", "module", "inputs", "outputs", "args", "doc", "per_method", "optional", "needs_goal"
+}
 
 
 def parse_graph(data: Mapping[str, Any], source: str = "<memory>") -> Graph:
@@ -232,7 +236,7 @@ def parse_graph(data: Mapping[str, Any], source: str = "<memory>") -> Graph:
         args = raw.get("args", [])
         if not isinstance(args, list) or not all(isinstance(a, str) for a in args):
             raise GraphError(f"{where}.args: expected a list of strings")
-        for flag in ("per_method", "optional"):
+        for flag in ("per_method", "optional", "needs_goal"):
             if not isinstance(raw.get(flag, False), bool):
                 raise GraphError(f"{where}.{flag}: must be true or false")
         services.append(
@@ -249,6 +253,7 @@ def parse_graph(data: Mapping[str, Any], source: str = "<memory>") -> Graph:
                 doc=str(raw.get("doc", "")),
                 per_method=raw.get("per_method", False),
                 optional=raw.get("optional", False),
+                needs_goal=raw.get("needs_goal", False),
             )
         )
     return Graph(tuple(services), source)
