@@ -5,6 +5,17 @@ only to the keys its ``inputs`` name, assembles one :class:`~services.types.Obse
 seq once every needed input of that seq has arrived, and publishes an ``ObjectReport`` on
 ``perception/{method}/objects`` with the wall time of ``classify`` as ``compute_ms``.
 
+Runtime control (DESIGN §4 ``admin/{service}/**``, §8 ``dynobs swap``/``dynobs stop``):
+
+- ``admin/{method}/swap`` with a JSON payload ``{"to": NAME, "weights": PATH}`` (either may be
+  left out; selector parameters ``to=``/``weights=`` work too) builds a fresh classifier
+  ``NAME`` (default: the current method), calls ``load_weights(PATH)`` on it if asked, and
+  installs it between two samples: the sample being classified finishes with the old one,
+  every later sample goes to the new one. Any failure (unknown method, import error, bad
+  weights, a method without weights, the target already running elsewhere) is an error reply
+  and leaves the old classifier running untouched.
+- ``admin/{method}/stop`` replies, then ends the loop; the process exits 0.
+
 Choices of this adapter:
 
 - An Observation always has a scan and a pose. For a method that does not list ``scan`` the
@@ -15,14 +26,45 @@ Choices of this adapter:
   :meth:`Classifier.reset` asks for; so does seq 0 after a later seq (a new run).
 - An exception in ``classify`` is counted and logged (rate-limited); the sample produces no
   report and the node carries on.
+- Swapping to another method makes this process *be* that service on the network: a new
+  :class:`~services.runtime.Node` named after the new method is opened (its own session,
+  ``alive/{new}``, ``admin/{new}/**``, ``perception/{new}/objects``) and the old one is
+  closed, so ``alive/{old}``, ``admin/{old}/**`` and ``perception/{old}/objects`` disappear.
+  Observers see exactly a service leaving and another joining; ``dynobs swap r1 cba1 --to
+  cba2`` then ``dynobs swap r1 cba2 --to cba1`` address the process by what it runs now.
+  The OS process and its launcher name stay; status reports the start name as ``process``.
+  The per-key counters in status restart with the new Node (they count since the swap).
+- The old classifier's last sample is ``next_seq - 1`` of the swap reply; the new one takes
+  every later sample it can complete. The new Node subscribes and declares its token first,
+  a liveliness round trip through the router confirms the declarations arrived (the router
+  learns one session's declarations in order), and only then is the old Node's inbox
+  drained into the new classifier and the old Node closed, so inputs both methods read are
+  not lost. An input only the new method reads cannot be had for samples published before
+  its subscription reached the router: such a sample (in practice the one in flight, at
+  most one or two) is skipped, counted in ``incomplete``, and the new classifier starts
+  after it.
+- Swap and stop are served by queryables of this module polled from the node loop (not by
+  :meth:`Node.add_admin`, whose handler must reply at once on a Zenoh thread): the reply to a
+  swap tells whether the new classifier is *running*, so it can only be sent after the loop
+  installed it, and the loop is the only place where that happens between samples.
+- Swapping to a method whose token ``alive/{new}`` is already present is refused: two
+  processes publishing ``perception/{new}/objects`` would double its votes in fusion.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import logging
 import math
+import os
+import signal
+import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from types import FrameType
 from typing import Any
 
 import numpy as np
@@ -44,8 +86,11 @@ from services.runtime import (
     add_node_arguments,
     node_config_from_args,
     setup_logging,
+    to_jsonable,
 )
 from services.types import Observation, PoseEstimate
+
+log = logging.getLogger("dynobs.classifiers.node")
 
 INPUT_KEYS: dict[str, tuple[Callable[[str], str], type[Message]]] = {
     "scan": (keys.scan, Scan),
@@ -57,6 +102,13 @@ INPUT_KEYS: dict[str, tuple[Callable[[str], str], type[Message]]] = {
 
 NO_POSE = PoseEstimate(x=math.nan, y=math.nan, theta_rad=math.nan, v=math.nan, omega_rad=math.nan)
 
+ADMIN_POLL_S = 0.1
+"""Longest wait in the node loop before swap/stop queries are looked at when no input comes."""
+BARRIER_TIMEOUT_S = 2.0
+"""Wait for the router to confirm the new Node's declarations before a swap completes."""
+DRAIN_QUIET_S = 0.02
+"""The old inbox counts as drained after this long without a sample (loopback latency)."""
+
 
 def observation(seq: int, parts: dict[str, Any]) -> Observation:
     """The Observation of sample `seq` from the decoded messages of the needed inputs."""
@@ -67,58 +119,337 @@ def observation(seq: int, parts: dict[str, Any]) -> Observation:
     return Observation(seq=seq, scan=scan, pose=pose, points=points, segments=segments)
 
 
-def run(classifier: Classifier, conf: NodeConfig) -> int:
-    method = classifier.name
-    needed = sorted(classifier.inputs)
+def check_inputs(classifier: Classifier) -> list[str]:
+    """The classifier's inputs, sorted; ValueError unless a non-empty subset of INPUT_KEYS."""
+    needed: list[str] = sorted(classifier.inputs)
     unknown = [n for n in needed if n not in INPUT_KEYS]
     if not needed or unknown:
-        raise ValueError(f"classifier {method!r}: inputs {needed} must be a non-empty subset of "
-                         f"{sorted(INPUT_KEYS)}")
-    settings = {"method": method, "class": f"{type(classifier).__module__}."
-                f"{type(classifier).__qualname__}", "inputs": needed,
-                "config": getattr(classifier, "config", None)}
-    with Node(method, conf, config=settings) as node:
-        robot = conf.robot
-        part_of: dict[str, str] = {}
-        for name in needed:
-            key_of, msg_type = INPUT_KEYS[name]
-            part_of[key_of(robot)] = name
-            node.subscribe(key_of(robot), msg_type)
-        out = node.publisher(keys.perception(method, robot))
-        node.announce()
-        joiner: SeqJoiner[Message] = SeqJoiner(needed)
-        last_seq: int | None = None
-        resets = 0
-        while node.running:
-            got = node.receive(timeout_s=0.5)
+        raise ValueError(f"classifier {classifier.name!r}: inputs {needed} must be a non-empty "
+                         f"subset of {sorted(INPUT_KEYS)}")
+    return needed
+
+
+def settings(classifier: Classifier) -> dict[str, Any]:
+    """What ``admin/{method}/config`` answers: the class, its inputs and its config."""
+    cls = type(classifier)
+    return {"method": classifier.name, "class": f"{cls.__module__}.{cls.__qualname__}",
+            "inputs": sorted(classifier.inputs), "config": getattr(classifier, "config", None)}
+
+
+# ---------------------------------------------------------------------------- swap requests
+
+
+@dataclass(frozen=True)
+class SwapRequest:
+    """What ``admin/{method}/swap`` asks for."""
+
+    to: str | None = None
+    """Registered classifier name to run from the next sample; None = the current method."""
+    weights: Path | None = None
+    """File for ``Classifier.load_weights``, as a path on the node's host; None = defaults."""
+
+    def __post_init__(self) -> None:
+        if self.to is None and self.weights is None:
+            raise ValueError("swap: give 'to' (a method) and/or 'weights' (a file)")
+        if self.to is not None:
+            keys.perception(self.to)  # raises ValueError naming a malformed method name
+
+
+def parse_swap_request(payload: bytes | None, parameters: Mapping[str, str]) -> SwapRequest:
+    """A SwapRequest from a JSON object payload, else from selector parameters.
+
+    ValueError names the offending field.
+    """
+    fields: dict[str, Any]
+    if payload:
+        try:
+            fields = json.loads(payload)
+        except ValueError as exc:
+            raise ValueError(f"swap: payload is not JSON: {exc}") from exc
+        if not isinstance(fields, dict):
+            raise ValueError("swap: payload must be a JSON object with 'to' and/or 'weights'")
+    else:
+        fields = dict(parameters)
+    unknown = sorted(set(fields) - {"to", "weights"})
+    if unknown:
+        raise ValueError(f"swap: unknown field(s) {unknown}; expected 'to' and/or 'weights'")
+    to, weights = fields.get("to"), fields.get("weights")
+    for name, value in (("to", to), ("weights", weights)):
+        if value is not None and not (isinstance(value, str) and value):
+            raise ValueError(f"swap: {name} must be a non-empty string, got {value!r}")
+    return SwapRequest(to=to, weights=Path(weights) if weights is not None else None)
+
+
+def build_classifier(request: SwapRequest, current: str) -> Classifier:
+    """A fresh classifier for `request`; whatever goes wrong raises, nothing is installed.
+
+    A fresh instance is built even for ``weights`` alone, so a ``load_weights`` that fails
+    half-way can never leave the running classifier in a mixed state.
+    """
+    name = request.to or current
+    classifier = registry.create(name)
+    if classifier.name != name:
+        raise ValueError(f"classifier registered as {name!r} calls itself {classifier.name!r}")
+    check_inputs(classifier)
+    if request.weights is not None:
+        classifier.load_weights(request.weights)
+    return classifier
+
+
+# ---------------------------------------------------------------------------- one attachment
+
+
+class _Attachment:
+    """One classifier presented on the network as service ``classifier.name``: its Node,
+    subscriptions, publisher, token and the swap/stop queryables."""
+
+    def __init__(self, classifier: Classifier, conf: NodeConfig, process: str) -> None:
+        self.classifier = classifier
+        self.method = classifier.name
+        self.needed = check_inputs(classifier)
+        self.conf = conf
+        self.node = Node(self.method, conf, config=settings(classifier), handle_signals=False)
+        self.part_of: dict[str, str] = {}
+        self.joiner: SeqJoiner[Message] = SeqJoiner(self.needed)
+        self.last_seq: int | None = None
+        """Last seq this classifier classified."""
+        self.started_after: int | None = None
+        """Last seq the classifier before this one classified (None: the first one)."""
+        self.resets = 0
+        self._process = process
+        self._queryables: dict[str, Any] = {}
+
+    def open(self, swaps: int) -> None:
+        node = self.node
+        node.__enter__()
+        try:
+            robot = self.conf.robot
+            for name in self.needed:
+                key_of, msg_type = INPUT_KEYS[name]
+                self.part_of[key_of(robot)] = name
+                node.subscribe(key_of(robot), msg_type)
+            self.out = node.publisher(keys.perception(self.method, robot))
+            for what in ("swap", "stop"):
+                # Default handler = a FIFO channel: the loop takes queries with try_recv().
+                self._queryables[what] = node.session.declare_queryable(
+                    keys.admin(self.method, what, robot))
+            node.set_status(process=self._process, swaps=swaps, incomplete=0, resets=0)
+            node.announce()
+        except BaseException:
+            self.close()
+            raise
+
+    def barrier(self) -> None:
+        """Return once the router has seen every declaration of this Node (see module doc)."""
+        selector = keys.alive(self.method, self.conf.robot)
+        for _reply in self.node.session.liveliness().get(selector, timeout=BARRIER_TIMEOUT_S):
+            pass
+
+    def others_running(self, method: str) -> bool:
+        """True if some service holds ``alive/{method}`` (another process, as it is not us)."""
+        selector = keys.alive(method, self.conf.robot)
+        replies = self.node.session.liveliness().get(selector, timeout=BARRIER_TIMEOUT_S)
+        return any(r.ok is not None for r in replies)
+
+    def next_query(self) -> tuple[str, Any] | None:
+        for what, queryable in self._queryables.items():
+            query = queryable.try_recv()
+            if query is not None:
+                return what, query
+        return None
+
+    def reply(self, query: Any, what: str, body: Any) -> None:
+        with query:
+            query.reply(keys.admin(self.method, what, self.conf.robot),
+                        json.dumps(to_jsonable(body)))
+
+    def take_over(self, old: _Attachment) -> None:
+        """Continue after `old`'s last sample with the samples it received but did not read.
+
+        Only the joiner's position is taken over (parts of samples `old` classified are
+        stale); ``last_seq`` stays None since a fresh classifier has no history a gap could
+        break, so a sample skipped at the switch is no reason to reset or warn.
+        """
+        self.joiner.last_seq = old.joiner.last_seq
+        self.started_after = old.last_classified
+        quiet_since = time.monotonic()
+        while time.monotonic() - quiet_since < DRAIN_QUIET_S:
+            got = old.node.receive(timeout_s=DRAIN_QUIET_S)
             if got is None:
                 continue
-            msg = got.msg
-            if msg.seq == 0 and joiner.last_seq is not None:
-                joiner = SeqJoiner(needed)
-            done = joiner.add(part_of[got.key], msg.seq, msg)
-            if done is None:
-                continue
-            seq, parts = done
-            if last_seq is not None and seq != last_seq + 1:
-                classifier.reset()
-                resets += 1
-                node.record_error(f"seq {seq} after {last_seq}: classifier reset", key="gap")
-            last_seq = seq
-            node.set_status(incomplete=joiner.dropped, resets=resets)
+            quiet_since = time.monotonic()
+            part = old.part_of[got.key]
+            if part in self.needed:
+                self.feed(part, got.msg)
+
+    @property
+    def last_classified(self) -> int | None:
+        """Last seq any classifier of this process classified."""
+        return self.last_seq if self.last_seq is not None else self.started_after
+
+    def on_received(self, key: str, msg: Message) -> None:
+        self.feed(self.part_of[key], msg)
+
+    def feed(self, part: str, msg: Message) -> None:
+        """One decoded input; classifies and publishes when it completes a sample."""
+        node = self.node
+        if msg.seq == 0 and self.joiner.last_seq is not None:
+            self.joiner = SeqJoiner(self.needed)
+        done = self.joiner.add(part, msg.seq, msg)
+        if done is None:
+            return
+        seq, parts = done
+        if self.last_seq is not None and seq != self.last_seq + 1:
+            self.classifier.reset()
+            self.resets += 1
+            node.record_error(f"seq {seq} after {self.last_seq}: classifier reset", key="gap")
+        self.last_seq = seq
+        node.set_status(incomplete=self.joiner.dropped, resets=self.resets)
+        try:
+            obs = observation(seq, parts)
+            started = time.perf_counter()
+            detections = self.classifier.classify(obs)
+            compute_ms = (time.perf_counter() - started) * 1000.0
+            report = detections_to_report(
+                detections, self.method, self.conf.robot, seq, time.time(), compute_ms
+            )
+        except Exception as exc:  # a classifier bug must not take the pipeline down
+            node.record_error(f"seq {seq}: {type(exc).__name__}: {exc}", key="classify")
+            return
+        self.out.put(report)
+
+    def close(self) -> None:
+        for queryable in self._queryables.values():
             try:
-                obs = observation(seq, parts)
-                started = time.perf_counter()
-                detections = classifier.classify(obs)
-                compute_ms = (time.perf_counter() - started) * 1000.0
-                report = detections_to_report(
-                    detections, method, robot, seq, time.time(), compute_ms
-                )
-            except Exception as exc:  # a classifier bug must not take the pipeline down
-                node.record_error(f"seq {seq}: {type(exc).__name__}: {exc}", key="classify")
-                continue
-            out.put(report)
-    return 0
+                queryable.undeclare()
+            except Exception as err:  # the session may already be gone; best-effort
+                log.debug("undeclare failed: %s", err)
+        self._queryables.clear()
+        self.node.__exit__(None, None, None)
+
+
+# ---------------------------------------------------------------------------- the service
+
+
+class ClassifierService:
+    """Runs one classifier at a time under its own name; swaps it on request between samples.
+
+    Use :meth:`run` from the main thread; :meth:`stop` is safe from any thread or signal.
+    """
+
+    def __init__(self, classifier: Classifier, conf: NodeConfig) -> None:
+        check_inputs(classifier)
+        self.conf = conf
+        self.process = classifier.name
+        """The method the process started with (its launcher name)."""
+        self.swaps = 0
+        self._first = classifier
+        self._stop = threading.Event()
+        self._current: _Attachment | None = None
+
+    @property
+    def method(self) -> str:
+        """The method running now."""
+        return self._current.method if self._current is not None else self._first.name
+
+    def stop(self) -> None:
+        self._stop.set()
+        current = self._current
+        if current is not None:
+            current.node.stop()
+
+    def run(self) -> int:
+        current = _Attachment(self._first, self.conf, self.process)
+        current.open(self.swaps)
+        self._current = current
+        try:
+            while not self._stop.is_set() and current.node.running:
+                got = current.node.receive(timeout_s=ADMIN_POLL_S)
+                if got is not None:
+                    current.on_received(got.key, got.msg)
+                request = current.next_query()
+                if request is None:
+                    continue
+                what, query = request
+                if what == "stop":
+                    current.reply(query, "stop", {"stopping": True, "service": current.method,
+                                                  "process": self.process, "pid": os.getpid()})
+                    break
+                current = self._swap(current, query)
+                self._current = current
+        finally:
+            self._current = None
+            current.close()
+        return 0
+
+    def _swap(self, current: _Attachment, query: Any) -> _Attachment:
+        """Serve one swap query; the attachment that runs from the next sample on."""
+        old_method = current.method
+        try:
+            payload = query.payload.to_bytes() if query.payload is not None else None
+            request = parse_swap_request(payload, dict(query.parameters))
+            target = request.to or old_method
+            if target != old_method and current.others_running(target):
+                raise ValueError(f"{target} is already running (alive/{target} is present)")
+            classifier = build_classifier(request, old_method)
+            if classifier.name == old_method:
+                # Same service name, same keys: only the object changes, between two samples.
+                current.classifier = classifier
+                current.node.set_status(swaps=self.swaps + 1)
+                nxt = current
+            else:
+                nxt = _Attachment(classifier, self.conf, self.process)
+                nxt.open(self.swaps + 1)
+        except Exception as exc:
+            message = f"{type(exc).__name__}: {exc}"
+            current.node.record_error(f"swap refused, still running {old_method}: {message}",
+                                      key="swap")
+            with query:
+                query.reply_err(message)
+            return current
+        try:
+            if nxt is not current:
+                nxt.barrier()
+                nxt.take_over(current)
+        except Exception as exc:
+            # The new Node is declared but could not be confirmed: keep the old one.
+            nxt.close()
+            message = f"{type(exc).__name__}: {exc}"
+            current.node.record_error(f"swap failed, still running {old_method}: {message}",
+                                      key="swap")
+            with query:
+                query.reply_err(message)
+            return current
+        self.swaps += 1
+        last = current.last_classified
+        next_seq = last + 1 if last is not None else None
+        log.info("swapped %s -> %s%s", old_method, nxt.method,
+                 f" with weights {request.weights}" if request.weights else "")
+        current.reply(query, "swap", {"ok": True, "previous": old_method, "method": nxt.method,
+                                      "weights": request.weights, "process": self.process,
+                                      "pid": os.getpid(), "next_seq": next_seq})
+        if nxt is not current:
+            current.close()
+        return nxt
+
+
+def run(classifier: Classifier, conf: NodeConfig) -> int:
+    """Run `classifier` as a service until SIGINT/SIGTERM or ``admin/{method}/stop``."""
+    service = ClassifierService(classifier, conf)
+    old: dict[int, Any] = {}
+    if threading.current_thread() is threading.main_thread():
+
+        def on_signal(signum: int, _frame: FrameType | None) -> None:
+            log.info("%s: %s, stopping", service.method, signal.Signals(signum).name)
+            service.stop()
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old[sig] = signal.signal(sig, on_signal)
+    try:
+        return service.run()
+    finally:
+        for signum, handler in old.items():
+            signal.signal(signum, handler)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -127,13 +458,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--method", required=True,
                         help=f"registered classifier ({', '.join(registry.available())})")
+    parser.add_argument("--weights", type=Path, default=None,
+                        help="load these weights into the classifier before it starts")
     add_node_arguments(parser)
     args = parser.parse_args(argv)
     setup_logging(args.log_level)
     try:
-        classifier = registry.create(args.method)
-    except ValueError as exc:
-        parser.error(str(exc))
+        classifier = build_classifier(SwapRequest(args.method, args.weights), args.method)
+    except Exception as exc:
+        parser.error(f"{type(exc).__name__}: {exc}")
     return run(classifier, node_config_from_args(args))
 
 
