@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import collections
+import dataclasses
 import math
 from pathlib import Path
 
@@ -13,9 +14,12 @@ from services.classifiers import registry
 from services.classifiers.mba import MbaClassifier, MbaConfig
 from services.types import Observation, PoseEstimate, ScanData, Segment
 
+# No beams: the synthetic edges below carry no scan evidence, so every end counts as the
+# object's corner (the paper's view); the clip test is exercised in test_mba_ends.py and on
+# the paper scenes at the end of this file.
 SCAN = ScanData(
-    ranges_px=np.full(24, np.inf),
-    bearings_rad=np.radians((np.arange(24) - 11) * 15.0),
+    ranges_px=np.zeros(0),
+    bearings_rad=np.zeros(0),
     cone_rad=math.radians(10.0),
     max_range_px=100.0,
     sensor_radius_px=5.0,
@@ -42,12 +46,14 @@ def obs(seq: int, pose: tuple[float, float, float], segments: list[Segment]) -> 
 
 def test_contract() -> None:
     assert MbaClassifier.name == "mba"
-    assert MbaClassifier.inputs == frozenset({"pose", "features"})
+    assert MbaClassifier.inputs == frozenset({"scan", "pose", "features"})
     assert registry.load("mba") is MbaClassifier
     with pytest.raises(ValueError, match="hold_samples"):
         MbaConfig(hold_samples=-1)
     with pytest.raises(ValueError, match="gap_factor"):
         MbaConfig(gap_factor=-1.0)
+    with pytest.raises(ValueError, match="line_angle_tol_deg"):
+        MbaConfig(line_angle_tol_deg=90.0)
 
 
 def test_gliding_edge_is_dynamic_by_pemd_and_static_edges_stay_static() -> None:
@@ -97,18 +103,46 @@ def test_dynamic_verdict_is_held_then_released_and_seq_restart_resets() -> None:
     assert dets[0].track == 1 and dets[0].label == "static"
 
 
+def test_merge_with_a_static_object_hands_over_no_dynamic_verdict() -> None:
+    """Tracker merges: an approaching object (dynamic by PDMD) runs into a static post and the
+    two become one edge, nearer the object's track; that track wins the edge by nearest
+    neighbour but must not carry its held dynamic verdict onto what is now mostly the post."""
+    clf = MbaClassifier()
+    post = edge(40.0, -1.0, 40.0, 1.0, n_beams=2)
+    merged = edge(35.0, 9.0, 45.0, 9.0, n_beams=3)
+    merged_labels: list[str] = []
+    object_track = None
+    for seq in range(18):
+        y = 60.0 - 4.0 * seq
+        if y > 12.0:
+            dets = clf.classify(obs(seq, (0.0, 0.0, 0.0), [post, edge(35.0, y, 45.0, y, 2)]))
+            object_track = dets[1].track
+            assert seq < 9 or dets[1].label == "dynamic", seq
+        else:
+            dets = clf.classify(obs(seq, (0.0, 0.0, 0.0), [merged]))
+            assert clf.decisions[0].track == object_track  # the nearer track took the edge
+            merged_labels.append(dets[0].label)
+    assert merged_labels and set(merged_labels) == {"static"}
+
+
 # --------------------------------------------------------------------------------------------
 # The paper scenarios through sim -> MapBuilder -> extract_features -> MbaClassifier.
 
 
-def run_scenario(name: str) -> dict[str, dict[str, object]]:
-    """Per truth object (the owner of most of an edge's beams): labels and first schemes."""
+def run_scenario(name: str, beams: int | None = None) -> dict[str, dict[str, object]]:
+    """Per truth object (the owner of most of an edge's beams): how many samples it was
+    labelled dynamic and static, whether each scheme ever fired on it, and the schemes of the
+    first sample that fired. ``beams``: re-sensed with a full-circle laser fan of that many."""
     features = pytest.importorskip("services.features.core")
     odometry = pytest.importorskip("services.odometry.core")
-    from sim.scenario import load_scenario
+    from sim.scenario import SensorSpec, load_scenario
     from sim.simulation import Simulation
 
     scenario = load_scenario(PAPER / f"{name}.toml")
+    if beams is not None:
+        scenario = dataclasses.replace(
+            scenario, sensor=SensorSpec(count=beams, cone_deg=0.0, fov_deg=360.0)
+        )
     sim = Simulation(scenario)
     x, y, heading_deg = scenario.robot.start
     builder = odometry.MapBuilder(
@@ -141,21 +175,37 @@ def run_scenario(name: str) -> dict[str, dict[str, object]]:
     return dict(seen)
 
 
-def test_fig21_rear_walker_is_dynamic_while_the_robot_turns() -> None:
+def dynamic(rec: dict[str, object]) -> int:
+    return int(rec["dynamic"])  # type: ignore[call-overload]
+
+
+def test_fig21_rear_walker_is_dynamic_while_the_robot_turns_and_statics_stay_static() -> None:
     seen = run_scenario("fig21")
     walker = seen["walker"]
-    assert int(walker["dynamic"]) > int(walker["static"])  # type: ignore[call-overload]
-    assert walker["pdmd"]
+    assert dynamic(walker) >= 24 and walker["first"] == ("pdmd",)  # 25 of 32 measured
+    # Without the clipped-end test (MbaConfig(clip_aware=False)) the wall ahead was dynamic in
+    # 15 of 41 samples and box-right in 5 of 36 while the robot turned (§3.2 limitation 2).
+    for static in ("wall-ahead", "box-right", "post-west"):
+        assert dynamic(seen[static]) == 0, static
 
 
-def test_fig22_three_dynamic_objects_are_found_and_the_static_box_stays_static() -> None:
+def test_fig22_objects_1_2_by_pemd_3_by_pdmd_and_the_static_ones_stay_static() -> None:
     seen = run_scenario("fig22")
     for moving in ("1", "2", "3"):
-        assert int(seen[moving]["dynamic"]) > 0, moving  # type: ignore[call-overload]
-    # Objects 1 and 2 glide along their edges: PEMD sees them (PDMD may see them first, as
-    # they also close in on the robot); object 3 comes straight at it: PDMD.
-    assert seen["1"]["pemd"] and seen["2"]["pemd"]
+        assert dynamic(seen[moving]) > 0, moving
+    # The caption: 1 and 2 identified through MBA-PEMD, 3 through MBA-PDMD; and PDMD never
+    # fires on the two that glide along their edges at a constant distance from the path.
+    assert seen["1"]["first"] == ("pemd",) and not seen["1"]["pdmd"]
+    assert seen["2"]["first"] == ("pemd",) and not seen["2"]["pdmd"]
     assert seen["3"]["first"] == ("pdmd",)
-    assert int(seen["box-4"]["dynamic"]) == 0  # type: ignore[call-overload]
-    post = seen["post-5"]
-    assert int(post["dynamic"]) <= 3  # type: ignore[call-overload]
+    assert dynamic(seen["box-4"]) == 0
+    assert dynamic(seen["post-5"]) == 0
+
+
+def test_fig28_bar_b_is_lost_in_a_on_the_ring_but_found_with_a_dense_fan() -> None:
+    """§3.2.2: with A and B on one line the ring's MBA cannot tell B from A; a 360-beam fan
+    separates them and PEMD sees B glide (measured: 0/30 on the ring, 26/30 on the fan)."""
+    ring = run_scenario("fig28")
+    assert all(dynamic(rec) == 0 for rec in ring.values())
+    fan = run_scenario("fig28", beams=360)
+    assert dynamic(fan["B"]) >= 20 and dynamic(fan["A"]) == 0

@@ -23,6 +23,19 @@ Choices where the paper is silent:
   certainty, 1; while held, the last verdict's confidence decays linearly towards 0.5 over the
   hold. Static → 1 − 0.5·evidence, where evidence is the larger of PEMD's progress towards its
   threshold and PDMD's partial certainty (0.5 for a track seen once: no evidence either way).
+- Clipped ends (§3.2, limitation 2; :mod:`.ends`): the MBA reads the scan too, to tell the
+  object's own corners from ends where the sensors merely stopped seeing the edge (out of
+  range, out of a fan's coverage, or behind an occluder). PEMD judges a direction only when
+  its moving end is a true end at both samples. PDMD measures the distance to the centre, as
+  the paper does, when every end in its window is true; else to an end that is true all
+  through the window; else, for edges of two or more echoes, to the edge's line
+  (:func:`~.pdmd.pdmd_line_rates`) if its direction held steady; else it does not judge
+  (partial 0). A clipped end or
+  centre slides with the robot, which is motion to both schemes: on the paper's Fig. 21 this
+  is where a static wall beside the turning robot looked dynamic.
+- Merges: when an edge is contested by a track that lost its own edge this sample (two
+  objects seen as one, :mod:`.tracker`) and the two tracks disagree on their label, the winner
+  is restarted with no history, no evidence and no held verdict.
 - Only the tracks matched in this sample are reported; lost tracks are kept but not reported
   (their last position is not an observation).
 - A sample index that does not increase starts a new run (:meth:`reset`).
@@ -32,16 +45,19 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import ClassVar, Literal
 
 import numpy as np
 
 from services.classifiers.base import Classifier, Input
 from services.types import Detection, Label, Observation
 
-from .pdmd import PdmdConfig, pdmd_certainty, pdmd_partial, pdmd_rates
+from .ends import NO_EVIDENCE, EndConfig, EndInfo, examine_ends
+from .pdmd import PdmdConfig, pdmd_certainty, pdmd_line_rates, pdmd_partial, pdmd_rates
 from .pemd import NOT_JUDGED, PemdConfig, PemdResult, pemd_over_history
 from .tracker import ObjectTracker, TrackerConfig, TrackPoint
+
+PdmdReference = Literal["centre", "end", "line", "none"]
 
 
 @dataclass(frozen=True)
@@ -55,6 +71,16 @@ class MbaConfig:
     """Parallel edge motion detection, §2.2.2, Fig. 13."""
     pdmd: PdmdConfig = field(default_factory=PdmdConfig)
     """Perpendicular edge motion detection, §2.2.2, Eqs. (1)–(3)."""
+    ends: EndConfig = field(default_factory=EndConfig)
+    """Tolerances of the clipped-end test (§3.2, limitation 2)."""
+    clip_aware: bool = True
+    """Tell clipped ends from true ones (module doc); False is the paper's view, every end
+    the object's corner."""
+    line_angle_tol_deg: float = 10.0
+    """PDMD measures to an edge's line only when its direction stayed within this angle over
+    the window: a straight face keeps its fitted direction to a few degrees, while the chords
+    of a curved one (a post, a walker) swing as the visible part changes and their line
+    distance jumps."""
     gap_factor: float = 1.5
     """PEMD's distance to cross is at least this many beam gaps of the edge (see module doc);
     the paper's dense-sensor view corresponds to 0."""
@@ -64,6 +90,10 @@ class MbaConfig:
     def __post_init__(self) -> None:
         if not (self.gap_factor >= 0 and math.isfinite(self.gap_factor)):
             raise ValueError(f"gap_factor must be >= 0 and finite, got {self.gap_factor}")
+        if not 0.0 <= self.line_angle_tol_deg < 90.0:
+            raise ValueError(
+                f"line_angle_tol_deg must be in [0, 90), got {self.line_angle_tol_deg}"
+            )
         if self.hold_samples < 0:
             raise ValueError(f"hold_samples must be >= 0, got {self.hold_samples}")
         needed = max(self.pemd.n_th_max, self.pdmd.window_samples)
@@ -93,6 +123,10 @@ class TrackDecision:
     """Schemes that detected motion in this sample: "pemd", "pdmd"."""
     first_fired_by: tuple[str, ...]
     """Schemes of the track's first dynamic verdict (empty if it never had one)."""
+    pdmd_reference: PdmdReference = "none"
+    """What PDMD measured the distance to this sample (module doc)."""
+    end_clipped: tuple[bool, bool] = (False, False)
+    """The edge's ends clipped, in the order of its ``endpoints``."""
 
 
 @dataclass
@@ -103,6 +137,7 @@ class _TrackState:
     fire_seq: int = -1
     fire_confidence: float = 0.0
     first_fired_by: tuple[str, ...] = ()
+    last_label: Label = "static"
 
 
 def _beam_gap_px(point: TrackPoint) -> float:
@@ -111,11 +146,79 @@ def _beam_gap_px(point: TrackPoint) -> float:
     return point.segment.length_px / (beams - 1) if beams > 1 else 0.0
 
 
+def _pemd(points: list[TrackPoint], cfg: MbaConfig) -> PemdResult:
+    """PEMD over the track's recent points, one end moving at a time (module doc): each end's
+    distance to cross is at least ``gap_factor`` times the larger of the edge's echo spacing
+    and that end's own quantum."""
+    if len(points) < 2:
+        return NOT_JUDGED
+    t = [p.seq for p in points]
+    rear = np.array([p.ends[0] for p in points])
+    front = np.array([p.ends[1] for p in points])
+    best = NOT_JUDGED
+    for row in (0, 1):
+        valid = [not p.end_clipped[row] for p in points]
+        if not any(valid):
+            continue
+        floor = [
+            cfg.gap_factor * max(_beam_gap_px(p), p.end_quantum_px[row]) if ok else 0.0
+            for p, ok in zip(points, valid, strict=True)
+        ]
+        none = [False] * len(points)
+        result = pemd_over_history(
+            t,
+            rear,
+            front,
+            cfg.pemd,
+            latest_only=True,
+            min_crossing_px=floor,
+            rear_valid=valid if row == 0 else none,
+            front_valid=valid if row == 1 else none,
+        )
+        if result.progress > best.progress:
+            best = result
+    return best
+
+
+def _direction_spread_rad(window: list[TrackPoint]) -> float:
+    """Largest angle, modulo π, between the edge's direction in any sample and in the first."""
+    dirs = [p.ends[1] - p.ends[0] for p in window]
+    ref = math.atan2(dirs[0][1], dirs[0][0])
+    spread = 0.0
+    for d in dirs[1:]:
+        turn = abs(math.atan2(d[1], d[0]) - ref) % math.pi
+        spread = max(spread, min(turn, math.pi - turn))
+    return spread
+
+
+def _pdmd_window(
+    window: list[TrackPoint], min_length_px: float, line_angle_tol_rad: float
+) -> tuple[PdmdReference, tuple[float, float] | None]:
+    """PDMD's rates over ``window`` on the most object-bound reference (module doc)."""
+    t = [p.seq for p in window]
+    robot = np.array([p.robot_xy for p in window])
+    single = [len(p.segment.beams) == 1 for p in window]
+    if all(not any(p.end_clipped) or (one and not all(p.end_clipped))
+           for p, one in zip(window, single, strict=True)):
+        return "centre", pdmd_rates(t, np.array([p.center for p in window]), robot)
+    if all(
+        len(p.segment.beams) > 1 and p.segment.length_px >= max(min_length_px, 1e-9)
+        for p in window
+    ) and _direction_spread_rad(window) <= line_angle_tol_rad:
+        return "line", pdmd_line_rates(
+            t,
+            np.array([p.ends[0] for p in window]),
+            np.array([p.ends[1] - p.ends[0] for p in window]),
+            robot,
+        )
+    return "none", None
+
+
 class MbaClassifier(Classifier):
     """MBA (§2.2): tracker + PEMD + PDMD over the feature extractor's edges and the pose."""
 
     name: ClassVar[str] = "mba"
-    inputs: ClassVar[frozenset[Input]] = frozenset({"pose", "features"})
+    inputs: ClassVar[frozenset[Input]] = frozenset({"scan", "pose", "features"})
 
     def __init__(self, config: MbaConfig | None = None) -> None:
         self.config = config if config is not None else MbaConfig()
@@ -136,12 +239,27 @@ class MbaClassifier(Classifier):
             self.reset()
         self._last_seq = obs.seq
         cfg = self.config
+        infos: list[EndInfo] = [
+            examine_ends(seg, obs.scan, obs.pose, cfg.ends) if cfg.clip_aware else NO_EVIDENCE
+            for seg in obs.segments
+        ]
         tracks = self.tracker.update(
-            obs.seq, obs.segments, (obs.pose.x, obs.pose.y), obs.pose.theta_rad
+            obs.seq,
+            obs.segments,
+            (obs.pose.x, obs.pose.y),
+            obs.pose.theta_rad,
+            [info.clipped for info in infos],
+            [info.quantum_px for info in infos],
         )
         live = {t.id for t in self.tracker.tracks}
         for stale in [k for k in self._state if k not in live]:
             del self._state[stale]
+        for track in tracks:
+            rivals = [self._state[r] for r in track.last.contested_by if r in self._state]
+            mine = self._state.get(track.id)
+            if mine is not None and any(r.last_label != mine.last_label for r in rivals):
+                self.tracker.restart(track.id)
+                self._state[track.id] = _TrackState()
 
         detections: list[Detection] = []
         decisions: list[TrackDecision] = []
@@ -153,28 +271,21 @@ class MbaClassifier(Classifier):
                 state.certainty = 0.0
                 state.partials.clear()
 
-            pemd_points = track.recent(cfg.pemd.n_th_max)
-            pemd = NOT_JUDGED
-            if len(pemd_points) >= 2:
-                pemd = pemd_over_history(
-                    [p.seq for p in pemd_points],
-                    np.array([p.ends[0] for p in pemd_points]),
-                    np.array([p.ends[1] for p in pemd_points]),
-                    cfg.pemd,
-                    latest_only=True,
-                    min_crossing_px=[cfg.gap_factor * _beam_gap_px(p) for p in pemd_points],
-                )
+            pemd = _pemd(track.recent(cfg.pemd.n_th_max), cfg)
 
             s_bar: float | None = None
             s_hat: float | None = None
+            reference: PdmdReference = "none"
             window = list(track.history)[-cfg.pdmd.window_samples :]
             if len(window) == cfg.pdmd.window_samples:
-                s_bar, s_hat = pdmd_rates(
-                    [p.seq for p in window],
-                    np.array([p.center for p in window]),
-                    np.array([p.robot_xy for p in window]),
+                reference, rates = _pdmd_window(
+                    window, cfg.pemd.min_length_px, math.radians(cfg.line_angle_tol_deg)
                 )
-                state.partials.append(pdmd_partial(s_bar, s_hat, cfg.pdmd))
+                if rates is not None:
+                    s_bar, s_hat = rates
+                state.partials.append(
+                    0.0 if rates is None else pdmd_partial(rates[0], rates[1], cfg.pdmd)
+                )
                 del state.partials[: -cfg.pdmd.certainty_samples]
                 state.certainty = pdmd_certainty(state.partials, cfg.pdmd)
             pdmd_fired = state.certainty >= 1.0
@@ -208,6 +319,7 @@ class MbaClassifier(Classifier):
             if not math.isfinite(confidence):
                 confidence = 0.5
             confidence = float(min(1.0, max(0.0, confidence)))
+            state.last_label = label
 
             detections.append(
                 Detection(
@@ -230,6 +342,8 @@ class MbaClassifier(Classifier):
                     certainty=state.certainty,
                     fired_by=fired,
                     first_fired_by=state.first_fired_by,
+                    pdmd_reference=reference,
+                    end_clipped=infos[len(decisions)].clipped,
                 )
             )
         self.decisions = decisions

@@ -109,6 +109,55 @@ def pdmd_rates(
     return s_bar, s_hat
 
 
+def pdmd_line_rates(
+    t_samples: ArrayLike, line_points_xy: ArrayLike, line_dirs_xy: ArrayLike, robot_xy: ArrayLike
+) -> tuple[float, float]:
+    """(s̄, ŝ) in px/sample for the distance from the robot's centre to an edge's *line*.
+
+    The MBA's fallback for an edge whose ends are both clipped (§3.2, limitation 2, see
+    :mod:`.ends`): its centre then slides with the robot and is no point of the object, so the
+    static-point model of Eq. (1) does not hold for it; the line does stay put. For a static
+    line the perpendicular distance after a step of the robot is exactly
+    d̂_i = d_{i−1} − c_i cos ψ_i with ψ_i the angle between the step and the line's normal
+    towards the line — Eq. (1)'s d ≫ c form, which is exact here — so
+    ŝ = Σ c_i cos ψ_i / (t_last − t_first) as in Eq. (3), and s̄ as for :func:`pdmd_rates`.
+    Both are rates of decrease. An edge approaching across itself (the motion PDMD is named
+    for) shows as s̄ > ŝ; one gliding along itself does not.
+
+    Row i: sample, a point on the line, its direction (any length, any sign) and the robot's
+    centre, world frame.
+    """
+    t = np.asarray(t_samples, dtype=float).reshape(-1)
+    points = np.asarray(line_points_xy, dtype=float).reshape(-1, 2)
+    dirs = np.asarray(line_dirs_xy, dtype=float).reshape(-1, 2)
+    robot = np.asarray(robot_xy, dtype=float).reshape(-1, 2)
+    if not (len(t) == len(points) == len(dirs) == len(robot)):
+        raise ValueError(
+            f"t_samples, line_points_xy, line_dirs_xy and robot_xy must have equal lengths, "
+            f"got {len(t)}, {len(points)}, {len(dirs)}, {len(robot)}"
+        )
+    if len(t) < 2:
+        raise ValueError(f"PDMD needs at least two samples, got {len(t)}")
+    elapsed = float(t[-1] - t[0])
+    if elapsed <= 0:
+        raise ValueError("t_samples must be strictly increasing")
+    norm = np.hypot(dirs[:, 0], dirs[:, 1])
+    if np.any(norm < 1e-12):
+        raise ValueError("line_dirs_xy must be non-zero")
+    unit = dirs / norm[:, None]
+    rel = points - robot
+    # The component of rel across the line: from the robot to its foot on the line.
+    along = rel[:, 0] * unit[:, 0] + rel[:, 1] * unit[:, 1]
+    foot = rel - along[:, None] * unit
+    d = np.hypot(foot[:, 0], foot[:, 1])
+    s_bar = float(d[0] - d[-1]) / elapsed
+    with np.errstate(invalid="ignore", divide="ignore"):
+        normal = np.nan_to_num(foot[:-1] / d[:-1, None])
+    motion = np.diff(robot, axis=0)
+    s_hat = float(np.sum(motion[:, 0] * normal[:, 0] + motion[:, 1] * normal[:, 1])) / elapsed
+    return s_bar, s_hat
+
+
 def pdmd_partial(s_bar: float, s_hat: float, config: PdmdConfig = PdmdConfig()) -> float:
     """This sample's evidence: (s̄ − ŝ)/Δ when positive, else 0; above 1 Eq. (2) holds.
 

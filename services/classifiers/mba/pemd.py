@@ -149,6 +149,8 @@ def pemd_over_history(
     config: PemdConfig = PemdConfig(),
     latest_only: bool = False,
     min_crossing_px: ArrayLike | None = None,
+    rear_valid: ArrayLike | None = None,
+    front_valid: ArrayLike | None = None,
 ) -> PemdResult:
     """Procedure MBA-PEMD (§2.2.2) over an endpoint history, both motion directions.
 
@@ -171,6 +173,12 @@ def pemd_over_history(
     With ``latest_only`` only pairs ending at the last row are judged: calling it once per
     new sample then judges every pair exactly once (the MBA's incremental use).
 
+    ``rear_valid`` / ``front_valid`` (per row, optional, default all True) say whether that end
+    is the object's own corner; a direction is judged on a pair only when its moving end is
+    valid at both samples. An end clipped by the sensors' range or coverage, or by an
+    occluder, moves with the robot rather than with the object (§3.2, limitation 2; the MBA
+    passes :func:`~.ends.clipped_ends`).
+
     This is the function CBA's §2.3.3 time-based PEMD calls with a cluster's ends per stamp.
     """
     t = np.asarray(t_samples, dtype=float).reshape(-1)
@@ -192,6 +200,16 @@ def pemd_over_history(
     )
     if len(floor_px) != len(t):
         raise ValueError(f"min_crossing_px must have {len(t)} rows, got {len(floor_px)}")
+    valid = {}
+    for label, given in (("rear_valid", rear_valid), ("front_valid", front_valid)):
+        flags = (
+            np.ones(len(t), dtype=bool)
+            if given is None
+            else np.asarray(given, dtype=bool).reshape(-1)
+        )
+        if len(flags) != len(t):
+            raise ValueError(f"{label} must have {len(t)} rows, got {len(flags)}")
+        valid[label] = flags
     best = NOT_JUDGED
     for i in range(len(t) - 1):
         span = front[i] - rear[i]
@@ -207,10 +225,12 @@ def pemd_over_history(
                 break
             if abs(lengths[j] - length) > config.length_change_max * max(lengths[j], length):
                 continue
-            for direction, moving, disp_span in (
-                ("rear_to_front", rear, span),
-                ("front_to_rear", front, -span),
+            for direction, moving, disp_span, ok in (
+                ("rear_to_front", rear, span, valid["rear_valid"]),
+                ("front_to_rear", front, -span, valid["front_valid"]),
             ):
+                if not (ok[i] and ok[j]):
+                    continue
                 progress = _axis_progress(disp_span, moving[j] - moving[i], ratio, axis_floor)
                 if math.isfinite(progress) and progress > best.progress:
                     best = PemdResult(

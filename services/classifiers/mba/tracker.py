@@ -17,6 +17,13 @@ restarted at that sample (it keeps its id).
 Lifecycle (the paper leaves it out): an unmatched edge opens a new track (ids count up from 1
 and are never reused within a run); a track not matched in a sample is *lost* but stays
 matchable for ``max_missed_samples`` samples, after which it is retired and forgotten.
+
+Merges (the paper leaves them out too): when two objects come so close that the feature
+extractor returns one edge for both, nearest neighbour gives that edge to one of their tracks
+and the other goes unmatched. The winner's point records the loser as ``contested_by``; the
+classifier then restarts the winner (:meth:`ObjectTracker.restart`) when the two disagree on
+their label, so that neither a dynamic verdict nor a static history is handed from one object
+to the other.
 """
 
 from __future__ import annotations
@@ -84,6 +91,15 @@ class TrackPoint:
     robot_theta_rad: float
     reacquired: bool = False
     """True when this sample continued the track through the Fig. 12 occlusion test."""
+    end_clipped: tuple[bool, bool] = (False, False)
+    """Per row of ``ends``: the end is where the sensors stopped seeing the edge, not the
+    object's corner (:mod:`.ends`, §3.2 limitation 2)."""
+    end_quantum_px: tuple[float, float] = (0.0, 0.0)
+    """Per row of ``ends``: how far the object's corner may lie beyond that end (:mod:`.ends`);
+    0 when unknown."""
+    contested_by: tuple[int, ...] = ()
+    """Other tracks, left without an edge this sample, whose last centre is also within the
+    gate of this edge: the edge may be two objects merged into one (see the module doc)."""
 
 
 @dataclass(eq=False)
@@ -126,11 +142,14 @@ def _line_offset(segment: Segment, point: np.ndarray) -> float:
     return abs(m * float(point[0]) - float(point[1]) + b) / math.hypot(m, 1.0)
 
 
-def _ordered_ends(segment: Segment, robot_xy: np.ndarray) -> np.ndarray:
+def _ordered_ends(segment: Segment, robot_xy: np.ndarray) -> tuple[np.ndarray, bool]:
+    """The ends, clockwise-most first, and whether that reversed ``segment.endpoints``."""
     ends = np.asarray(segment.endpoints, dtype=float).reshape(2, 2)
     a, b = ends[0] - robot_xy, ends[1] - robot_xy
     # a cross b > 0: b lies counter-clockwise of a, i.e. a is the clockwise end.
-    return ends if a[0] * b[1] - a[1] * b[0] >= 0 else ends[::-1].copy()
+    if a[0] * b[1] - a[1] * b[0] >= 0:
+        return ends, False
+    return ends[::-1].copy(), True
 
 
 class ObjectTracker:
@@ -150,16 +169,34 @@ class ObjectTracker:
         self._tracks.clear()
         self._next_id = 1
 
+    def restart(self, track_id: int) -> None:
+        """Drop a track's history but its latest point (it keeps its id): what came before
+        belongs to another object, or to another part of this one."""
+        track = self._tracks.get(track_id)
+        if track is not None and len(track.history) > 1:
+            latest = track.history[-1]
+            track.history.clear()
+            track.history.append(latest)
+
     def update(
         self,
         seq: int,
         segments: Sequence[Segment],
         robot_xy: tuple[float, float],
         robot_theta_rad: float = 0.0,
+        end_clipped: Sequence[tuple[bool, bool]] | None = None,
+        end_quantum_px: Sequence[tuple[float, float]] | None = None,
     ) -> list[Track]:
         """Match this sample's edges; returns the track of each edge, in the edges' order.
 
-        The robot's pose (estimated) is stored with each point for PDMD and PEMD."""
+        The robot's pose (estimated) is stored with each point for PDMD and PEMD;
+        ``end_clipped`` and ``end_quantum_px`` (per edge, in the order of its ``endpoints``)
+        likewise."""
+        for name, given in (("end_clipped", end_clipped), ("end_quantum_px", end_quantum_px)):
+            if given is not None and len(given) != len(segments):
+                raise ValueError(
+                    f"{name} must have one pair per segment ({len(segments)}), got {len(given)}"
+                )
         robot = np.asarray(robot_xy, dtype=float)
         centers = np.array([s.center for s in segments], dtype=float).reshape(-1, 2)
         live = list(self._tracks.values())
@@ -185,6 +222,16 @@ class ObjectTracker:
             reacquired.add(i)
 
         matched_ids = {t.id for t in assigned.values()}
+        unmatched = [t for t in live if t.id not in matched_ids]
+        contested: dict[int, tuple[int, ...]] = {}
+        for i in assigned:
+            rivals = tuple(
+                t.id
+                for t in unmatched
+                if math.dist(t.last.center, centers[i]) <= self.config.gate_px
+            )
+            if rivals:
+                contested[i] = rivals
         for track in live:
             if track.id not in matched_ids:
                 track.missed += 1
@@ -193,14 +240,22 @@ class ObjectTracker:
 
         result: list[Track] = []
         for i, segment in enumerate(segments):
+            ends, flipped = _ordered_ends(segment, robot)
+            clip = (False, False) if end_clipped is None else tuple(end_clipped[i])
+            quantum = (0.0, 0.0) if end_quantum_px is None else tuple(end_quantum_px[i])
             point = TrackPoint(
                 seq=seq,
                 center=centers[i].copy(),
-                ends=_ordered_ends(segment, robot),
+                ends=ends,
                 segment=segment,
                 robot_xy=robot,
                 robot_theta_rad=float(robot_theta_rad),
                 reacquired=i in reacquired,
+                end_clipped=(bool(clip[1]), bool(clip[0])) if flipped else (
+                    bool(clip[0]), bool(clip[1])),
+                end_quantum_px=(float(quantum[1]), float(quantum[0])) if flipped else (
+                    float(quantum[0]), float(quantum[1])),
+                contested_by=contested.get(i, ()),
             )
             found = assigned.get(i)
             if found is None:

@@ -1,0 +1,139 @@
+"""Which ends of a visible edge are the object's own corners (paper §3.2, limitation 2).
+
+PEMD (§2.2.2) reads motion from the endpoints, and PDMD (Eqs. 1–3) from the centre they
+define. Both assume the ends are fixed points of the object. An end is only that when the
+scan saw the object *stop* there; otherwise it is where the sensor stopped seeing it:
+
+- the beam beyond the end has no echo although the edge's line would lie within range along
+  it: the object ended between the two beams — a true end (to within the beam gap);
+- the beam beyond the end echoes farther than the edge's line would be along it: the beam
+  passed the object (a convex corner, or free space in front of something farther) — true;
+- the beam beyond the end echoes *nearer* than the line: something in front hides the rest
+  of the edge (the occlusion of Fig. 12) — clipped;
+- the beam beyond echoes *on* the line: the surface runs on and the feature extractor only
+  cut it there (two fragments of one face, or a corner it could not resolve) — clipped;
+- the line along the beam beyond would lie beyond ``max_range`` (or the beam never meets the
+  line, or there is no beam beyond: the end of a fan's coverage): the edge may run on out of
+  sight — clipped. This is §3.2's "very long" edge: its ends slide with the robot's beams.
+
+A clipped end moves with the robot, not with the object: a static wall beside a turning robot
+shows ends gliding along it, which is exactly the signature of PEMD's parallel motion.
+
+An edge of one echo has no line; the surface is taken to face the robot, i.e. the range
+along the neighbouring beams is predicted as the echo's own range, and one clipped side makes
+the echo an unreliable point (the nearest point in the cone of a sonar slides along a face
+it sees at grazing incidence), so both "ends" are clipped then.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from services.odometry.core import is_full_ring
+from services.types import PoseEstimate, ScanData, Segment
+
+
+@dataclass(frozen=True)
+class EndConfig:
+    """Tolerances of the end test; the paper gives none (§3.2 only names the limitation)."""
+
+    beyond_margin_px: float = 2.0
+    """The next beam out must echo at least this much beyond the edge's line for the end to be
+    true (4σ of the sonar noise); an echo nearer than that is an occluder or the same surface
+    running on."""
+    range_margin_px: float = 2.0
+    """With no echo on the neighbour, the edge is taken to run on out of range when its line
+    would lie beyond ``max_range − range_margin_px`` along that beam."""
+
+    def __post_init__(self) -> None:
+        for name in ("beyond_margin_px", "range_margin_px"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{name} must be a finite px value >= 0, got {value!r}")
+
+
+def _range_to_line(
+    sensor_xy: np.ndarray, ray: np.ndarray, point: np.ndarray, direction: np.ndarray
+) -> float:
+    """Range along ``ray`` from ``sensor_xy`` to the line ``point + λ·direction``; inf if the
+    ray is parallel to it or meets it behind the sensor."""
+    denom = float(ray[0] * direction[1] - ray[1] * direction[0])
+    if abs(denom) < 1e-9:
+        return math.inf
+    rel = point - sensor_xy
+    r = float(rel[0] * direction[1] - rel[1] * direction[0]) / denom
+    return r if r > 0.0 else math.inf
+
+
+@dataclass(frozen=True)
+class EndInfo:
+    """What the scan says about the two ends of an edge, in the order of its ``endpoints``."""
+
+    clipped: tuple[bool, bool]
+    """The end is where the sensors stopped seeing the edge, not the object's corner."""
+    quantum_px: tuple[float, float]
+    """How far the object's corner may lie beyond a true end: the distance from the end to
+    where the next beam out would have met the edge's line (inf when clipped, 0 when the scan
+    gives no evidence). At grazing incidence this is much more than the edge's echo spacing."""
+
+
+NO_EVIDENCE = EndInfo(clipped=(False, False), quantum_px=(0.0, 0.0))
+
+
+def examine_ends(
+    segment: Segment,
+    scan: ScanData,
+    pose: PoseEstimate,
+    config: EndConfig = EndConfig(),
+) -> EndInfo:
+    """Which ends of ``segment`` are clipped, and how well the true ones are known.
+
+    ``scan`` is the sweep the segment was extracted from and ``pose`` the pose it was projected
+    with (both as the classifier receives them). A scan without beams, or one that does not
+    cover the segment's beams, gives no evidence (:data:`NO_EVIDENCE`, the paper's own view).
+    """
+    ranges = np.asarray(scan.ranges_px, dtype=float)
+    bearings = np.asarray(scan.bearings_rad, dtype=float)
+    n = int(ranges.shape[0])
+    beams = segment.beams
+    if n == 0 or not beams or max(beams) >= n or min(beams) < 0:
+        return NO_EVIDENCE
+    ring = is_full_ring(bearings)
+    robot = np.array([pose.x, pose.y], dtype=float)
+    ends = np.asarray(segment.endpoints, dtype=float).reshape(2, 2)
+    direction = ends[1] - ends[0]
+    single = len(beams) == 1 or float(np.hypot(direction[0], direction[1])) < 1e-9
+
+    def judge(end_beam: int, step: int, end_xy: np.ndarray) -> tuple[bool, float]:
+        k = end_beam + step
+        if ring:
+            k %= n
+        elif not 0 <= k < n:
+            return True, math.inf  # the edge runs off the fan's coverage
+        angle = pose.theta_rad + float(bearings[k])
+        ray = np.array([math.cos(angle), math.sin(angle)])
+        sensor = robot + scan.sensor_radius_px * ray
+        if single:
+            predicted = float(ranges[end_beam])
+        else:
+            predicted = _range_to_line(sensor, ray, ends[0], direction)
+        if not math.isfinite(predicted):
+            return True, math.inf
+        seen = float(ranges[k])
+        if not math.isfinite(seen) or seen >= scan.max_range_px:
+            clipped = predicted > scan.max_range_px - config.range_margin_px
+        else:
+            # Nearer than the line: an occluder. On the line: the surface runs on into the
+            # next beam and the feature extractor only cut it there (a corner it could not
+            # resolve, or two fragments of one face). Either way the object does not end here.
+            clipped = seen < predicted + config.beyond_margin_px
+        if clipped:
+            return True, math.inf
+        return False, float(np.hypot(*(sensor + predicted * ray - end_xy)))
+
+    first, q_first = judge(beams[0], -1, ends[0])
+    last, q_last = judge(beams[-1], +1, ends[1])
+    return EndInfo(clipped=(first, last), quantum_px=(q_first, q_last))
