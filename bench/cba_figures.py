@@ -33,8 +33,9 @@ from services.classifiers.cba import (
     Cba1Classifier,
     Cba2Classifier,
     ClusterReport,
-    cba1_analyse,
-    cba2_analyse,
+    Stages,
+    cba1_stages,
+    cba2_stages,
 )
 from services.odometry.core import MapBuilder, MapBuilderConfig
 from services.types import PoseEstimate, ScanData
@@ -44,8 +45,8 @@ from sim.simulation import Simulation
 ROOT = Path(__file__).resolve().parents[1]
 FIGURES = ("fig23", "fig24", "fig25")
 SCALING_BEAMS = (24, 90, 180, 360, 720)
-Analyse = Callable[[np.ndarray, PoseEstimate | None], list[ClusterReport]]
-ANALYSE: dict[str, Analyse] = {"cba1": cba1_analyse, "cba2": cba2_analyse}
+Analyse = Callable[[np.ndarray, PoseEstimate | None], Stages]
+ANALYSE: dict[str, Analyse] = {"cba1": cba1_stages, "cba2": cba2_stages}
 
 
 def figure(name: str) -> Scenario:
@@ -64,6 +65,15 @@ class SampleResult:
     """(owner id, label, owner truly dynamic, report) per reported cluster."""
     owner_points: dict[str, int]
     """Window rows per truth object."""
+    stages: Stages
+    """Every intermediate result of the method on this window."""
+    row_owner: tuple[str, ...]
+    """Truth object owning each row of ``stages.points`` ("None" for none)."""
+
+    def owner_of(self, indices: np.ndarray) -> str:
+        """The truth object owning most of the rows ``indices`` (ties: lowest id)."""
+        ids = [self.row_owner[i] for i in indices]
+        return max(sorted(set(ids)), key=ids.count)
 
 
 def run_figure(scenario: Scenario, analyse: Analyse, first_seq: int = 5) -> list[SampleResult]:
@@ -83,16 +93,19 @@ def run_figure(scenario: Scenario, analyse: Analyse, first_seq: int = 5) -> list
         if s.seq < first_seq:
             continue
         dynamic = {o.id: o.dynamic for o in s.objects}
-        row_owner = [str(owners[int(p[2])][int(p[3])]) for p in points]
+        st = analyse(points, pose)
+        row_owner = tuple(str(owners[int(p[2])][int(p[3])]) for p in st.points)
         counts: dict[str, int] = defaultdict(int)
         for o in row_owner:
             counts[o] += 1
         clusters = []
-        for r in analyse(points, pose):
+        for r in st.reports:
             ids = [row_owner[i] for i in r.stats.indices]
             owner = max(sorted(set(ids)), key=ids.count)
             clusters.append((owner, r.label, dynamic.get(owner, False), r))
-        out.append(SampleResult(s.seq, len(points), tuple(clusters), dict(counts)))
+        out.append(
+            SampleResult(s.seq, len(points), tuple(clusters), dict(counts), st, row_owner)
+        )
     return out
 
 

@@ -85,6 +85,7 @@ def run_graph(
             listen=endpoint,
             wait_for=("bench",),
             status_interval_s=10.0,
+            score=False,  # a recorder would be one more subscriber on every key
         )
         result: dict[str, int] = {}
         runner = threading.Thread(target=lambda: result.setdefault("rc", launch(opts)))

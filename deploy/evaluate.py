@@ -1,8 +1,19 @@
 """``dynobs eval``: score every method (and fusion) on a scenario suite (DESIGN §7, §8).
 
 The default path runs the cores in one process (:mod:`deploy.inprocess`): fast and
-deterministic, so two runs write byte-identical JSON. ``--pipeline`` (the real processes over
-Zenoh in lockstep) needs the launcher and is not available yet; the flag says so and exits 2.
+deterministic, so two runs write byte-identical JSON. ``--pipeline`` runs every scenario
+through the real processes over Zenoh in lockstep (:func:`deploy.launcher.execute`, embedded
+router on ``--listen``) with a recorder attached (:mod:`deploy.recorder`), and scores the
+recordings with the same code; DESIGN §2 and §8 require the same result, and
+``tests/deploy/test_pipeline_equality.py`` checks it.
+
+``--pipeline`` choices: each scenario is written to a temporary TOML file
+(``sim.scenario.scenario_to_toml``, which loads back equal) so suites of generated scenarios
+run too; the avoidance controller is left out, since the in-process evaluation runs every
+scenario open loop (the scenario's script or straight goal pursuit); fusion runs only when
+``fused`` is evaluated. The launcher's output goes to stderr, so stdout has only the table.
+A run that fails, or whose recording misses any message, is an error (exit 1) after the
+JSON is written: its figures would not be the pipeline's.
 
 Method selection: without ``--methods``, every classifier registered in the
 ``dynobs.classifiers`` entry-point group that can be created is used (one that fails is skipped
@@ -20,13 +31,16 @@ import sys
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from deploy.inprocess import FUSED, RunResult, run_scenario
 from services.classifiers import registry
 from services.classifiers.base import Classifier
 from sim.scenario import Scenario, ScenarioError, load_scenario
 from sim.scoring import Score, ScoringConfig, pool
+
+if TYPE_CHECKING:
+    from deploy.launcher import RunOptions
 
 ClassifierFactory = Callable[[], Classifier]
 FusionFactory = Callable[[], Any]
@@ -39,6 +53,8 @@ PAPER_ORDER = ("sta", "mba", "cba1", "cba2")
 
 EXIT_USAGE = 2
 """Bad arguments, unknown or broken methods, unreadable scenarios, unavailable features."""
+EXIT_PIPELINE = 1
+"""``--pipeline``: a service failed or the recording is incomplete."""
 
 
 class EvalError(Exception):
@@ -71,7 +87,7 @@ def resolve_methods(requested: Sequence[str] | None, warn: Callable[[str], None]
     factories: dict[str, ClassifierFactory] = {}
     fusion: FusionFactory | None = None
     explicit = requested is not None
-    names = list(requested) if requested is not None else [*_default_order(), FUSED]
+    names = list(requested) if requested is not None else [*default_order(), FUSED]
     for name in names:
         if name in factories or (name == FUSED and fusion is not None):
             continue
@@ -98,7 +114,8 @@ def resolve_methods(requested: Sequence[str] | None, warn: Callable[[str], None]
     return MethodSet(classifiers=factories, fusion=fusion)
 
 
-def _default_order() -> list[str]:
+def default_order() -> list[str]:
+    """Every registered classifier: the paper's four in its order, then plugins by name."""
     known = registry.available()
     return [m for m in PAPER_ORDER if m in known] + [m for m in known if m not in PAPER_ORDER]
 
@@ -138,6 +155,83 @@ def run_all(
         fusion = methods.fusion() if methods.fusion is not None else None
         results.append(run_scenario(scenario, classifiers, fusion=fusion))
     return results
+
+
+@dataclass(frozen=True)
+class PipelineRun:
+    """One scenario through the real processes: the recorded run and what went wrong."""
+
+    scenario: str
+    code: int
+    """The launcher's exit status (0 = every service ran and exited cleanly)."""
+    result: RunResult | None
+    """The recording; None when the run did not finish."""
+    missing: Mapping[str, Sequence[int]]
+    """Streams with seqs the recorder never got (``truth`` or a method)."""
+
+    @property
+    def ok(self) -> bool:
+        return self.code == 0 and self.result is not None and not self.missing
+
+
+def pipeline_options(
+    scenario_path: Path, methods: MethodSet, listen: str, **overrides: Any
+) -> RunOptions:
+    """The launcher options of one ``--pipeline`` run (see the module docstring)."""
+    from deploy.graph import load_graph
+    from deploy.launcher import RunOptions
+
+    services = {s.name for s in load_graph().services}
+    exclude = [name for name in ("controller",) if name in services]
+    if methods.fusion is None and "fusion" in services:
+        exclude.append("fusion")
+    return RunOptions(
+        scenario=scenario_path,
+        methods=list(methods.classifiers),
+        realtime=False,
+        listen=listen,
+        exclude=tuple(exclude),
+        status_interval_s=5.0,
+        **overrides,
+    )
+
+
+def run_pipeline(
+    scenarios: Sequence[Scenario],
+    methods: MethodSet,
+    *,
+    listen: str,
+    log: Any = None,
+    **overrides: Any,
+) -> list[PipelineRun]:
+    """Run every scenario through the launcher in lockstep with a recorder, one at a time.
+
+    `log` receives the launcher's output (default stderr); `overrides` go to
+    :class:`deploy.launcher.RunOptions` (e.g. ``start_timeout_s``).
+    """
+    import contextlib
+    import tempfile
+
+    from deploy.launcher import execute
+    from sim.scenario import scenario_to_toml
+
+    runs = []
+    for scenario in scenarios:
+        with tempfile.TemporaryDirectory(prefix="dynobs-eval-") as tmp:
+            path = Path(tmp) / f"{_file_stem(scenario.name)}.toml"
+            path.write_text(scenario_to_toml(scenario), encoding="utf-8")
+            opts = pipeline_options(path, methods, listen, **overrides)
+            with contextlib.redirect_stdout(log if log is not None else sys.stderr):
+                outcome = execute(opts)
+        result = outcome.result
+        if result is not None and result.scenario != scenario.name:
+            raise RuntimeError(f"recorded {result.scenario!r} for scenario {scenario.name!r}")
+        runs.append(PipelineRun(scenario.name, outcome.code, result, dict(outcome.missing)))
+    return runs
+
+
+def _file_stem(name: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_" else "_" for c in name) or "scenario"
 
 
 def _clean(value: Any, digits: int = 6) -> Any:
@@ -199,7 +293,10 @@ def format_table(doc: Mapping[str, Any], results: Sequence[RunResult] = ()) -> s
             f"{s['missed']:>6} {ms:>7.3f}"
         )
     collisions = sum(sc["collisions"] for sc in doc["scenarios"])
-    lines.append(f"{len(doc['scenarios'])} scenarios, {collisions} collisions")
+    clearances = [sc["min_clearance"] for sc in doc["scenarios"] if sc["min_clearance"] is not None]
+    clearance = f"{min(clearances):.1f} px" if clearances else "-"
+    lines.append(f"{len(doc['scenarios'])} scenarios, {collisions} collisions, "
+                 f"min clearance {clearance}")
     return "\n".join(lines)
 
 
@@ -226,7 +323,11 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     parser.add_argument("--report", type=Path, metavar="DIR", help="write PNG plots + report.md")
     parser.add_argument(
         "--pipeline", action="store_true",
-        help="run the real processes over Zenoh in lockstep (not available yet)",
+        help="run the real processes over Zenoh in lockstep (same result, much slower)",
+    )
+    parser.add_argument(
+        "--listen", default=None, metavar="ENDPOINT",
+        help="--pipeline: the embedded router's endpoint (default the launcher's)",
     )
     parser.set_defaults(func=run)
     return parser
@@ -255,11 +356,8 @@ def _scenarios(args: argparse.Namespace) -> list[Scenario]:
 def run(args: argparse.Namespace) -> int:
     """Carry out ``dynobs eval``; returns the process exit code."""
     try:
-        if args.pipeline:
-            raise EvalError(
-                "--pipeline is not available yet: it needs the launcher to start the service "
-                "processes; run without it for the in-process evaluation"
-            )
+        if args.listen is not None and not args.pipeline:
+            raise EvalError("--listen: only applies to --pipeline")
         scenarios = _scenarios(args)
         if not scenarios:
             raise EvalError("no scenarios to evaluate")
@@ -268,7 +366,24 @@ def run(args: argparse.Namespace) -> int:
         print(f"dynobs eval: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
 
-    results = run_all(scenarios, methods)
+    problems: list[str] = []
+    if args.pipeline:
+        from deploy.recorder import describe_missing
+        from deploy.zenoh_config import DEFAULT_ROUTER_ENDPOINT
+
+        runs = run_pipeline(scenarios, methods, listen=args.listen or DEFAULT_ROUTER_ENDPOINT)
+        for r in runs:
+            if r.code != 0:
+                problems.append(f"{r.scenario}: the pipeline run failed (launcher exit {r.code})")
+            if r.missing:
+                problems.append(
+                    f"{r.scenario}: incomplete recording:\n" + describe_missing(r.missing)
+                )
+        results = [r.result for r in runs if r.result is not None]
+        if len(results) < len(runs):
+            problems.append("scenarios without a recording are left out of the JSON")
+    else:
+        results = run_all(scenarios, methods)
     doc = eval_json(results, methods.names)
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
@@ -278,7 +393,9 @@ def run(args: argparse.Namespace) -> int:
 
         write_report(args.report, doc, results)
     print(format_table(doc, results))
-    return 0
+    for problem in problems:
+        print(f"dynobs eval: error: {problem}", file=sys.stderr)
+    return EXIT_PIPELINE if problems else 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -8,6 +8,21 @@ every output downstream of it. While it runs one status line per second is print
 simulator reports ``done`` the per-stage counts are read from the admin queryables and
 printed as a table, then every process gets SIGTERM (SIGKILL after a grace period).
 
+Score table: unless switched off, a recorder (:mod:`deploy.recorder`, a Zenoh client in this
+process) is attached before the simulator starts; at the end its recording is scored by DESIGN
+§7 exactly as ``dynobs eval`` scores an in-process run, and printed per method and ``fused``
+(precision, recall, F1, time to detect, missed, with the run's collisions and minimum
+clearance) after the counts table.
+
+Choices of the launcher:
+
+- A scripted scenario (``[robot] script``, no goal) drives itself: the avoidance controller
+  is not started and the simulator runs open loop, as ``dynobs eval`` runs every scenario.
+- In lockstep, fusion's per-seq deadline is half the simulator's await timeout instead of its
+  real-time default (50 ms): fusion then always waits for every live classifier, so its
+  output does not depend on process scheduling (DESIGN §2: lockstep and in-process results
+  must be identical), and still answers before the simulator gives up on the sample.
+
 Exit status: 0 when every service exited 0, 1 when any failed (crashed, or had to be
 killed), 2 for a bad command line or graph, 130 after Ctrl-C.
 """
@@ -23,14 +38,18 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
 from deploy.graph import DEFAULT_GRAPH, Graph, ServiceSpec, load_graph
 from deploy.zenoh_config import DEFAULT_ROUTER_ENDPOINT
 from protocol import keys
+
+if TYPE_CHECKING:
+    from deploy.inprocess import RunResult
+    from sim.scenario import Scenario
 
 log = logging.getLogger("dynobs.launcher")
 
@@ -103,14 +122,16 @@ def stop_children(children: Sequence[Child], grace_s: float = 5.0) -> None:
 
 
 def loadable_methods(requested: Sequence[str] | None) -> list[str]:
-    """The classifier names to run: `requested`, or every registered one that builds.
+    """The classifier names to run: `requested`, or every registered one that builds (in
+    ``dynobs eval``'s order: the paper's, then plugins by name).
 
     Returns the classes' own ``name`` (the key they publish on); a requested method that does
     not load is an error, a default one is skipped with a warning.
     """
+    from deploy.evaluate import default_order
     from services.classifiers import registry
 
-    names = list(requested) if requested is not None else registry.available()
+    names = list(requested) if requested is not None else default_order()
     out: list[str] = []
     for n in names:
         try:
@@ -147,16 +168,48 @@ class RunOptions:
     """Services outside the graph (a recorder, a viewer, a test probe) whose liveliness token
     must be present before the simulator starts, so they miss nothing."""
     extra_env: dict[str, str] = field(default_factory=dict)
+    score: bool = True
+    """Attach a recorder and print the DESIGN §7 score table at the end."""
+    exclude: tuple[str, ...] = ()
+    """Services of the graph not to start (e.g. ``controller`` for an open-loop run); what
+    then has no input publisher and is optional is dropped too."""
+    fusion_deadline_s: float | None = None
+    """Fusion's per-seq deadline; None = half of `await_timeout_s` in lockstep, the fusion
+    node's own default in real time."""
+    record_timeout_s: float = 5.0
+    """After the last sample, how long the recorder may wait for the last messages."""
+
+    def __post_init__(self) -> None:
+        for name in ("start_timeout_s", "await_timeout_s", "status_interval_s",
+                     "record_timeout_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name}: must be > 0, got {getattr(self, name)}")
+        if self.fusion_deadline_s is not None and not self.fusion_deadline_s > 0:
+            raise ValueError(f"fusion_deadline_s: must be > 0, got {self.fusion_deadline_s}")
 
 
-def plan(graph: Graph, opts: RunOptions, methods: Sequence[str]) -> tuple[Graph, list[str]]:
-    """The graph to run (templates expanded, missing optional services dropped) + warnings."""
+def plan(
+    graph: Graph, opts: RunOptions, methods: Sequence[str], scenario: Scenario | None = None
+) -> tuple[Graph, list[str]]:
+    """The graph to run (templates expanded, `opts.exclude` and missing optional services
+    dropped, no controller for a scripted `scenario`) + warnings."""
     g = graph.expand(methods)
     warnings = []
-    missing = [s.name for s in g.services if s.optional and not s.installed()]
+    names = {s.name for s in g.services}
+    unknown = sorted(set(opts.exclude) - names)
+    if unknown:
+        raise ValueError(f"exclude: no such service(s) {unknown} in {g.source}")
+    if "simulator" in opts.exclude:
+        raise ValueError("exclude: the simulator cannot be left out")
+    drop = list(opts.exclude)
+    if scenario is not None and scenario.robot.goal is None and "controller" in names:
+        # The controller refuses a scenario without a goal; the script moves the robot.
+        drop.append("controller")
+    missing = [s.name for s in g.services
+               if s.optional and s.name not in drop and not s.installed()]
     for name in missing:
         warnings.append(f"optional service {name!r} ({g.service(name).module}) not installed")
-    g, starved = g.without(missing).prune()
+    g, starved = g.without([*drop, *missing]).prune()
     for name in starved:
         warnings.append(f"optional service {name!r} skipped: nothing publishes its inputs")
     problems = g.check()
@@ -178,7 +231,39 @@ def command_for(spec: ServiceSpec, opts: RunOptions, g: Graph) -> list[str]:
             argv += ["--lockstep", "--await-timeout-s", str(opts.await_timeout_s)]
             for k in g.lockstep_keys(opts.robot):
                 argv += ["--await", k]
+    if spec.name == "fusion":
+        deadline = opts.fusion_deadline_s
+        if deadline is None and not opts.realtime:
+            deadline = opts.await_timeout_s / 2.0
+        if deadline is not None:
+            argv += ["--deadline-s", str(deadline)]
     return argv
+
+
+def scored_methods(g: Graph) -> list[str]:
+    """The reports a recorder of graph `g` expects: each classifier, then ``fused``."""
+    from deploy.inprocess import FUSED
+
+    names = [s.name for s in g.services]
+    return [*g.methods, *([FUSED] if "fusion" in names else [])]
+
+
+def connect_endpoint(listen: str) -> str:
+    """Where a client on this host reaches a router listening on `listen` (a wildcard
+    address is not something to connect to)."""
+    for wildcard, local in (("0.0.0.0", "127.0.0.1"), ("[::]", "[::1]")):
+        proto, sep, rest = listen.partition("/")
+        if sep and rest.startswith(wildcard + ":"):
+            return f"{proto}/{local}{rest[len(wildcard):]}"
+    return listen
+
+
+def score_table(result: RunResult) -> str:
+    """The DESIGN §7 score of one recorded run, formatted as ``dynobs eval`` prints it."""
+    from deploy.evaluate import eval_json, format_table
+
+    doc = eval_json([result], list(result.methods))
+    return format_table(doc, [result])
 
 
 def status_line(statuses: dict[str, Any], elapsed_s: float) -> str:
@@ -224,38 +309,67 @@ def _sigterm_as_interrupt(_signum: int, _frame: Any) -> None:
     raise KeyboardInterrupt
 
 
+@dataclass(frozen=True)
+class RunOutcome:
+    """What :func:`execute` returns: the exit status and, when recorded, the scored run."""
+
+    code: int
+    """0 ok, 1 a service failed, 2 bad command line or graph, 130 interrupted."""
+    result: RunResult | None = None
+    """The recorded run (None when not recorded, or stopped before it finished)."""
+    missing: Mapping[str, Sequence[int]] = field(default_factory=dict)
+    """Streams (``truth`` or a method) with the seqs the recorder never received."""
+    statuses: Mapping[str, Any] = field(default_factory=dict)
+    """The services' final admin status replies, by key."""
+
+
 def run(opts: RunOptions) -> int:
     """The whole ``dynobs run``; see the module docstring for the order and exit status."""
+    return execute(opts).code
+
+
+def execute(opts: RunOptions) -> RunOutcome:
+    """:func:`run`, also returning the recording (for ``dynobs eval --pipeline``)."""
     if threading.current_thread() is threading.main_thread():
         # The services live in their own process groups; a SIGTERM to the launcher must still
         # stop them, so treat it like Ctrl-C.
         signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
     import zenoh
 
+    from deploy.recorder import SERVICE as RECORDER
+    from deploy.recorder import Recorder, RunAccumulator, describe_missing
     from deploy.zenoh_config import profile, to_zenoh
     from services.runtime import query_json
+    from sim.scenario import ScenarioError, load_scenario
 
     if not opts.scenario.is_file():
         say(f"error: scenario {opts.scenario} not found", sys.stderr)
-        return 2
+        return RunOutcome(2)
     try:
+        scenario = load_scenario(opts.scenario)
         methods = loadable_methods(opts.methods)
-        g, warnings = plan(load_graph(opts.graph), opts, methods)
-    except ValueError as exc:
+        g, warnings = plan(load_graph(opts.graph), opts, methods, scenario)
+    except (ScenarioError, ValueError) as exc:
         say(f"error: {exc}", sys.stderr)
-        return 2
+        return RunOutcome(2)
     for w in warnings:
         say(f"warning: {w}", sys.stderr)
     width = max(len(s.name) for s in g.services)
     say(f"dynobs run: {opts.scenario.name}, methods {', '.join(methods) or 'none'}, "
-        f"{'realtime' if opts.realtime else 'lockstep'}, router {opts.listen}")
+        f"{'realtime' if opts.realtime else 'lockstep'}, "
+        f"{'closed' if any(s.name == 'controller' for s in g.services) else 'open'} loop, "
+        f"router {opts.listen}")
 
     session = zenoh.open(to_zenoh(profile("router", listen=[opts.listen])))
     children: list[Child] = []
     interrupted = False
+    finished = False
     failed: list[str] = []
     final: dict[str, Any] = {}
     started = time.monotonic()
+    recorder: Recorder | None = None
+    recorded: RunResult | None = None
+    missing: dict[str, list[int]] = {}
 
     def alive() -> set[str]:
         from services.runtime import alive_services
@@ -270,11 +384,18 @@ def run(opts: RunOptions) -> int:
                 say(f"error: {c.name} exited with status {rc}", sys.stderr)
 
     try:
+        want = set(opts.wait_for)
+        if opts.score:
+            accumulator = RunAccumulator(scenario.name, scenario.samples,
+                                         tuple(scored_methods(g)), float(scenario.robot.radius))
+            recorder = Recorder(accumulator, connect_endpoint(opts.listen), opts.robot)
+            recorder.__enter__()
+            want.add(RECORDER)
         others = [s for s in g.services if s.name != "simulator"]
         for s in others:
             children.append(spawn(s.name, command_for(s, opts, g), width))
         deadline = time.monotonic() + opts.start_timeout_s
-        want = {s.name for s in others} | set(opts.wait_for)
+        want |= {s.name for s in others}
         while want - alive():
             check_children()
             if failed:
@@ -297,14 +418,19 @@ def run(opts: RunOptions) -> int:
             sim_status: dict[str, Any] = next(iter(st.values()), {})
             if sim_status.get("done"):
                 break
+            if recorder is not None:
+                recorder.drain()  # keeps the decoding spread over the run
             if time.monotonic() >= next_line:
                 say(status_line(query_json(session, admin_all, 0.5), time.monotonic() - started))
                 next_line += opts.status_interval_s
             time.sleep(0.2)
+        finished = True
         if opts.realtime:
             # Let the last sample through the pipeline before reading the counts.
             time.sleep(0.5)
         final = query_json(session, admin_all, 1.0)
+        if recorder is not None:
+            recorder.wait_complete(opts.record_timeout_s)
     except KeyboardInterrupt:
         interrupted = True
         say("interrupted, stopping services", sys.stderr)
@@ -315,9 +441,20 @@ def run(opts: RunOptions) -> int:
             with contextlib.suppress(Exception):
                 final = query_json(session, keys.admin("*", "status", opts.robot), 1.0)
         stop_children(children)
+        if recorder is not None:
+            recorder.drain()
+            if finished:
+                recorded = recorder.accumulator.result()
+                missing = recorder.accumulator.missing()
+            recorder.close()
         session.close()
     if final:
         say(counts_table(final))
+    if recorded is not None:
+        say(score_table(recorded))
+        if missing:
+            say("warning: the recorder did not receive everything, so the score is not the "
+                "whole run's:\n" + describe_missing(missing), sys.stderr)
     for c in children:
         if c.name in failed:
             continue
@@ -326,11 +463,13 @@ def run(opts: RunOptions) -> int:
             say(f"error: {c.name} exited with status {c.proc.returncode}"
                 + (" after SIGKILL" if c.killed else ""), sys.stderr)
     if interrupted:
-        return 130
-    if failed:
+        code = 130
+    elif failed:
         say(f"failed: {', '.join(failed)}", sys.stderr)
-        return 1
-    return 0
+        code = 1
+    else:
+        code = 0
+    return RunOutcome(code, recorded, missing, final)
 
 
 def add_parser(subparsers: Any) -> None:
@@ -351,6 +490,13 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--await-timeout-s", type=float, default=10.0)
     p.add_argument("--wait-for", action="append", default=[], metavar="SERVICE",
                    help="also wait for this external service's alive token (repeatable)")
+    p.add_argument("--without", action="append", default=[], metavar="SERVICE",
+                   help="do not start this service of the graph, e.g. controller (repeatable)")
+    p.add_argument("--fusion-deadline-s", type=float, default=None,
+                   help="fusion's per-seq deadline (default: half the await timeout in "
+                        "lockstep, the fusion node's own in real time)")
+    p.add_argument("--no-score", dest="score", action="store_false",
+                   help="no recorder, no score table at the end")
     p.set_defaults(func=run_from_args)
 
 
@@ -360,14 +506,22 @@ def run_from_args(args: argparse.Namespace) -> int:
         methods = [] if args.methods.strip() in ("", "none") else [
             m.strip() for m in args.methods.split(",") if m.strip()
         ]
-    return run(RunOptions(
-        scenario=args.scenario,
-        methods=methods,
-        realtime=args.realtime,
-        listen=args.listen,
-        robot=args.robot,
-        graph=args.graph,
-        start_timeout_s=args.start_timeout_s,
-        await_timeout_s=args.await_timeout_s,
-        wait_for=tuple(args.wait_for),
-    ))
+    try:
+        opts = RunOptions(
+            scenario=args.scenario,
+            methods=methods,
+            realtime=args.realtime,
+            listen=args.listen,
+            robot=args.robot,
+            graph=args.graph,
+            start_timeout_s=args.start_timeout_s,
+            await_timeout_s=args.await_timeout_s,
+            wait_for=tuple(args.wait_for),
+            score=args.score,
+            exclude=tuple(args.without),
+            fusion_deadline_s=args.fusion_deadline_s,
+        )
+    except ValueError as exc:
+        say(f"error: {exc}", sys.stderr)
+        return 2
+    return run(opts)

@@ -8,11 +8,16 @@ from pathlib import Path
 from typing import Any
 
 import msgpack
+import pytest
 import zenoh
 
 from deploy import cli
+from deploy.evaluate import eval_json, format_table, resolve_methods, run_all
+from deploy.graph import Graph, load_graph
+from deploy.launcher import RunOptions, command_for, connect_endpoint, plan, scored_methods
 from deploy.zenoh_config import profile, to_zenoh
 from protocol import keys
+from sim.scenario import load_scenario
 from tests.transport.helpers import REPO, endpoint, output, process, wait_until
 
 FIG18 = REPO / "sim/scenarios/paper/fig18.toml"
@@ -67,6 +72,28 @@ def test_dynobs_run_lockstep_end_to_end_seen_by_a_plain_msgpack_client(tmp_path:
     for t in SPINE:
         assert by_type.get(t) == set(range(samples)), (t, by_type.get(t))
 
+    # The score table at the end is the in-process evaluation of the same scenario (fig18 is
+    # scripted, so no controller ran): every figure but the compute time column.
+    methods = resolve_methods(None, lambda _text: None)
+    local = run_all([load_scenario(scenario)], methods, show_progress=False)
+    expected = format_table(eval_json(local, methods.names), local).splitlines()
+    printed = score_lines(log)
+    assert len(printed) == len(expected) == len(methods.names) + 3, log
+    assert printed[0] == expected[0] and printed[-1] == expected[-1]
+    assert printed[-1].startswith("1 scenarios, 0 collisions, min clearance "), log
+    for got, want in zip(printed[2:-1], expected[2:-1], strict=True):
+        assert got.rsplit(maxsplit=1)[0] == want.rsplit(maxsplit=1)[0], (got, want)
+    assert [row.split()[0] for row in printed[2:-1]] == methods.names
+    assert "the recorder did not receive everything" not in log, log
+
+
+def score_lines(log: str) -> list[str]:
+    """The score table's lines in a launcher log: its header through the scenario count."""
+    lines = log.splitlines()
+    start = max(i for i, line in enumerate(lines) if line.startswith("method "))
+    end = next(i for i in range(start, len(lines)) if " scenarios, " in lines[i])
+    return lines[start:end + 1]
+
 
 def _open_client(port: int) -> Any:
     """A client session once the launcher's router listens (None until then)."""
@@ -115,3 +142,51 @@ def test_ctrl_c_stops_every_service_and_exits_130(tmp_path: Path) -> None:
         except ProcessLookupError:
             continue
         raise AssertionError(f"service pid {pid} still running after Ctrl-C\n{log}")
+
+
+def names(g: Graph) -> set[str]:
+    return {s.name for s in g.services}
+
+
+def test_plan_runs_a_scripted_scenario_open_loop_and_honours_exclude() -> None:
+    graph = load_graph()
+    scripted = load_scenario(FIG18)
+    goal = load_scenario(REPO / "sim/scenarios/paper/fig27.toml")
+    assert scripted.robot.goal is None and goal.robot.goal is not None
+    opts = RunOptions(scenario=FIG18)
+    g_goal, _ = plan(graph, opts, ["kf"], goal)
+    g_script, _ = plan(graph, opts, ["kf"], scripted)
+    assert {"controller", "fusion", "kf"} <= names(g_goal)
+    assert "controller" not in names(g_script) and "fusion" in names(g_script)
+    assert "--controlled" not in command_for(g_script.service("simulator"), opts, g_script)
+    assert "--controlled" in command_for(g_goal.service("simulator"), opts, g_goal)
+    assert scored_methods(g_script) == ["kf", "fused"]
+
+    no_fusion, _ = plan(graph, RunOptions(exclude=("fusion",)), ["kf"], goal)
+    # without fusion nothing publishes tracks, so the controller goes too
+    assert names(no_fusion) == {"simulator", "odometry", "features", "kf"}
+    assert scored_methods(no_fusion) == ["kf"]
+    with pytest.raises(ValueError, match="exclude"):
+        plan(graph, RunOptions(exclude=("nosuch",)), ["kf"], goal)
+    with pytest.raises(ValueError, match="exclude"):
+        plan(graph, RunOptions(exclude=("simulator",)), ["kf"], goal)
+
+
+def test_fusion_waits_for_every_classifier_in_lockstep() -> None:
+    g, _ = plan(load_graph(), RunOptions(), ["kf"], load_scenario(FIG18))
+    fusion = g.service("fusion")
+    lockstep = command_for(fusion, RunOptions(await_timeout_s=8.0), g)
+    assert lockstep[lockstep.index("--deadline-s") + 1] == "4.0"
+    assert "--deadline-s" not in command_for(fusion, RunOptions(realtime=True), g)
+    chosen = command_for(fusion, RunOptions(realtime=True, fusion_deadline_s=0.2), g)
+    assert chosen[chosen.index("--deadline-s") + 1] == "0.2"
+    with pytest.raises(ValueError, match="fusion_deadline_s"):
+        RunOptions(fusion_deadline_s=0.0)
+    with pytest.raises(ValueError, match="record_timeout_s"):
+        RunOptions(record_timeout_s=-1.0)
+
+
+def test_connect_endpoint_replaces_wildcard_listen_addresses() -> None:
+    assert connect_endpoint("tcp/0.0.0.0:7447") == "tcp/127.0.0.1:7447"
+    assert connect_endpoint("tcp/[::]:7447") == "tcp/[::1]:7447"
+    assert connect_endpoint("tcp/127.0.0.1:7447") == "tcp/127.0.0.1:7447"

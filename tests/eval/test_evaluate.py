@@ -109,11 +109,6 @@ def test_default_methods_skip_broken_ones_with_a_warning(monkeypatch: pytest.Mon
     assert all("skipping" in w for w in warnings)
 
 
-def test_pipeline_flag_is_not_available_yet(capsys: pytest.CaptureFixture[str]) -> None:
-    assert cli(["--pipeline", "--scenario", str(FAST_PAPER[0])]) == 2
-    assert "--pipeline is not available yet" in capsys.readouterr().err
-
-
 def test_bad_scenario_file_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "x"\nsamples = 0\n[robot]\nstart = [0, 0, 0]\ngoal = [1, 1]\n')

@@ -1,0 +1,362 @@
+"""Record a pipeline run over Zenoh into the :class:`~deploy.inprocess.RunResult` scoring reads.
+
+The recorder is a Zenoh client beside the services: it subscribes to ``sim/truth``, every
+``perception/{method}/objects`` and ``perception/fused/tracks``, then declares the liveliness
+token ``alive/recorder`` (after its subscriptions, so a launcher that waits for the token
+before starting the simulator can rely on nothing being missed, DESIGN §2, §8). The messages
+are decoded by the one codec and gathered per seq by :class:`RunAccumulator`, which is pure
+and builds the very ``RunResult`` the in-process runner returns, so both paths go through
+the same :meth:`RunResult.score` (DESIGN §7).
+
+Choices of this module (DESIGN is silent on them):
+
+- Zenoh's callbacks only append the raw payload to an unbounded queue; decoding happens in
+  :meth:`Recorder.drain` on the caller's thread. Unbounded because a recorder that drops a
+  sample silently would make the score wrong; a run is at most a few thousand samples.
+- Per (method, seq) the first message wins; later ones are counted in ``duplicates``. In
+  lockstep there are none; a second report would be a restarted service.
+- A seq without a truth frame is left out of the result (scoring needs the truth to judge a
+  report) and listed in :meth:`RunAccumulator.missing` under ``"truth"``. A seq with truth but
+  without a method's report counts as "reported nothing" for that method and is listed in
+  ``missing`` under the method: the score is then computed but is not the in-process one.
+- Fused tracks become detections exactly as :func:`deploy.inprocess.track_detection` makes
+  them (position, label, confidence, track id), every published track whatever its state.
+  ``Tracks`` carries no compute time, so the fused ``compute_ms`` entries are NaN.
+- Collisions and the minimum clearance are recomputed from the truth (the ``GroundTruth``
+  message has neither): the robot's disc of the scenario's radius against every object's
+  signed distance, in seq order, counted the way :class:`sim.simulation.Simulation` counts
+  (an object entering contact is one collision, also at sample 0). Polygon vertices, circle
+  and robot pose cross msgpack as float64, so these are the simulator's numbers exactly.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import queue
+import time
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+
+from deploy.inprocess import FUSED, RunResult
+from protocol import GroundTruth, ObjectReport, ProtocolError, Tracks, decode, keys
+from services.convert import reported_to_detection
+from services.types import Detection
+from sim.geometry import signed_distance_circle, signed_distance_polygon
+from sim.scoring import TruthFrame, TruthObject
+
+SERVICE = "recorder"
+"""The recorder's liveliness name: ``alive/recorder``; pass it to the launcher's wait_for."""
+TRUTH = "truth"
+"""The :meth:`RunAccumulator.missing` entry for seqs without ground truth."""
+
+
+@dataclass(frozen=True)
+class RunClearance:
+    """Collisions and minimum clearance of a run, recomputed from its ground truth."""
+
+    collisions: int
+    """Objects that came into contact with the robot's disc (re-entering counts again)."""
+    min_clearance_px: float
+    """Smallest robot-rim-to-boundary distance, px, negative when overlapping; inf if empty."""
+
+
+def object_distances_px(center: tuple[float, float], objects: Sequence[Any]) -> np.ndarray:
+    """(M,) signed distance from `center` to each object's boundary, negative inside.
+
+    `objects` have ``polygon`` (vertices) or ``circle`` (x, y, r), as ``protocol.TruthObject``
+    or ``sim.scoring.TruthObject`` do; the same functions as the simulator's contact check.
+    """
+    c = np.asarray(center, dtype=float).reshape(1, 2)
+    out = np.full(len(objects), np.inf)
+    for i, obj in enumerate(objects):
+        if obj.polygon is not None:
+            out[i] = signed_distance_polygon(c, np.asarray(obj.polygon, dtype=float))[0]
+        elif obj.circle is not None:
+            out[i] = signed_distance_circle(c, np.asarray(obj.circle, dtype=float))[0]
+    return out
+
+
+def clearance_from_truth(
+    poses: Iterable[tuple[float, float, float]],
+    objects_per_sample: Iterable[Sequence[Any]],
+    robot_radius_px: float,
+) -> RunClearance:
+    """Collisions and minimum clearance over samples given in seq order (Simulation's rules)."""
+    if not (math.isfinite(robot_radius_px) and robot_radius_px >= 0.0):
+        raise ValueError(f"robot_radius_px: must be finite and >= 0, got {robot_radius_px}")
+    contacts: frozenset[str] = frozenset()
+    collisions = 0
+    min_clearance_px = math.inf
+    for pose, objects in zip(poses, objects_per_sample, strict=True):
+        distances = object_distances_px((pose[0], pose[1]), objects)
+        now = frozenset(
+            str(obj.id) for obj, d in zip(objects, distances, strict=True) if d < robot_radius_px
+        )
+        collisions += len(now - contacts)
+        contacts = now
+        if len(distances):
+            min_clearance_px = min(min_clearance_px, float(distances.min() - robot_radius_px))
+    return RunClearance(collisions, min_clearance_px)
+
+
+def truth_frame_of(msg: GroundTruth) -> TruthFrame:
+    """A ``GroundTruth`` message as scoring's frame, with the true turn rate (not odometry)."""
+    objects = [
+        TruthObject(
+            id=o.id,
+            dynamic=bool(o.dynamic),
+            polygon=tuple((float(x), float(y)) for x, y in o.polygon)
+            if o.polygon is not None
+            else None,
+            circle=(float(o.circle[0]), float(o.circle[1]), float(o.circle[2]))
+            if o.circle is not None
+            else None,
+        )
+        for o in msg.objects
+    ]
+    return TruthFrame.from_beam_owner(
+        msg.seq, objects, msg.beam_owner, float(msg.robot_velocity[1])
+    )
+
+
+def tracks_detections(msg: Tracks) -> tuple[Detection, ...]:
+    """Every published track as a report (as the in-process runner records fusion)."""
+    return tuple(
+        Detection(
+            center=(float(t.position[0]), float(t.position[1])),
+            label=t.label,
+            confidence=float(t.confidence),
+            track=int(t.id),
+        )
+        for t in msg.tracks
+    )
+
+
+@dataclass
+class RunAccumulator:
+    """Per-seq truth and per-method reports of one run; pure (no Zenoh)."""
+
+    scenario: str
+    """The scenario's name, for the result."""
+    samples: int
+    """How many samples the run has (seq 0 .. samples-1)."""
+    methods: tuple[str, ...]
+    """The methods expected, in result order (classifiers, then ``fused`` if fused)."""
+    robot_radius_px: float
+    """The scenario's robot radius, for collisions and clearance."""
+    duplicates: int = 0
+    """Messages for a (method, seq) or truth seq already recorded; the first one is kept."""
+    unexpected: int = 0
+    """Messages of a method not in ``methods`` or with a seq outside the run."""
+    _truth: dict[int, GroundTruth] = field(default_factory=dict, repr=False)
+    _reports: dict[str, dict[int, tuple[tuple[Detection, ...], float]]] = field(
+        default_factory=dict, repr=False
+    )
+
+    def __post_init__(self) -> None:
+        if self.samples < 0:
+            raise ValueError(f"samples: must be >= 0, got {self.samples}")
+        if len(set(self.methods)) != len(self.methods):
+            raise ValueError(f"methods: names must be unique, got {list(self.methods)}")
+        if not (math.isfinite(self.robot_radius_px) and self.robot_radius_px >= 0.0):
+            raise ValueError(
+                f"robot_radius_px: must be finite and >= 0, got {self.robot_radius_px}"
+            )
+        self._reports = {m: {} for m in self.methods}
+
+    def _in_run(self, seq: int) -> bool:
+        if 0 <= seq < self.samples:
+            return True
+        self.unexpected += 1
+        return False
+
+    def add_truth(self, msg: GroundTruth) -> None:
+        if not self._in_run(msg.seq):
+            return
+        if msg.seq in self._truth:
+            self.duplicates += 1
+            return
+        self._truth[msg.seq] = msg
+
+    def add_detections(
+        self, method: str, seq: int, detections: tuple[Detection, ...], compute_ms: float
+    ) -> None:
+        """Method `method`'s objects at `seq` (a classifier's report or fused tracks)."""
+        per_seq = self._reports.get(method)
+        if per_seq is None:
+            self.unexpected += 1
+            return
+        if not self._in_run(seq):
+            return
+        if seq in per_seq:
+            self.duplicates += 1
+            return
+        per_seq[seq] = (detections, compute_ms)
+
+    def add_report(self, method: str, msg: ObjectReport) -> None:
+        """A classifier's report; `method` is the one in the key it came on."""
+        found = tuple(reported_to_detection(o) for o in msg.objects)
+        self.add_detections(method, msg.seq, found, float(msg.compute_ms))
+
+    def add_tracks(self, msg: Tracks) -> None:
+        self.add_detections(FUSED, msg.seq, tracks_detections(msg), math.nan)
+
+    def missing(self) -> dict[str, list[int]]:
+        """Seqs not received, under ``"truth"`` and each method; only non-empty entries."""
+        out: dict[str, list[int]] = {}
+        truth = [s for s in range(self.samples) if s not in self._truth]
+        if truth:
+            out[TRUTH] = truth
+        for m in self.methods:
+            lost = [s for s in range(self.samples) if s not in self._reports[m]]
+            if lost:
+                out[m] = lost
+        return out
+
+    @property
+    def complete(self) -> bool:
+        return not self.missing()
+
+    def result(self) -> RunResult:
+        """The run as the in-process runner would report it (see the module docstring)."""
+        seqs = sorted(self._truth)
+        truths = [self._truth[s] for s in seqs]
+        clearance = clearance_from_truth(
+            (t.robot_pose for t in truths), (t.objects for t in truths), self.robot_radius_px
+        )
+        detections: dict[str, tuple[tuple[Detection, ...], ...]] = {}
+        compute_ms: dict[str, tuple[float, ...]] = {}
+        for m in self.methods:
+            got = [self._reports[m].get(s, ((), math.nan)) for s in seqs]
+            detections[m] = tuple(d for d, _ in got)
+            compute_ms[m] = tuple(ms for _, ms in got)
+        return RunResult(
+            scenario=self.scenario,
+            methods=self.methods,
+            frames=tuple(truth_frame_of(t) for t in truths),
+            detections=detections,
+            compute_ms=compute_ms,
+            collisions=clearance.collisions,
+            min_clearance_px=clearance.min_clearance_px,
+        )
+
+
+class Recorder:
+    """A Zenoh client recording one run into a :class:`RunAccumulator`; a context manager.
+
+    On entry: opens a client session to `endpoint`, subscribes, then declares
+    ``alive/{service}``. On exit: undeclares everything and closes the session. Read the
+    recording with :meth:`wait_complete` / :meth:`drain` and ``accumulator.result()``.
+    """
+
+    def __init__(
+        self,
+        accumulator: RunAccumulator,
+        endpoint: str,
+        robot: str = keys.DEFAULT_ROBOT,
+        service: str = SERVICE,
+    ) -> None:
+        keys.alive(service, robot)  # a bad name fails here, not after the session opened
+        self.accumulator = accumulator
+        self.endpoint = endpoint
+        self.robot = robot
+        self.service = service
+        self.rejected = 0
+        """Payloads the codec refused (counted, skipped)."""
+        self.last_error: str | None = None
+        self._inbox: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
+        self._declared: list[Any] = []
+        self._session: Any = None
+
+    def __enter__(self) -> Recorder:
+        import zenoh
+
+        from deploy.zenoh_config import profile, to_zenoh
+
+        self._session = zenoh.open(to_zenoh(profile("client", connect=[self.endpoint])))
+        try:
+            for key in (keys.truth(self.robot), keys.perception("*", self.robot),
+                        keys.tracks(self.robot)):
+                self._declared.append(self._session.declare_subscriber(key, self._enqueue))
+            token = self._session.liveliness().declare_token(keys.alive(self.service, self.robot))
+            self._declared.append(token)
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    def close(self) -> None:
+        for handle in reversed(self._declared):
+            with contextlib.suppress(Exception):  # the session may be gone already
+                handle.undeclare()
+        self._declared.clear()
+        if self._session is not None:
+            self._session.close()
+            self._session = None
+
+    def _enqueue(self, sample: Any) -> None:
+        self._inbox.put((str(sample.key_expr), sample.payload.to_bytes()))
+
+    def drain(self) -> int:
+        """Decode and file everything received so far; returns how many messages were filed."""
+        filed = 0
+        while True:
+            try:
+                key, payload = self._inbox.get_nowait()
+            except queue.Empty:
+                return filed
+            try:
+                msg = decode(payload)
+            except ProtocolError as exc:
+                self.rejected += 1
+                self.last_error = f"rejected on {key}: {exc}"
+                continue
+            acc = self.accumulator
+            method = keys.method_from_perception_key(key)
+            if isinstance(msg, GroundTruth):
+                acc.add_truth(msg)
+            elif isinstance(msg, Tracks):
+                acc.add_tracks(msg)
+            elif isinstance(msg, ObjectReport) and method is not None:
+                acc.add_report(method, msg)
+            else:
+                acc.unexpected += 1
+                continue
+            filed += 1
+
+    def wait_complete(self, timeout_s: float, poll_s: float = 0.05) -> bool:
+        """Drain until every expected message is there or `timeout_s` passed; True if complete.
+
+        After the simulator's last sample the last reports may still be on their way to this
+        subscriber (the simulator's own receipt of them says nothing about ours).
+        """
+        deadline = time.monotonic() + timeout_s
+        while True:
+            self.drain()
+            if self.accumulator.complete:
+                return True
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(poll_s)
+
+
+def describe_missing(missing: Mapping[str, Sequence[int]], limit: int = 8) -> str:
+    """One line per stream: which seqs never arrived (at most `limit` listed)."""
+    lines = []
+    for name, seqs in missing.items():
+        shown = ", ".join(str(s) for s in seqs[:limit]) + (" ..." if len(seqs) > limit else "")
+        lines.append(f"{name}: {len(seqs)} samples missing ({shown})")
+    return "\n".join(lines)
