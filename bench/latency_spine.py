@@ -65,8 +65,8 @@ def measure(samples: int, realtime: bool, port: int, scenario: Path) -> dict[str
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "bench.toml"
         path.write_text(text)
-        opts = RunOptions(scenario=path, methods=[], realtime=realtime, listen=endpoint, score=False,
-                          wait_for=("bench",), status_interval_s=5.0)
+        opts = RunOptions(scenario=path, methods=[], realtime=realtime, listen=endpoint,
+                          score=False, wait_for=("bench",), status_interval_s=5.0)
         result: dict[str, int] = {}
         runner = threading.Thread(target=lambda: result.setdefault("rc", launch(opts)))
         runner.start()
