@@ -204,7 +204,7 @@ class RunAccumulator:
         self.add_detections(method, msg.seq, found, float(msg.compute_ms))
 
     def add_tracks(self, msg: Tracks) -> None:
-        self.add_detections(FUSED, msg.seq, tracks_detections(msg), math.nan)
+        self.add_detections(FUSED, msg.seq, tracks_detections(msg), msg.compute_ms)
 
     def missing(self) -> dict[str, list[int]]:
         """Seqs not received, under ``"truth"`` and each method; only non-empty entries."""

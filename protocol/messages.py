@@ -177,6 +177,8 @@ class Track:
 class Tracks(Message):
     methods: tuple[str, ...] = ()
     tracks: tuple[Track, ...] = ()
+    compute_ms: float = 0.0
+    """Time fusion spent on this sample (association, vote, tracking)."""
 
     TYPE: ClassVar[str] = "Tracks"
 

@@ -190,7 +190,12 @@ class LiveServices:
 
 
 def tracks_message(
-    fused: Iterable[FusedTrack], methods: Iterable[str], robot: str, seq: int, stamp: float
+    fused: Iterable[FusedTrack],
+    methods: Iterable[str],
+    robot: str,
+    seq: int,
+    stamp: float,
+    compute_ms: float = 0.0,
 ) -> Tracks:
     """The wire form of one fused seq (a FusedTrack mirrors protocol.Track field by field)."""
     return Tracks(
@@ -213,6 +218,7 @@ def tracks_message(
             )
             for t in fused
         ),
+        compute_ms=compute_ms,
     )
 
 
@@ -342,8 +348,10 @@ def _loop(
             detections = {m: [reported_to_detection(o) for o in r.objects]
                           for m, r in ready.reports.items()}
             with lock:
+                started = time.perf_counter()
                 fused = fusion.update(detections, omega_of.get(ready.seq, 0.0))
-            out.put(tracks_message(fused, ready.reports, robot, ready.seq, time.time()))
+                ms = (time.perf_counter() - started) * 1000.0
+            out.put(tracks_message(fused, ready.reports, robot, ready.seq, time.time(), ms))
             counts[ready.why] += 1
         publish_status()
 

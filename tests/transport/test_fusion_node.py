@@ -169,8 +169,10 @@ def test_fusion_node_votes_by_majority_changes_rule_by_admin_and_survives_garbag
             assert msg.methods == ("cba1", "mba", "sta")
             assert _label_at(msg, P) == "dynamic"  # 2 of 3
             assert _label_at(msg, Q) == "static"  # 1 of 3
+        # The long deadline never fired: every seq was complete on the last report. (Status is
+        # updated just after the Tracks go out, so give it a moment.)
+        assert wait_until(lambda: _status(probe)["fused_complete"] == 3, 5.0)
         st = _status(probe)
-        # The long deadline never fired: every seq was complete on the last report.
         assert (st["fused_complete"], st["fused_by_deadline"], st["rule"]) == (
             3, 0, "majority")
 
@@ -196,6 +198,7 @@ def test_fusion_node_votes_by_majority_changes_rule_by_admin_and_survives_garbag
             labels.append(_label_at(msg, Q))
         assert labels[-1] == "dynamic" and labels[0] == "static"
 
+        assert wait_until(lambda: _status(probe)["fused_complete"] == 6, 5.0)
         st = _status(probe)
         counters = st["keys"][keys.perception("*")]
         assert counters["rejected"] == 2 and counters["received"] == 18
