@@ -1,5 +1,14 @@
 """Zenoh session profiles as data (DESIGN §2 ``deploy/``: local, multi-host).
 
+The profiles (``docs/deploy.md`` says which to use where):
+
+- ``local-router``: the embedded router of ``dynobs run``; listens, connects nowhere.
+- ``local-client``: every service, connected to its host's router.
+- ``host-router``: the router of one host of a multi-host launch (``dynobs launch``): listens
+  on that host's interface address(es) and connects to the other hosts' routers, retrying
+  until they are up.
+- ``peer``: a peer that meets others only through explicit endpoints.
+
 A profile is a plain dict of json5 fragments keyed by Zenoh config path; :func:`to_zenoh`
 turns it into a ``zenoh.Config``. Keeping them as data lets a test (or a user) read what a
 profile sets without opening a session.
@@ -21,6 +30,17 @@ DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_LEASE_MS = 1000
 """transport/link/tx/lease: with keep_alive 4 a silent peer is dropped after 1 s."""
 
+DEFAULT_HOST_LEASE_MS = 3000
+"""Lease of a multi-host router: a link between hosts (often Wi-Fi to a robot) survives a
+dropout shorter than this; a host that died is noticed within about this long."""
+HOST_CONNECT_RETRY: dict[str, Any] = {
+    "period_init_ms": 250,
+    "period_max_ms": 2000,
+    "period_increase_factor": 2,
+}
+"""How a host router retries a router that is not up yet (hosts start in any order): first
+after 250 ms, then doubling up to every 2 s, so a late host is linked within ~2 s."""
+
 Mode = Literal["router", "client", "peer"]
 
 _COMMON: dict[str, Any] = {
@@ -39,6 +59,18 @@ PROFILES: dict[str, dict[str, Any]] = {
     "local-client": {**_COMMON, "mode": "client", "listen/endpoints": []},
     # A peer that meets others only through explicit endpoints (multi-host without router).
     "peer": {**_COMMON, "mode": "peer"},
+    # One host's router in a multi-host launch: listens on the host's address(es), connects
+    # to the other hosts' routers. timeout_ms -1 with exit_on_failure false: opening does not
+    # fail when a peer router is down, the connection is retried in the background forever
+    # (0 would mean "try once", and a host started before the other would never link).
+    "host-router": {
+        **_COMMON,
+        "mode": "router",
+        "transport/link/tx/lease": DEFAULT_HOST_LEASE_MS,
+        "connect/timeout_ms": -1,
+        "connect/exit_on_failure": False,
+        "connect/retry": HOST_CONNECT_RETRY,
+    },
 }
 
 
@@ -64,6 +96,25 @@ def profile(
         frag["listen/endpoints"] = list(listen)
     elif mode == "router":
         frag["listen/endpoints"] = [DEFAULT_ROUTER_ENDPOINT]
+    return frag
+
+
+def host_router(
+    listen: Sequence[str],
+    connect: Sequence[str] = (),
+    lease_ms: int = DEFAULT_HOST_LEASE_MS,
+) -> dict[str, Any]:
+    """The ``host-router`` profile: listen on `listen` (this host's endpoints, reachable from
+    the other hosts), connect to `connect` (the other hosts' routers)."""
+    if lease_ms <= 0:
+        raise ValueError(f"lease_ms must be positive, got {lease_ms}")
+    if not listen:
+        raise ValueError("listen: a host router needs at least one endpoint")
+    frag = dict(PROFILES["host-router"])
+    frag["transport/link/tx/lease"] = lease_ms
+    frag["connect/retry"] = dict(HOST_CONNECT_RETRY)
+    frag["listen/endpoints"] = list(listen)
+    frag["connect/endpoints"] = list(connect)
     return frag
 
 
