@@ -128,3 +128,42 @@ def test_decoupling_leaves_one_object_alone() -> None:
 def test_config_rejects_bad_values_naming_the_field(field: str, value: Any) -> None:
     with pytest.raises(ValueError, match=field):
         ClassifyConfig(**{field: value})
+
+
+def test_blob_within_the_noise_is_static_whatever_its_ratio() -> None:
+    rng = np.random.default_rng(7)
+    rows = np.column_stack([
+        150.0 + rng.normal(0.0, 0.8, 5), 90.0 + rng.normal(0.0, 0.8, 5),
+        np.arange(5.0), np.full(5, 14.0),
+    ])
+    st = cluster_stats(rows[:, :2], np.arange(5))
+    assert st.std_ratio > 0.3  # a round blob: CBA-I_CLAS alone would call it dynamic
+    reports = cba1_analyse(rows, POSE)
+    assert [r.label for r in reports] == ["static"]
+
+
+def test_decoupling_splits_two_objects_on_non_neighbouring_beams_within_the_link() -> None:
+    # Two walkers 12 px apart at every instant (under the 15 px link) but seen by beams two
+    # apart: distinct at each timestamp, so decoupled; on neighbouring beams they would not be.
+    rows = []
+    for t in range(5):
+        rows.append([100.0 + 4 * t, 50.0, t, 8.0])
+        rows.append([100.0 + 4 * t, 62.0, t, 10.0])
+    arr = np.array(rows)
+    idx = np.arange(len(arr))
+    assert len(decouple(arr[:, :2], arr[:, 2], idx, beams=arr[:, 3])) == 2
+    beams_adjacent = np.where(arr[:, 3] == 10.0, 9.0, 8.0)
+    assert len(decouple(arr[:, :2], arr[:, 2], idx, beams=beams_adjacent)) == 1
+
+
+def test_pemd_needs_more_than_the_cone_jitter_far_away() -> None:
+    # One echo in each of two samples, 6 px apart along a line: beyond the 4 px floor at
+    # 20 px range, but not at 90 px, where the §3.3 cone correction can move an echo by
+    # r tan(5 deg) ~ 7.9 px with no motion at all.
+    rows = np.array([[0.0, 0.0, 0.0, 0.0], [0.0, 6.0, 1.0, 0.0]])
+    st = cluster_stats(rows[:, :2], np.arange(2))
+    cfg = ClassifyConfig()
+    near = PoseEstimate(20.0, 3.0, np.pi, v=0.0)
+    far = PoseEstimate(90.0, 3.0, np.pi, v=0.0)
+    assert pemd_time(rows[:, :2], rows[:, 2], st, near, cfg) is not None
+    assert pemd_time(rows[:, :2], rows[:, 2], st, far, cfg) is None

@@ -105,3 +105,17 @@ def test_empty_and_single_inputs() -> None:
 def test_config_rejects_bad_values_naming_the_field(field: str, value: Any) -> None:
     with pytest.raises(ValueError, match=field):
         ClusConfig(**{field: value})
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_closed_form_cluster_eigen_decomposition_matches_lapack(seed: int) -> None:
+    from services.classifiers.cba.stats import cluster_stats
+
+    rng = np.random.default_rng(seed)
+    xy = rng.normal(size=(9, 2)) @ rng.normal(size=(2, 2))
+    st = cluster_stats(xy, np.arange(9))
+    cov = np.cov(xy.T, bias=True)
+    vals = np.linalg.eigvalsh(cov)[::-1]
+    assert np.allclose(st.eigvals_px2, vals)
+    for k in range(2):
+        assert np.allclose(cov @ st.eigvecs[:, k], vals[k] * st.eigvecs[:, k])

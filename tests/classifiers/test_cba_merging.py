@@ -75,3 +75,60 @@ def test_perpendicular_touching_clusters_stay_apart() -> None:
 def test_config_rejects_bad_values_naming_the_field(field: str, value: Any) -> None:
     with pytest.raises(ValueError, match=field):
         CcmConfig(**{field: value})
+
+
+def _tracks(offsets_x: list[float], step: tuple[float, float], beams: list[int]) -> np.ndarray:
+    """One sonar track per offset: the same spot of a moving face in five samples."""
+    rows = []
+    for x0, b in zip(offsets_x, beams, strict=True):
+        for t in range(5):
+            rows.append([x0 + t * step[0], 50.0 + t * step[1], float(t), float(b)])
+    return np.array(rows)
+
+
+def test_neighbouring_sonar_tracks_on_one_moving_face_merge() -> None:
+    # Form (ii): three parallel tracks 9 px apart, all seen in every sample, from beams
+    # 7, 8, 9 (a face moving away seen by three sonars). Time-disjointness fails here.
+    rows = _tracks([0.0, 9.0, 18.0], (0.5, 3.0), [7, 8, 9])
+    parts = [np.arange(5), 5 + np.arange(5), 10 + np.arange(5)]
+    groups = merge_compatible(rows[:, :2], rows[:, 2], _stats(rows, parts), [3.0] * 3,
+                              beams=rows[:, 3])
+    assert len(groups) == 1
+
+
+def test_same_tracks_seen_by_non_neighbouring_beams_stay_apart() -> None:
+    # The same geometry from beams 3, 8, 13: three objects, not one surface.
+    rows = _tracks([0.0, 9.0, 18.0], (0.5, 3.0), [3, 8, 13])
+    parts = [np.arange(5), 5 + np.arange(5), 10 + np.arange(5)]
+    groups = merge_compatible(rows[:, :2], rows[:, 2], _stats(rows, parts), [3.0] * 3,
+                              beams=rows[:, 3])
+    assert len(groups) == 3
+
+
+def test_static_corner_faces_on_neighbouring_beams_stay_apart() -> None:
+    # Two perpendicular static faces touching at a corner, seen together in every sample:
+    # adjacency alone would make an L (a "dynamic" shape); Eq. (5) keeps the lines apart.
+    a = np.vstack([edge((0.0, 0.0), (30.0, 0.0), 3.0, t, beam0=0) for t in range(5)])
+    b = np.vstack([edge((31.0, 2.0), (31.0, 30.0), 3.0, t, beam0=11) for t in range(5)])
+    rows = np.vstack([a, b])
+    parts = [np.arange(len(a)), len(a) + np.arange(len(b))]
+    groups = merge_compatible(rows[:, :2], rows[:, 2], _stats(rows, parts), [3.0, 3.0],
+                              beams=rows[:, 3])
+    assert len(groups) == 2
+
+
+def test_split_wall_of_sonar_tracks_merges_across_a_beam_gap() -> None:
+    # A static wall rescanned: dense tracks (1 px steps) 8 px apart; the walk's v_th (1 px)
+    # says nothing about that gap, the gap along the wall does (see the module doc).
+    rng = np.random.default_rng(4)
+    rows = []
+    for k, y0 in enumerate([0.0, 8.0, 16.0, 24.0, 32.0]):
+        for t in range(5):
+            rows.append([rng.normal(0.0, 0.2), y0 + t, float(t), float(k)])
+    arr = np.array(rows)
+    lower = np.flatnonzero(arr[:, 1] < 12.0)
+    upper = np.flatnonzero(arr[:, 1] >= 12.0)
+    # Upper piece starts one beam gap past the lower (the split of Fig. 16c).
+    groups = merge_compatible(arr[:, :2], arr[:, 2], _stats(arr, [lower, upper]), [1.0, 1.0],
+                              beams=arr[:, 3] * 3)
+    assert len(groups) == 1

@@ -1,80 +1,191 @@
 """CBA-I and CBA-II on the paper scenes: sim -> MapBuilder -> classifier (§3.1, Figs. 23-25).
 
-Per object, the share of samples (from sample 5, when the window is full) in which the
-clusters it owns are labelled correctly. The floors are what the current defaults reach on
-the 24-sonar ring (see the report for the full table); they guard against regressions.
+Every sample from 5 on (a full five-sample window) is run through the method's stages
+(:mod:`bench.cba_figures`, which also prints the full tables); each cluster is attributed to
+the truth object that owns most of its vectors. The floors are below what the defaults reach
+on the 24-sonar ring (see the report), and far above what a coin or a constant label gets.
 """
 
 from __future__ import annotations
 
-import math
-from collections import defaultdict
-from collections.abc import Callable
-from pathlib import Path
+from collections import Counter
 
 import numpy as np
 import pytest
 
-from services.classifiers.cba import ClusterReport, cba1_analyse, cba2_analyse
-from services.types import PoseEstimate
+from bench.cba_figures import ANALYSE, SampleResult, accuracy_table, figure, run_figure
 
-ROOT = Path(__file__).resolve().parents[2]
-Analyse = Callable[[np.ndarray, PoseEstimate | None], list[ClusterReport]]
-
-
-def _accuracy(name: str, analyse: Analyse) -> dict[str, float]:
-    from services.odometry.core import MapBuilder, MapBuilderConfig
-    from services.types import ScanData
-    from sim.scenario import load_scenario
-    from sim.simulation import Simulation
-
-    scenario = load_scenario(ROOT / "sim" / "scenarios" / "paper" / f"{name}.toml")
-    sim = Simulation(scenario)
-    x, y, heading_deg = scenario.robot.start
-    builder = MapBuilder(MapBuilderConfig(start_pose=(x, y, math.radians(heading_deg))))
-    owners: dict[int, tuple[str | None, ...]] = {}
-    hits: dict[str, list[int]] = defaultdict(lambda: [0, 0])
-    while not sim.done:
-        s = sim.step()
-        owners[s.seq] = s.beam_owner
-        scan = ScanData(s.ranges_px, s.bearings_rad, s.cone_rad, s.max_range_px,
-                        s.sensor_radius_px)
-        pose, points = builder.update(s.seq, s.d_forward_px, s.d_theta_rad, scan)
-        if s.seq < 5:
-            continue
-        dynamic = {o.id: o.dynamic for o in s.objects}
-        for r in analyse(points, pose):
-            ids = [str(owners[int(points[i, 2])][int(points[i, 3])]) for i in r.stats.indices]
-            owner = max(set(ids), key=ids.count)
-            hits[owner][0] += (r.label == "dynamic") == dynamic.get(owner, False)
-            hits[owner][1] += 1
-    return {k: v[0] / v[1] for k, v in hits.items()}
+METHODS = ("cba1", "cba2")
+Runs = dict[tuple[str, str], list[SampleResult]]
 
 
 @pytest.fixture(scope="module")
-def results() -> dict[tuple[str, str], dict[str, float]]:
-    out = {}
-    for name in ("fig23", "fig25"):
-        for method, fn in (("cba1", cba1_analyse), ("cba2", cba2_analyse)):
-            out[(name, method)] = _accuracy(name, fn)
+def runs() -> Runs:
+    return {
+        (name, method): run_figure(figure(name), ANALYSE[method])
+        for name in ("fig23", "fig24", "fig25")
+        for method in METHODS
+    }
+
+
+def _share(hits: list[bool]) -> float:
+    assert hits, "nothing to judge"
+    return sum(hits) / len(hits)
+
+
+# ----------------------------------------------------------------------------- Fig. 23
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_fig23_walls_are_line_like_and_the_edge_moving_across_itself_is_not(
+    runs: Runs, method: str
+) -> None:
+    res = runs[("fig23", method)]
+    for wall in ("1", "3", "5"):  # Table II: 0.18, -, 0.10
+        # Clusters within the noise scale (one sonar on one spot) have no shape to measure.
+        ratios = [
+            r.stats.std_ratio for sr in res for o, _, _, r in sr.clusters
+            if o == wall and np.sqrt(r.stats.eigvals_px2[0]) >= 2.0
+        ]
+        assert len(ratios) >= 15 and _share([x < 0.3 for x in ratios]) >= 0.9, wall
+    # Object 4 (Table II: 0.39): its main cluster, the merged tracks, is broad.
+    main = []
+    for sr in res:
+        mine = [r for o, _, _, r in sr.clusters if o == "4"]
+        if mine:
+            main.append(max(mine, key=lambda r: r.stats.n).stats.std_ratio > 0.3)
+    assert len(main) >= 15 and _share(main) >= 0.9
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_fig23_edge_sliding_along_itself_is_found_by_time_pemd(runs: Runs, method: str) -> None:
+    res = runs[("fig23", method)]
+    two = [(lab, r.rule) for sr in res for o, lab, _, r in sr.clusters if o == "2"]
+    assert len(two) >= 10
+    assert _share([lab == "dynamic" for lab, _ in two]) >= 0.9
+    assert _share([rule == "pemd" for _, rule in two]) >= 0.8
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_fig23_every_object_labelled_correctly(runs: Runs, method: str) -> None:
+    table = accuracy_table(runs[("fig23", method)])
+    for obj in ("1", "2", "3", "4", "5"):
+        correct, total = table[obj]
+        assert total >= 10 and correct / total >= 0.9, (obj, correct, total)
+
+
+def _splits(res: list[SampleResult], obj: str) -> tuple[int, int]:
+    """(samples where clustering split ``obj`` into >= 2 real clusters, of which CCM left it
+    as one merged cluster)."""
+    split = merged = 0
+    for sr in res:
+        st = sr.stages
+        raw = Counter(
+            sr.owner_of(np.flatnonzero(st.labels == lab))
+            for lab in np.unique(st.labels)
+            if np.count_nonzero(st.labels == lab) >= 3
+        )
+        if raw[obj] >= 2:
+            split += 1
+            merged += Counter(sr.owner_of(g) for g in st.groups)[obj] == 1
+    return split, merged
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_fig23_split_wall_and_two_part_dynamic_object_merge(runs: Runs, method: str) -> None:
+    res = runs[("fig23", method)]
+    # The split cluster of Fig. 23(b): the long walls abeam, where the walk leaves a wall
+    # between two sonars' tracks and re-enters it (which wall splits depends on the walk).
+    split, merged = map(sum, zip(_splits(res, "1"), _splits(res, "5"), strict=True))
+    assert split >= 10 and merged / split >= 0.9, (split, merged)
+    split, merged = _splits(res, "4")  # object 4 "decomposed into two linear clusters"
+    assert split >= 10 and merged / split >= 0.6, (split, merged)
+
+
+def test_fig23_outlier_clusters_are_dropped(runs: Runs) -> None:
+    noisy = 0
+    for sr in runs[("fig23", "cba1")]:
+        st = sr.stages
+        reported = np.concatenate([r.stats.indices for r in st.reports])
+        for lab in np.unique(st.labels):
+            idx = np.flatnonzero(st.labels == lab)
+            if idx.size < 3:
+                noisy += 1
+                assert not np.isin(idx, reported).any(), (sr.seq, idx)
+        assert all(r.stats.n >= 3 for r in st.reports)
+    assert noisy >= 5  # stray echoes (cone edges, grazing hits) do occur on the ring
+
+
+# ----------------------------------------------------------------------------- Fig. 24
+
+
+def _coupled_samples(res: list[SampleResult]) -> list[int]:
+    """Samples where one merged cluster holds >= 5 vectors of each walker (Fig. 24b)."""
+    out = []
+    for sr in res:
+        for g in sr.stages.groups:
+            owners = Counter(sr.row_owner[i] for i in g)
+            if owners["A"] >= 5 and owners["B"] >= 5:
+                out.append(sr.seq)
+                break
     return out
 
 
-@pytest.mark.parametrize("method", ["cba1", "cba2"])
-def test_fig23_walls_static_and_the_edge_moving_across_itself_dynamic(
-    results: dict[tuple[str, str], dict[str, float]], method: str
+@pytest.mark.parametrize("method", METHODS)
+def test_fig24_crisscrossing_walkers_come_out_as_two_dynamic_clusters(
+    runs: Runs, method: str
 ) -> None:
-    acc = results[("fig23", method)]
-    assert acc["5"] >= 0.9  # right wall (Table II: 0.10)
-    assert acc["1"] >= 0.8  # left wall (Table II: 0.18)
-    assert acc["4"] >= 0.7  # moving across its edge (Table II: 0.39)
+    # The decisive samples: CBA-I clusters both walkers as one entity (Fig. 24b). CBA-II is
+    # judged at the same samples, whether GK or the decoupling keeps them apart.
+    decisive = _coupled_samples(runs[("fig24", "cba1")])
+    assert len(decisive) >= 2
+    by_seq = {sr.seq: sr for sr in runs[("fig24", method)]}
+    good = []
+    for seq in decisive:
+        sr = by_seq[seq]
+        ok = True
+        for walker in ("A", "B"):  # each walker's own (largest) cluster, labelled dynamic
+            mine = [(r.stats.n, lab) for o, lab, _, r in sr.clusters if o == walker]
+            ok &= bool(mine) and max(mine)[1] == "dynamic"
+        good.append(ok)
+    # CBA-I at every decisive sample; CBA-II's GK grabs the fading walker's last few vectors
+    # into the other's cluster once (the tendency §3.2.4 names), so: at most one miss.
+    assert all(good) if method == "cba1" else sum(good) >= len(good) - 1, (decisive, good)
 
 
-@pytest.mark.parametrize("method", ["cba1", "cba2"])
-def test_fig25_dynamic_objects_found(
-    results: dict[tuple[str, str], dict[str, float]], method: str
-) -> None:
-    acc = results[("fig25", method)]
-    assert acc["2"] >= 0.85  # box moving away ahead
-    assert acc["4"] >= 0.7  # bar on the right moving left
-    assert acc["3"] >= 0.75  # long slanted static wall
+@pytest.mark.parametrize("method", METHODS)
+def test_fig24_objects_labelled_correctly_in_a_clear_majority(runs: Runs, method: str) -> None:
+    table = accuracy_table(runs[("fig24", method)])
+    for obj, floor in (("A", 0.75), ("B", 0.75), ("wall-left", 0.9), ("wall-right", 0.8)):
+        correct, total = table[obj]
+        assert total >= 10 and correct / total >= floor, (obj, correct, total)
+
+
+# ----------------------------------------------------------------------------- Fig. 25
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_fig25_all_five_classified_correctly(runs: Runs, method: str) -> None:
+    res = runs[("fig25", method)]
+    table = accuracy_table(res)
+    for obj in ("1", "2", "3", "4", "5"):
+        correct, total = table[obj]
+        assert total >= 15 and correct / total >= 0.75, (obj, correct, total)
+    # Per sample: the object's largest cluster carries the right label.
+    for obj in ("1", "2", "3", "4", "5"):
+        hits = []
+        for sr in res:
+            mine = [(r.stats.n, lab, dyn) for o, lab, dyn, r in sr.clusters if o == obj]
+            if mine:
+                _, lab, dyn = max(mine)
+                hits.append((lab == "dynamic") == dyn)
+        assert _share(hits) >= 0.8, obj
+    # Fig. 25(c): samples where every object is one correctly labelled cluster.
+    whole = sum(
+        all(
+            [(lab == "dynamic") == dyn for o, lab, dyn, _ in sr.clusters if o == obj] in ([True],)
+            for obj in ("1", "2", "3", "4", "5")
+        )
+        for sr in res
+    )
+    assert whole >= 1

@@ -263,6 +263,10 @@ def test_fig23_thin_static_walls_and_two_dynamic() -> None:
     assert cos_between(long_axis(polygon_of(st4)), np.array(st4.velocity)) < 0.01  # across edge
     seen = {owner(s, k) for s in samples for k in range(24)}
     assert {"1", "2", "3", "4", "5"} <= seen
+    # Close enough for the ring to see each object with several sensors (Fig. 23b's
+    # well-populated clouds): the two walls abeam with at least four at once.
+    for obj_id, beams in (("1", 4), ("5", 4), ("3", 2), ("4", 2)):
+        assert max(sum(o == obj_id for o in s.beam_owner) for s in samples) >= beams, obj_id
 
 
 def test_fig24_paths_crisscross_within_a_few_samples_without_touching() -> None:
@@ -278,6 +282,8 @@ def test_fig24_paths_crisscross_within_a_few_samples_without_touching() -> None:
     assert any({t, t + 1, t + 2, t + 3, t + 4} & seen_a and {t, t + 1, t + 2, t + 3, t + 4}
                & seen_b for t in range(len(samples)))
     assert sum(not o.moving for o in scenario("fig24").obstacles) == 2
+    # Far enough apart at every instant for the ring to tell them apart (two beams or more).
+    assert np.min(np.hypot(*(a[:, :2] - b[:, :2]).T)) > 15.0
 
 
 def test_fig25_labels_run_clockwise_three_dynamic() -> None:
@@ -291,6 +297,12 @@ def test_fig25_labels_run_clockwise_three_dynamic() -> None:
         clockwise_from_left.append((90.0 - bearing) % 360.0)
     assert clockwise_from_left == sorted(clockwise_from_left)
     assert {o.id for o in sc.obstacles if o.moving} == {"1", "2", "4"}
+    samples = run("fig25")
+    for obj_id in ("1", "2", "4"):  # each moves across its long (visible) edge
+        st = state(samples[3], obj_id)
+        assert cos_between(long_axis(polygon_of(st)), np.array(st.velocity)) < 0.01, obj_id
+    for obj_id in ("1", "2", "3", "4", "5"):  # each seen by at least three sonars at once
+        assert max(sum(o == obj_id for o in s.beam_owner) for s in samples) >= 3, obj_id
 
 
 def test_fig27_goal_driven_two_walkers_in_quick_succession_on_collision_course() -> None:

@@ -5,9 +5,12 @@ from .classifier import (
     Cba1Config,
     Cba2Classifier,
     Cba2Config,
+    Stages,
     cba1_analyse,
+    cba1_stages,
     cba2_analyse,
     cba2_labels,
+    cba2_stages,
 )
 from .classify import ClassifyConfig, ClusterReport, classify_cluster, decouple, pemd_time
 from .clus import ClusConfig, ClusResult, KdTreeSearch, NaiveSearch, cba1_clus
@@ -32,11 +35,14 @@ __all__ = [
     "KdTreeSearch",
     "NaiveSearch",
     "ReassignConfig",
+    "Stages",
     "UnionFind",
     "cba1_analyse",
+    "cba1_stages",
     "cba1_clus",
     "cba2_analyse",
     "cba2_labels",
+    "cba2_stages",
     "classify_cluster",
     "cluster_stats",
     "clusters_from_labels",

@@ -31,7 +31,7 @@ import numpy as np
 from services.classifiers.base import Classifier, Input
 from services.types import Detection, Observation, PoseEstimate
 
-from .classify import ClassifyConfig, ClusterReport, classify_groups, drop_noise
+from .classify import ClassifyConfig, ClusterReport, classify_cluster, decouple, drop_noise
 from .clus import ClusConfig, cba1_clus
 from .gk import GkConfig, gustafson_kessel
 from .merging import CcmConfig, merge_compatible
@@ -86,29 +86,66 @@ def _finite_rows(points: np.ndarray) -> np.ndarray:
     return out
 
 
+@dataclass(frozen=True)
+class Stages:
+    """Every intermediate result of one CBA run on one window (for tests and diagnosis)."""
+
+    points: np.ndarray
+    """(N, 4) the finite rows of the window that were clustered; indices below refer to it."""
+    labels: np.ndarray
+    """(N,) cluster of every vector straight out of CBA1.CLUS or GK (+ reassignment)."""
+    groups: tuple[np.ndarray, ...]
+    """Index arrays after the noise rule and compatible cluster merging."""
+    decoupled: tuple[np.ndarray, ...]
+    """Index arrays after the dynamic decoupling of §3.1 (what is classified)."""
+    reports: tuple[ClusterReport, ...]
+    """The classified clusters, as the node publishes them."""
+
+
 def _shared_tail(
     points: np.ndarray, labels: np.ndarray, v_th_px: np.ndarray, pose: PoseEstimate | None,
     ccm: CcmConfig, classify: ClassifyConfig,
-) -> list[ClusterReport]:
+) -> Stages:
     xy = points[:, :2]
     clusters = [
         c for c in clusters_from_labels(xy, labels) if c.n >= classify.min_points
     ]
     v_ss = [float(v_th_px[labels[c.indices[0]]]) for c in clusters]
-    groups = merge_compatible(xy, points[:, 2], clusters, v_ss, ccm)
-    return classify_groups(points, drop_noise(groups, classify.min_points), pose, classify)
+    groups = drop_noise(
+        merge_compatible(xy, points[:, 2], clusters, v_ss, ccm, points[:, 3]),
+        classify.min_points,
+    )
+    decoupled = drop_noise(
+        [d for g in groups for d in decouple(xy, points[:, 2], g, classify, points[:, 3])],
+        classify.min_points,
+    )
+    reports = [
+        classify_cluster(xy, points[:, 2], points[:, 3], g, pose, classify) for g in decoupled
+    ]
+    return Stages(points, labels, tuple(groups), tuple(decoupled), tuple(reports))
+
+
+def _empty(points: np.ndarray) -> Stages:
+    return Stages(points, np.zeros(0, dtype=np.intp), (), (), ())
+
+
+def cba1_stages(
+    points: np.ndarray, pose: PoseEstimate | None, config: Cba1Config = Cba1Config()
+) -> Stages:
+    """The whole CBA-I chain on a window ``points`` (N, 4) with its intermediate results."""
+    pts = _finite_rows(points)
+    if len(pts) == 0:
+        return _empty(pts)
+    res = cba1_clus(pts[:, :2], config.clus)
+    return _shared_tail(pts, res.labels, res.v_th_px, pose, config.ccm, config.classify)
 
 
 def cba1_analyse(
     points: np.ndarray, pose: PoseEstimate | None, config: Cba1Config = Cba1Config()
 ) -> list[ClusterReport]:
     """The whole CBA-I chain on a window ``points`` (N, 4): CLUS, noise, CCM, decoupling,
-    classification."""
-    pts = _finite_rows(points)
-    if len(pts) == 0:
-        return []
-    res = cba1_clus(pts[:, :2], config.clus)
-    return _shared_tail(pts, res.labels, res.v_th_px, pose, config.ccm, config.classify)
+    classification. Report indices refer to the finite rows of ``points``."""
+    return list(cba1_stages(points, pose, config).reports)
 
 
 def cba2_labels(xy: np.ndarray, config: Cba2Config = Cba2Config()) -> np.ndarray:
@@ -119,20 +156,27 @@ def cba2_labels(xy: np.ndarray, config: Cba2Config = Cba2Config()) -> np.ndarray
     return out
 
 
-def cba2_analyse(
+def cba2_stages(
     points: np.ndarray, pose: PoseEstimate | None, config: Cba2Config = Cba2Config()
-) -> list[ClusterReport]:
-    """The whole CBA-II chain on a window ``points`` (N, 4): GK, reassignment, noise, CCM,
-    decoupling, classification."""
+) -> Stages:
+    """The whole CBA-II chain on a window ``points`` (N, 4) with its intermediate results."""
     pts = _finite_rows(points)
     if len(pts) == 0:
-        return []
+        return _empty(pts)
     xy = pts[:, :2]
     labels = cba2_labels(xy, config)
     v_ss = np.array(
         [mean_nn_distance_px(xy[labels == k]) for k in range(int(labels.max()) + 1)]
     )
     return _shared_tail(pts, labels, v_ss, pose, config.ccm, config.classify)
+
+
+def cba2_analyse(
+    points: np.ndarray, pose: PoseEstimate | None, config: Cba2Config = Cba2Config()
+) -> list[ClusterReport]:
+    """The whole CBA-II chain on a window ``points`` (N, 4): GK, reassignment, noise, CCM,
+    decoupling, classification. Report indices refer to the finite rows of ``points``."""
+    return list(cba2_stages(points, pose, config).reports)
 
 
 def to_detection(report: ClusterReport) -> Detection:

@@ -4,15 +4,22 @@
   outlier and is not reported. Our rule: three. A real object in the five-sample window is
   seen by at least one beam in most samples; an isolated echo, or a pair, is not an object.
 - **Dynamic decoupling** (§3.1, Fig. 24): the vectors of a cluster are split by timestamp, and
-  each sample's vectors into single-linkage components (link <= ``decouple_link_px``). If the
-  cluster subdivides in more than two samples, the components of the first two successive
-  subdivided samples seed the new clusters — each component of the later sample joins the
-  seed with the nearest centroid (the paper's nearest-neighbour criterion) — and every other
-  vector goes to the seed set it is Mahalanobis-closest to. (If no two subdivided samples are
-  successive, the first two subdivided samples are used.)
+  each sample's vectors into components. *Choice*: two vectors of one sample are linked when
+  they are within ``decouple_link_px`` *and* come from the same or neighbouring beams (the
+  window's beam column). On the sonar ring two walkers 12-19 px apart are as close as two
+  echoes of one object on neighbouring sonars; what tells them apart within one scan is a
+  sensor between them that sees neither (as a scan segmenter would). Beam indices are
+  compared without wrap-around, so an object straddling the last and first beam splits at
+  that sample. If the cluster subdivides in more than two samples, the components of the
+  first two successive subdivided samples seed the new clusters — each component of the
+  later sample joins the seed with the nearest centroid (the paper's nearest-neighbour
+  criterion) — and every other vector goes to the seed set it is Mahalanobis-closest to.
+  (If no two subdivided samples are successive, the first two subdivided samples are used.)
 - **CBA-I_CLAS** (§2.3.2): sqrt(lambda_2)/sqrt(lambda_1) > kappa = 0.3 is dynamic.
   Confidence is the margin |ratio - kappa| squashed into 0.5..1 by
-  ``0.5 + 0.5 tanh(|ratio - kappa| / ratio_scale)``.
+  ``0.5 + 0.5 tanh(|ratio - kappa| / ratio_scale)``. *Choice*: a cluster whose major-axis
+  std is below ``min_shape_std_px`` (one sonar rescanning one spot: a round blob of noise,
+  ratio ~1) has no shape; its echoes stayed put over the window, so it is static.
 - **Time-based PEMD** (§2.3.3 with MBA-PEMD of §2.2.2): a line-like cluster is dynamic if one
   of its ends passes the place its other end held ``eps < n_th`` samples earlier. Per sample
   t the cluster's vectors are projected on its principal axis phi_1, giving a rear
@@ -28,8 +35,12 @@
   Choice where the paper is silent: a static edge whose visible ends are set by the beams,
   not by the object's corners, slides along itself as the robot drives past it. So the end
   must move farther than the robot itself moved along the edge's axis in those eps samples
-  (from the pose's average speed and heading). Confidence: ``0.5 + 0.5 tanh(excess /
-  (L/n))``, excess being how far the end went beyond what was required.
+  (from the pose's average speed and heading), and the distance to cross is floored at the
+  cone jitter r tan(cone/2) (see ``ClassifyConfig.cone_rad``). Confidence: ``0.5 + 0.5
+  tanh(excess / (L/n))``, excess being how far the end went beyond what was required.
+  Limitation: a moving face tracked by a single sonar draws a line along the ray that a
+  static wall at that slant, seen by the same sonar from the moving robot, draws as well;
+  only clusters holding several sonars' tracks (merged by CCM form ii) resolve it.
 """
 
 from __future__ import annotations
@@ -39,6 +50,9 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
 from services.classifiers.mba.pemd import PemdConfig, crossing_ratio, n_th_samples
 from services.types import Label, PoseEstimate
@@ -72,8 +86,20 @@ class ClassifyConfig:
     pemd_min_shift_px: float = 4.0
     """Floor of the distance L/n an end must cross: above the ring's echo jitter after the
     cone correction (a few px), below what a walker covers in the n_th window."""
+    cone_rad: float = float(np.deg2rad(10.0))
+    """Full cone angle of the sensor (§2.1: 10 deg). The §3.3 cone-ray correction projects
+    an echo through the centre or an edge ray, so from one sample to the next an echo at
+    range r can jump r tan(cone/2) across its ray with no motion at all: the distance an end
+    must cross in PEMD is floored at that, r taken from the robot to the cluster centre.
+    (0 for a single-ray laser; the ring's value only makes PEMD a little stricter there.)"""
     pemd_grazing_sin: float = 0.34
     """|sin| below which the ray to a cluster counts as running along its axis (20 deg)."""
+    min_shape_std_px: float = 2.0
+    """A cluster whose major-axis std sqrt(lambda_1) is below this has no shape to judge: its
+    spread is sensor noise and cone projection (one sonar rescanning one spot of a static
+    object makes a round blob of ratio ~1). Its echoes stayed put over the window, so it is
+    static. An object seen by one beam while moving >= 1.5 px/sample spreads its five echoes
+    wider than this (std of 0, v, .., 4v is v sqrt 2); slower ones are missed."""
     prior_std_px: float = 2.0
     """Regularisation of the decoupling Mahalanobis distance (as ClusConfig.prior_std_px)."""
     prior_weight: float = 2.0
@@ -100,8 +126,12 @@ class ClassifyConfig:
             )
         if not self.pemd_min_shift_px > 0:
             raise ValueError(f"pemd_min_shift_px must be > 0, got {self.pemd_min_shift_px}")
+        if not 0.0 <= self.cone_rad < np.pi:
+            raise ValueError(f"cone_rad must be in [0, pi), got {self.cone_rad}")
         if not 0.0 <= self.pemd_grazing_sin < 1.0:
             raise ValueError(f"pemd_grazing_sin must be in [0, 1), got {self.pemd_grazing_sin}")
+        if not self.min_shape_std_px >= 0:
+            raise ValueError(f"min_shape_std_px must be >= 0, got {self.min_shape_std_px}")
         if not self.prior_std_px > 0:
             raise ValueError(f"prior_std_px must be > 0, got {self.prior_std_px}")
         if not self.prior_weight > 0:
@@ -127,39 +157,71 @@ def drop_noise(groups: Sequence[np.ndarray], min_points: int) -> list[np.ndarray
     return [g for g in groups if g.size >= min_points]
 
 
-def _components(xy: np.ndarray, link_px: float) -> list[np.ndarray]:
-    """Single-linkage components of a handful of points (one sample of one cluster)."""
+def sample_components(
+    xy: np.ndarray, t: np.ndarray, beams: np.ndarray, link_px: float
+) -> np.ndarray:
+    """Component label of each vector, components formed within each sample separately: two
+    vectors of one sample are linked when they are within ``link_px`` *and* come from the
+    same or neighbouring beams (see module doc). Labels are 0..C-1."""
     n = len(xy)
-    if n == 1:
-        return [np.zeros(1, dtype=np.intp)]
-    d = xy[:, None, :] - xy[None, :, :]
-    close = np.einsum("ijk,ijk->ij", d, d) <= link_px * link_px
-    # Label propagation: each point takes the smallest label among its links until stable;
-    # at most n rounds, usually two or three for the few points one sample holds.
-    lab = np.arange(n)
-    for _ in range(n):
-        new = np.min(np.where(close, lab[None, :], n), axis=1)
-        if np.array_equal(new, lab):
-            break
-        lab = new
-    return [np.flatnonzero(lab == c) for c in np.unique(lab)]
+    if n < 2:
+        return np.zeros(n, dtype=np.intp)
+    if n <= 64:
+        d = xy[:, None, :] - xy[None, :, :]
+        close = np.einsum("ijk,ijk->ij", d, d) <= link_px * link_px
+        close &= t[:, None] == t[None, :]
+        close &= np.abs(beams[:, None] - beams[None, :]) <= 1
+        # Label propagation (each vector takes the smallest label among its links) needs as
+        # many rounds as the longest chain, a handful on one sample of one object; scipy's
+        # sparse graph machinery costs more than that at this size.
+        lab = np.arange(n)
+        for _ in range(n):
+            new = np.min(np.where(close, lab[None, :], n), axis=1)
+            if np.array_equal(new, lab):
+                break
+            lab = new
+        _, dense = np.unique(lab, return_inverse=True)
+        small: np.ndarray = dense.reshape(-1).astype(np.intp)
+        return small
+    else:
+        pairs = cKDTree(xy).query_pairs(link_px, output_type="ndarray")
+        i, j = pairs[:, 0], pairs[:, 1]
+        keep = (t[i] == t[j]) & (np.abs(beams[i] - beams[j]) <= 1)
+        graph = csr_matrix((np.ones(int(keep.sum())), (i[keep], j[keep])), shape=(n, n))
+        _, labels = connected_components(graph, directed=False)
+        out: np.ndarray = labels.astype(np.intp)
+        return out
 
 
 def decouple(
-    xy: np.ndarray, t: np.ndarray, indices: np.ndarray, config: ClassifyConfig = ClassifyConfig()
+    xy: np.ndarray, t: np.ndarray, indices: np.ndarray, config: ClassifyConfig = ClassifyConfig(),
+    beams: np.ndarray | None = None,
 ) -> list[np.ndarray]:
-    """Split a cluster that holds several dynamic objects (§3.1, Fig. 24); see module doc."""
-    pts = xy[indices]
+    """Split a cluster that holds several dynamic objects (§3.1, Fig. 24); see module doc.
+
+    ``beams`` (each vector's beam index) enables the neighbouring-beam condition of the
+    per-sample components; without it only the distance links.
+    """
     tt = t[indices]
-    times = np.unique(tt)
-    split: list[tuple[float, list[np.ndarray]]] = []
-    for u in times:
-        local = np.flatnonzero(tt == u)
-        comps = _components(pts[local], config.decouple_link_px)
-        if len(comps) >= 2:
-            split.append((float(u), [local[c] for c in comps]))
-    if len(split) < config.decouple_min_split_samples:
+    # Sample indices are small integers: per-sample counts by bincount, and no sample with
+    # two vectors means nothing can subdivide (the common case, decided before any work).
+    t_idx = (tt - tt.min()).astype(np.intp)
+    if int(np.count_nonzero(np.bincount(t_idx) >= 2)) < config.decouple_min_split_samples:
         return [indices]
+    pts = xy[indices]
+    bb = beams[indices] if beams is not None else np.zeros(len(indices))
+    comp = sample_components(pts, tt, bb, config.decouple_link_px)
+    n_t = int(t_idx.max()) + 1
+    pair_keys = np.unique(comp * n_t + t_idx)
+    parts_per_t = np.bincount(pair_keys % n_t, minlength=n_t)
+    split_t = np.flatnonzero(parts_per_t >= 2)
+    if split_t.size < config.decouple_min_split_samples:
+        return [indices]
+    split: list[tuple[float, list[np.ndarray]]] = []
+    for u in split_t.tolist():
+        local = np.flatnonzero(t_idx == u)
+        labs = np.unique(comp[local])
+        split.append((float(u), [local[comp[local] == c] for c in labs]))
     first = 0
     for a in range(len(split) - 1):
         if split[a + 1][0] - split[a][0] <= 1.0 + 1e-9:
@@ -167,24 +229,24 @@ def decouple(
             break
     seeds = [list(c) for c in split[first][1]]
     seed_centres = np.array([pts[c].mean(axis=0) for c in split[first][1]])
-    for comp in split[first + 1][1]:
-        near = int(np.argmin(np.linalg.norm(seed_centres - pts[comp].mean(axis=0), axis=1)))
-        seeds[near].extend(comp.tolist())
+    for part in split[first + 1][1]:
+        near = int(np.argmin(np.linalg.norm(seed_centres - pts[part].mean(axis=0), axis=1)))
+        seeds[near].extend(part.tolist())
     owner = np.full(len(pts), -1, dtype=np.intp)
     d2 = np.empty((len(seeds), len(pts)))
-    for s, members in enumerate(seeds):
+    for k, members in enumerate(seeds):
         m = np.asarray(members, dtype=np.intp)
-        owner[m] = s
+        owner[m] = k
         centre = pts[m].mean(axis=0)
         d = pts[m] - centre
         cov = regularised_covariance(
             len(m), d.T @ d / len(m), config.prior_std_px, config.prior_weight
         )
         diff = pts - centre
-        d2[s] = np.einsum("ni,ij,nj->n", diff, np.linalg.inv(cov), diff)
+        d2[k] = np.einsum("ni,ij,nj->n", diff, np.linalg.inv(cov), diff)
     rest = owner < 0
     owner[rest] = np.argmin(d2[:, rest], axis=0)
-    return [indices[owner == s] for s in range(len(seeds)) if np.any(owner == s)]
+    return [indices[owner == k] for k in range(len(seeds)) if np.any(owner == k)]
 
 
 def squash(margin: float, scale: float) -> float:
@@ -235,24 +297,27 @@ def pemd_time(
     leaving a static edge jumps one end by a beam spacing while a moving edge carries both.
     """
     axis = stats.major_axis
-    s = (xy - stats.center) @ axis
-    times = np.unique(t)
-    lo: list[float] = []
-    hi: list[float] = []
-    ts: list[float] = []
-    for u in times:
-        su = s[t == u]
-        if su.size >= config.pemd_min_points_per_sample:
-            ts.append(float(u))
-            lo.append(float(su.min()))
-            hi.append(float(su.max()))
-    if len(ts) < 2:
+    order = np.argsort(t, kind="stable")
+    s = ((xy - stats.center) @ axis)[order]
+    ts_sorted = t[order]
+    starts = np.flatnonzero(np.r_[True, ts_sorted[1:] != ts_sorted[:-1]])
+    sizes = np.diff(np.r_[starts, ts_sorted.size])
+    keep = sizes >= config.pemd_min_points_per_sample
+    if int(keep.sum()) < 2:
         return None
+    ts: list[float] = ts_sorted[starts][keep].tolist()
+    lo: list[float] = np.minimum.reduceat(s, starts)[keep].tolist()
+    hi: list[float] = np.maximum.reduceat(s, starts)[keep].tolist()
     slide = static_slide_px(axis, stats.center, pose, config.pemd_grazing_sin)
+    jitter = 0.0
+    if pose is not None:
+        range_px = float(np.hypot(stats.center[0] - pose.x, stats.center[1] - pose.y))
+        jitter = range_px * float(np.tan(0.5 * config.cone_rad))
+    floor = max(config.pemd_min_shift_px, jitter)
     best: float | None = None
     for a in range(len(ts)):
         length = hi[a] - lo[a]
-        need = max(length * crossing_ratio(length, config.pemd), config.pemd_min_shift_px)
+        need = max(length * crossing_ratio(length, config.pemd), floor)
         n_th = n_th_samples(max(length, need), config.pemd)
         for b in range(a + 1, len(ts)):
             eps = ts[b] - ts[a]
@@ -288,7 +353,13 @@ def classify_cluster(
     beam_ids = tuple(sorted({int(b) for b in beams[indices]}))
     label: Label
     rule: Rule = "eigen"
-    if ratio > config.kappa:
+    major_std_px = float(np.sqrt(st.eigvals_px2[0]))
+    if major_std_px < config.min_shape_std_px:
+        # Five samples' echoes within the noise: the object did not move, and the ratio of
+        # noise says nothing (see ClassifyConfig.min_shape_std_px).
+        label = "static"
+        conf = squash(1.0 - major_std_px / config.min_shape_std_px, 0.5)
+    elif ratio > config.kappa:
         label = "dynamic"
         conf = squash(ratio - config.kappa, config.ratio_scale)
     else:
@@ -299,20 +370,3 @@ def classify_cluster(
             label = "static"
             conf = squash(config.kappa - ratio, config.ratio_scale)
     return ClusterReport(st, label, conf, rule, endpoints, beam_ids)
-
-
-def classify_groups(
-    points: np.ndarray, groups: Sequence[np.ndarray], pose: PoseEstimate | None,
-    config: ClassifyConfig = ClassifyConfig(),
-) -> list[ClusterReport]:
-    """Noise rule, decoupling and classification of the merged clusters of ``points`` (N, 4)."""
-    xy = points[:, :2]
-    t = points[:, 2]
-    beams = points[:, 3]
-    final: list[np.ndarray] = []
-    for g in drop_noise(groups, config.min_points):
-        final.extend(decouple(xy, t, g, config))
-    return [
-        classify_cluster(xy, t, beams, g, pose, config)
-        for g in drop_noise(final, config.min_points)
-    ]

@@ -129,30 +129,48 @@ class KdTreeSearch:
         n = len(xy)
         self._n = n
         self._considered = np.zeros(n, dtype=bool)
+        # The walk asks one query per vector: plain Python lists beat numpy's per-call
+        # overhead on rows of a dozen entries.
+        self._flag: list[bool] = [False] * n
         self._remaining = n
         tree = cKDTree(xy)
         kk = min(k + 1, n)
         d, idx = tree.query(xy, k=kk)
-        self._nd = np.asarray(d).reshape(n, kk)
-        self._ni = np.asarray(idx).reshape(n, kk)
+        self._nd: list[list[float]] = np.asarray(d).reshape(n, kk).tolist()
+        self._ni: list[list[int]] = np.asarray(idx).reshape(n, kk).tolist()
+        self._full = kk == n
         self._sub_tree = tree
         self._sub_idx = np.arange(n)
 
     def mark(self, i: int) -> None:
-        if not self._considered[i]:
+        if not self._flag[i]:
+            self._flag[i] = True
             self._considered[i] = True
             self._remaining -= 1
 
     def nearest(self, i: int) -> int:
         if self._remaining == 0:
             return -1
+        flag = self._flag
         row_i = self._ni[i]
         row_d = self._nd[i]
-        free = ~self._considered[row_i]
-        if free.any():
-            dmin = row_d[int(np.argmax(free))]
-            if row_d[-1] > dmin or row_i.size == self._n:
-                return int(row_i[free & (row_d == dmin)].min())
+        last = len(row_i) - 1
+        for a, j in enumerate(row_i):
+            if flag[j]:
+                continue
+            dmin = row_d[a]
+            # Exact only if no entry beyond the list could tie: the list must end farther
+            # out than dmin, or hold every vector.
+            if row_d[last] > dmin or self._full:
+                best = j
+                for b in range(a + 1, last + 1):
+                    if row_d[b] != dmin:
+                        break
+                    jb = row_i[b]
+                    if not flag[jb] and jb < best:
+                        best = jb
+                return best
+            break
         return self._fallback(i)
 
     def _fallback(self, i: int) -> int:

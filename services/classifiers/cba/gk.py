@@ -43,8 +43,11 @@ class GkConfig:
     """m, the fuzziness exponent (the usual GK value; the paper does not vary it)."""
     rho: float = 1.0
     """rho_i, the cluster volume of every cluster."""
-    tol: float = 1e-3
-    """Stop when no membership changes by more than this between iterations."""
+    tol: float = 1e-2
+    """Stop when no membership changes by more than this between iterations. 0.01: CBA uses
+    the hard (largest-membership) partition, which no longer changes once memberships move
+    by less than this; a tighter tolerance doubles the iterations on the ring's windows
+    without changing the labels."""
     max_iter: int = 100
     """Iteration cap."""
     gamma: float = 0.0

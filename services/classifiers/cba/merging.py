@@ -7,23 +7,36 @@ Two kinds of decomposed cluster are merged, each by its own pairwise test:
 
 1. **Split cluster** (end of §2.3.1, Fig. 16c): one object whose walk left and re-entered it.
    Merge clusters i and j when
-   (a) their closest inter-point distance d_min satisfies d_min <= k_split * v_i and
-   d_min <= k_split * v_j, v being each cluster's steady-state v_th (floored at
-   ``v_th_floor_px``, the sensor-noise scale) ("comparable with the
-   steady state threshold obtained for each of the two clusters"), and
+   (a) their closest inter-point distance d_min satisfies d_min <= k_split * s_i and
+   d_min <= k_split * s_j ("comparable with the steady state threshold obtained for each of
+   the two clusters"), and
    (b) the eigenvectors of their smallest eigenvalues are nearly parallel,
    |phi_in . phi_jn| >= k1_split.
-2. **Parallel line-like pieces of one dynamic object** (Krishnapuram & Freg's criteria):
-   (4) ||v_i - v_j|| / (sqrt(lambda_i1) + sqrt(lambda_j1)) <= k3 with k3 in [2, 4], where
-   lambda_1 is the largest eigenvalue (K&F scale the centre distance by the clusters' extent
-   along their lines), and (5) |phi_in . phi_jn| >= k1 with k1 close to 1. Criterion (6) is
-   dropped as the paper says (all vectors lie in one plane).
-   *Modification* (the paper says "with certain modifications" without naming them): the two
-   pieces must come from mostly different samples. A moving edge is seen at successive
-   positions in successive samples, so its pieces split along time; two static walls facing
-   each other across a corridor are parallel and satisfy (4) but are both seen in every sample.
-   The fraction of the smaller cluster's vectors whose timestamp also occurs in the other
-   cluster must be at most ``max_shared_time_fraction``.
+   *Choice*: s is the larger of the cluster's final v_th and the widest gap between
+   successive vectors along its principal axis phi_1, floored at ``v_th_floor_px``. On the
+   sonar ring a surface rescanned five times is a row of dense *tracks* (one per sensor, the
+   successive echoes of one beam ~1 px apart) separated by the beam spacing (5-15 px): the
+   walk's v_th settles on the ~1 px step inside a track, and the cluster itself only spans
+   the beam gaps through the CVD test. The gap along phi_1 is the free space the cluster
+   already bridges, so a split no wider than that is no free space at all.
+2. **Parallel line-like pieces of one dynamic object** (Krishnapuram & Freg's criteria). Two
+   forms occur, both "more or less parallel" (Eq. 5, |phi_in . phi_jn| >= k1, k1 close to 1):
+   (i) the visible face at successive samples, as parallel lines stepping across their
+   normal. These pass Eq. (4), ||v_i - v_j|| / (sqrt(lambda_i1) + sqrt(lambda_j1)) <= k3
+   with k3 in [2, 4] (lambda_1 the largest eigenvalue: K&F scale the centre distance by the
+   clusters' extent along their lines), and, our modification, come from mostly different
+   samples: at most ``max_shared_time_fraction`` of the smaller cluster's vectors carry a
+   timestamp the other also has. Two static walls facing each other across a corridor are
+   parallel and pass Eq. (4) too, but both are seen in every sample.
+   (ii) "the sensors detect more or less the same locations on a moving object in successive
+   samples" (§2.3.2): each sensor's echoes on the moving face form a line along the motion,
+   and neighbouring sensors give parallel lines side by side, all seen in the same samples.
+   Our modification replaces Eq. (4) here by a same-sample adjacency: in at least half of
+   the samples both clusters hold (and at least two), their vectors of that sample come
+   within ``sync_link_px`` of each other, i.e. at every instant they are one connected
+   surface (the same link as the §3.1 dynamic decoupling, which splits a cluster exactly
+   where it is *not* connected within a sample). Corridor walls never are.
+   Criterion (6) is dropped as the paper says (all vectors lie in one plane).
 
 Only clusters with at least ``min_points`` vectors take part (a direction needs two), so a
 noise cluster is never merged into an object; the caller drops those anyway.
@@ -36,6 +49,7 @@ order in which pairs are examined.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -49,22 +63,34 @@ from .stats import ClusterStats
 class CcmConfig:
     """Compatible cluster merging thresholds (§2.3.2)."""
 
-    k_split: float = 2.0
-    """Split clusters: d_min must be within k_split times each cluster's steady-state v_th."""
+    k_split: float = 2.5
+    """Split clusters: d_min must be within k_split times each cluster's spacing s."""
     k1_split: float = 0.94
     """Split clusters: |cos| between the smallest-eigenvalue eigenvectors (0.94 ~ 20 deg)."""
     k3: float = 2.0
     """Eq. (4): centre distance over the summed major-axis std; the paper: between 2 and 4."""
     k1: float = 0.94
-    """Eq. (5): |phi_in . phi_jn| >= k1, "close to 1" (0.94 ~ 20 deg)."""
+    """Eq. (5): |phi_in . phi_jn| >= k1, "close to 1" (0.94 ~ 20 deg; the tracks of
+    neighbouring sonars fan out by the 15 deg between them)."""
     max_shared_time_fraction: float = 0.5
-    """Eqs. (4)-(5) pairs: at most this share of the smaller cluster's vectors may carry a
-    timestamp the other cluster also has (our modification, see the module docstring)."""
+    """Form (i): at most this share of the smaller cluster's vectors may carry a timestamp the
+    other cluster also has (our modification, see the module docstring)."""
+    sync_link_px: float = 15.0
+    """Form (ii): same-sample vectors of the two clusters within this distance make them one
+    surface at that instant; as ClassifyConfig.decouple_link_px (the ring's beam spacing at
+    ~55 px range, below the free space between objects)."""
+    sync_min_fraction: float = 0.5
+    """Form (ii): share of the shared samples in which the clusters must be adjacent."""
+    kappa: float = 0.3
+    """Form (ii) asks Eq. (5) only of two line-like clusters (sqrt(lambda_2)/sqrt(lambda_1) <=
+    kappa, CBA-I_CLAS's threshold): a direction is what a line has, and it is what keeps the
+    two faces at a static corner apart. A track adjacent to an area-like cluster at every
+    instant is part of that object whatever its direction."""
     min_points: int = 2
     """Clusters smaller than this take no part in merging (no direction defined)."""
     v_th_floor_px: float = 2.0
-    """Split clusters: a steady-state v_th below this (densely rescanned points, ~sensor
-    noise) is raised to it; below the noise scale v_th says nothing about free space."""
+    """Split clusters: a spacing below this (densely rescanned points, ~sensor noise) is
+    raised to it; below the noise scale a gap says nothing about free space."""
 
     def __post_init__(self) -> None:
         if not self.k_split > 0:
@@ -79,6 +105,12 @@ class CcmConfig:
             raise ValueError(
                 f"max_shared_time_fraction must be in [0, 1], got {self.max_shared_time_fraction}"
             )
+        if not self.sync_link_px >= 0:
+            raise ValueError(f"sync_link_px must be >= 0, got {self.sync_link_px}")
+        if not 0.0 < self.sync_min_fraction <= 1.0:
+            raise ValueError(f"sync_min_fraction must be in (0, 1], got {self.sync_min_fraction}")
+        if not 0.0 < self.kappa < 1.0:
+            raise ValueError(f"kappa must be in (0, 1), got {self.kappa}")
         if not self.v_th_floor_px >= 0:
             raise ValueError(f"v_th_floor_px must be >= 0, got {self.v_th_floor_px}")
         if self.min_points < 2:
@@ -118,14 +150,22 @@ class UnionFind:
         return sorted(out.values(), key=lambda g: g[0])
 
 
+def axis_gap_px(xy: np.ndarray, stats: ClusterStats) -> float:
+    """Widest gap between successive vectors of a cluster along its principal axis phi_1."""
+    if stats.n < 2:
+        return 0.0
+    s = np.sort((xy[stats.indices] - stats.center) @ stats.major_axis)
+    return float(np.max(np.diff(s)))
+
+
 def split_compatible(
-    d_min_px: float, v_i_px: float, v_j_px: float, ci: ClusterStats, cj: ClusterStats,
+    d_min_px: float, s_i_px: float, s_j_px: float, ci: ClusterStats, cj: ClusterStats,
     config: CcmConfig,
 ) -> bool:
-    """Split-cluster test (a) + (b) of the module docstring."""
-    v_i_px = max(v_i_px, config.v_th_floor_px)
-    v_j_px = max(v_j_px, config.v_th_floor_px)
-    if d_min_px > config.k_split * v_i_px or d_min_px > config.k_split * v_j_px:
+    """Split-cluster test (a) + (b) of the module docstring; s = each cluster's spacing."""
+    s_i_px = max(s_i_px, config.v_th_floor_px)
+    s_j_px = max(s_j_px, config.v_th_floor_px)
+    if d_min_px > config.k_split * s_i_px or d_min_px > config.k_split * s_j_px:
         return False
     return abs(float(ci.minor_axis @ cj.minor_axis)) >= config.k1_split
 
@@ -133,7 +173,7 @@ def split_compatible(
 def krishnapuram_compatible(
     ci: ClusterStats, cj: ClusterStats, shared_time_fraction: float, config: CcmConfig
 ) -> bool:
-    """Eqs. (4) and (5) plus the time-disjointness modification."""
+    """Form (i): Eqs. (4) and (5) plus the time-disjointness modification."""
     if shared_time_fraction > config.max_shared_time_fraction:
         return False
     spread = np.sqrt(ci.eigvals_px2[0]) + np.sqrt(cj.eigvals_px2[0])
@@ -145,10 +185,60 @@ def krishnapuram_compatible(
 
 def shared_time_fraction(t_i: np.ndarray, t_j: np.ndarray) -> float:
     """Share of the smaller cluster's vectors whose timestamp the other cluster also has."""
-    small, big = (t_i, t_j) if t_i.size <= t_j.size else (t_j, t_i)
-    if small.size == 0:
+    return _shared_fraction(_time_counts(t_i), _time_counts(t_j))
+
+
+def _time_counts(t: np.ndarray) -> dict[float, int]:
+    u, c = np.unique(t, return_counts=True)
+    return dict(zip(u.tolist(), c.tolist(), strict=True))
+
+
+def _shared_fraction(a: dict[float, int], b: dict[float, int]) -> float:
+    na, nb = sum(a.values()), sum(b.values())
+    small, big = (a, b) if na <= nb else (b, a)
+    n = min(na, nb)
+    if n == 0:
         return 0.0
-    return float(np.isin(small, np.unique(big)).mean())
+    return sum(c for u, c in small.items() if u in big) / n
+
+
+TimeSlices = dict[float, tuple[np.ndarray, np.ndarray]]
+"""Per timestamp: that sample's (xy, beam) of one cluster."""
+
+
+def _by_time(xy: np.ndarray, t: np.ndarray, beams: np.ndarray) -> TimeSlices:
+    order = np.argsort(t, kind="stable")
+    ts = t[order]
+    cuts = np.flatnonzero(np.diff(ts)) + 1
+    return {
+        float(ts[g[0]]): (xy[order[g]], beams[order[g]])
+        for g in np.split(np.arange(ts.size), cuts)
+        if g.size
+    }
+
+
+def sync_adjacent(a: TimeSlices, b: TimeSlices, config: CcmConfig) -> bool:
+    """Form (ii)'s adjacency: in at least ``sync_min_fraction`` of the (>= 2) samples both
+    clusters hold, some pair of their same-sample vectors from the same or neighbouring
+    beams is within ``sync_link_px`` (the link of the §3.1 decoupling's components)."""
+    shared = [u for u in a if u in b]
+    if len(shared) < 2:
+        return False
+    need = config.sync_min_fraction * len(shared)
+    link2 = config.sync_link_px**2
+    hits = 0
+    for k, u in enumerate(shared):
+        (pa, ba), (pb, bb) = a[u], b[u]
+        d = pa[:, None, :] - pb[None, :, :]
+        d2 = np.einsum("ijk,ijk->ij", d, d)
+        d2[np.abs(ba[:, None] - bb[None, :]) > 1] = np.inf
+        if float(np.min(d2)) <= link2:
+            hits += 1
+            if hits >= need:
+                return True
+        elif hits + len(shared) - k - 1 < need:
+            return False
+    return False
 
 
 def merge_compatible(
@@ -157,40 +247,87 @@ def merge_compatible(
     clusters: Sequence[ClusterStats],
     v_th_px: Sequence[float],
     config: CcmConfig = CcmConfig(),
+    beams: np.ndarray | None = None,
 ) -> list[np.ndarray]:
     """Merge compatible clusters; returns the index arrays (into ``xy``) of the merged ones.
 
-    ``clusters[k]`` and ``v_th_px[k]`` describe cluster k; ``t`` is each vector's timestamp.
+    ``clusters[k]`` and ``v_th_px[k]`` describe cluster k (v_th: its steady-state VVD
+    threshold, or 0 when it has none); ``t`` is each vector's timestamp and ``beams`` its
+    beam index (None: every vector counts as seen by the same beam, distance alone links).
     Clusters below ``min_points`` come back unchanged, each on its own.
     """
+    if beams is None:
+        beams = np.zeros(len(xy))
     k = len(clusters)
     uf = UnionFind(k)
-    eligible = [c.n >= config.min_points for c in clusters]
-    trees = [cKDTree(xy[c.indices]) if eligible[a] else None for a, c in enumerate(clusters)]
-    lo = [xy[c.indices].min(axis=0) for c in clusters]
-    hi = [xy[c.indices].max(axis=0) for c in clusters]
-    times = [t[c.indices] for c in clusters]
-    for a in range(k):
-        if not eligible[a]:
-            continue
-        for b in range(a + 1, k):
-            if not eligible[b]:
-                continue
-            ca, cb = clusters[a], clusters[b]
-            if krishnapuram_compatible(
-                ca, cb, shared_time_fraction(times[a], times[b]), config
+    live = [a for a, c in enumerate(clusters) if c.n >= config.min_points]
+    # Per-cluster scalars as Python floats: the pair loop is O(K^2) tiny tests, where numpy's
+    # per-call overhead would dominate.
+    pts = {a: xy[clusters[a].indices] for a in live}
+    minor = {a: (float(clusters[a].minor_axis[0]), float(clusters[a].minor_axis[1])) for a in live}
+    centre = {a: (float(clusters[a].center[0]), float(clusters[a].center[1])) for a in live}
+    major_std = {a: math.sqrt(float(clusters[a].eigvals_px2[0])) for a in live}
+    box = {a: (*pts[a].min(axis=0).tolist(), *pts[a].max(axis=0).tolist()) for a in live}
+    line_like = {a: clusters[a].std_ratio <= config.kappa for a in live}
+    spacing: dict[int, float] = {}
+    time_counts: dict[int, dict[float, int]] = {}
+    by_time: dict[int, TimeSlices] = {}
+    trees: dict[int, cKDTree] = {}
+
+    def slices(a: int) -> TimeSlices:
+        if a not in by_time:
+            c = clusters[a]
+            by_time[a] = _by_time(pts[a], t[c.indices], beams[c.indices])
+        return by_time[a]
+
+    def counts(a: int) -> dict[float, int]:
+        if a not in time_counts:
+            time_counts[a] = _time_counts(t[clusters[a].indices])
+        return time_counts[a]
+
+    def space(a: int) -> float:
+        if a not in spacing:
+            spacing[a] = max(
+                float(v_th_px[a]), axis_gap_px(xy, clusters[a]), config.v_th_floor_px
+            )
+        return spacing[a]
+
+    for ia, a in enumerate(live):
+        for b in live[ia + 1:]:
+            parallel = abs(minor[a][0] * minor[b][0] + minor[a][1] * minor[b][1])
+            both_lines = line_like[a] and line_like[b]
+            xa0, ya0, xa1, ya1 = box[a]
+            xb0, yb0, xb1, yb1 = box[b]
+            gap = math.hypot(max(xb0 - xa1, xa0 - xb1, 0.0), max(yb0 - ya1, ya0 - yb1, 0.0))
+            if (
+                (parallel >= config.k1 or not both_lines)
+                and gap <= config.sync_link_px
+                and sync_adjacent(slices(a), slices(b), config)
             ):
                 uf.union(a, b)
                 continue
-            reach = config.k_split * max(min(v_th_px[a], v_th_px[b]), config.v_th_floor_px)
-            gap = np.maximum(lo[b] - hi[a], lo[a] - hi[b]).clip(min=0.0)
-            if float(np.hypot(*gap)) > reach:
+            if parallel < min(config.k1, config.k1_split):
                 continue
-            small, big = (a, b) if ca.n <= cb.n else (b, a)
-            tree = trees[big]
-            assert tree is not None
-            d, _ = tree.query(xy[clusters[small].indices], k=1)
-            if split_compatible(float(np.min(d)), v_th_px[a], v_th_px[b], ca, cb, config):
+            # Form (i): Eqs. (4)-(5) with the time-disjointness modification.
+            spread = major_std[a] + major_std[b]
+            dist = math.hypot(centre[a][0] - centre[b][0], centre[a][1] - centre[b][1])
+            if (
+                parallel >= config.k1
+                and spread > 0.0
+                and dist <= config.k3 * spread
+                and _shared_fraction(counts(a), counts(b)) <= config.max_shared_time_fraction
+            ):
+                uf.union(a, b)
+                continue
+            # Split cluster: d_min against each one's spacing.
+            if parallel < config.k1_split or gap > config.k_split * min(space(a), space(b)):
+                continue
+            small, big = (a, b) if clusters[a].n <= clusters[b].n else (b, a)
+            if big not in trees:
+                trees[big] = cKDTree(pts[big])
+            d, _ = trees[big].query(pts[small], k=1)
+            if split_compatible(float(np.min(d)), space(a), space(b), clusters[a], clusters[b],
+                                config):
                 uf.union(a, b)
     return [
         np.sort(np.concatenate([clusters[m].indices for m in group])) for group in uf.groups()

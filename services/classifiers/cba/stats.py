@@ -7,6 +7,7 @@ deviations along the principal axes that Table II of the paper lists.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -73,19 +74,33 @@ class ClusterStats:
 
 
 def cluster_stats(xy: np.ndarray, indices: np.ndarray) -> ClusterStats:
-    """Centre, covariance and descending eigen-decomposition of the points ``xy[indices]``."""
-    pts = xy[indices]
-    center = pts.mean(axis=0)
+    """Centre, covariance and descending eigen-decomposition of the points ``xy[indices]``.
+
+    The 2x2 symmetric eigenproblem is solved in closed form (this runs for every cluster of
+    every sample; a LAPACK call per cluster costs more than the whole arithmetic).
+    """
+    idx = np.asarray(indices, dtype=np.intp)
+    pts = xy[idx]
+    n = max(len(pts), 1)
+    center = pts.sum(axis=0) / n
     d = pts - center
-    cov = d.T @ d / max(len(pts), 1)
-    vals, vecs = np.linalg.eigh(cov)
-    order = np.argsort(vals)[::-1]
+    sxx = float(d[:, 0] @ d[:, 0]) / n
+    sxy = float(d[:, 0] @ d[:, 1]) / n
+    syy = float(d[:, 1] @ d[:, 1]) / n
+    half_tr = 0.5 * (sxx + syy)
+    rad = math.hypot(0.5 * (sxx - syy), sxy)
+    l1 = half_tr + rad
+    l2 = max(half_tr - rad, 0.0)
+    # Major-axis direction: angle 0.5 * atan2(2 sxy, sxx - syy) (exact for any rad, and the
+    # x axis for an isotropic cluster).
+    phi = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
+    c, s_ = math.cos(phi), math.sin(phi)
     return ClusterStats(
-        indices=np.asarray(indices, dtype=np.intp),
+        indices=idx,
         center=center,
-        cov_px2=cov,
-        eigvals_px2=np.clip(vals[order], 0.0, None),
-        eigvecs=vecs[:, order],
+        cov_px2=np.array([[sxx, sxy], [sxy, syy]]),
+        eigvals_px2=np.array([max(l1, 0.0), l2]),
+        eigvecs=np.array([[c, -s_], [s_, c]]),
     )
 
 
