@@ -33,7 +33,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from deploy.inprocess import FUSED, RunResult, run_scenario
+from deploy.inprocess import FUSED, RunResult, avoidance_controller, run_scenario
 from services.classifiers import registry
 from services.classifiers.base import Classifier
 from sim.scenario import Scenario, ScenarioError, load_scenario
@@ -139,10 +139,15 @@ def run_all(
     methods: MethodSet,
     *,
     show_progress: bool | None = None,
+    treat_all_static: bool = False,
 ) -> list[RunResult]:
     """Run every scenario with fresh method instances; a tqdm bar on stderr over scenarios.
 
-    `show_progress` None shows the bar only when stderr is a terminal.
+    A goal-driven scenario runs closed loop when ``fused`` is evaluated: the avoidance
+    controller steers from this run's fused tracks, ignoring their velocities with
+    `treat_all_static`. Without fusion it runs open loop, as the pipeline does (there the
+    controller's required input, the fused tracks, has no publisher). A scripted scenario always
+    runs open loop. `show_progress` None shows the bar only when stderr is a terminal.
     """
     from tqdm import tqdm
 
@@ -153,7 +158,12 @@ def run_all(
         bar.set_postfix_str(scenario.name)
         classifiers = [factory() for factory in methods.classifiers.values()]
         fusion = methods.fusion() if methods.fusion is not None else None
-        results.append(run_scenario(scenario, classifiers, fusion=fusion))
+        controller = None
+        if scenario.robot.goal is not None and fusion is not None:
+            controller = avoidance_controller(scenario, treat_all_static=treat_all_static)
+        results.append(
+            run_scenario(scenario, classifiers, fusion=fusion, controller=controller)
+        )
     return results
 
 
@@ -182,7 +192,9 @@ def pipeline_options(
     from deploy.launcher import RunOptions
 
     services = {s.name for s in load_graph().services}
-    exclude = [name for name in ("controller",) if name in services]
+    # The launcher itself drops the controller for a scripted scene, and for any scene once
+    # fusion is left out; a goal-driven scene with fusion runs closed loop, as in process.
+    exclude = []
     if methods.fusion is None and "fusion" in services:
         exclude.append("fusion")
     return RunOptions(
@@ -322,6 +334,11 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     parser.add_argument("--json", type=Path, metavar="OUT", help="write the DESIGN §8 JSON here")
     parser.add_argument("--report", type=Path, metavar="DIR", help="write PNG plots + report.md")
     parser.add_argument(
+        "--treat-all-static", action="store_true",
+        help="closed-loop scenes: the controller ignores track velocities (what classification "
+        "buys)",
+    )
+    parser.add_argument(
         "--pipeline", action="store_true",
         help="run the real processes over Zenoh in lockstep (same result, much slower)",
     )
@@ -371,7 +388,12 @@ def run(args: argparse.Namespace) -> int:
         from deploy.recorder import describe_missing
         from deploy.zenoh_config import DEFAULT_ROUTER_ENDPOINT
 
-        runs = run_pipeline(scenarios, methods, listen=args.listen or DEFAULT_ROUTER_ENDPOINT)
+        runs = run_pipeline(
+            scenarios,
+            methods,
+            listen=args.listen or DEFAULT_ROUTER_ENDPOINT,
+            treat_all_static=args.treat_all_static,
+        )
         for r in runs:
             if r.code != 0:
                 problems.append(f"{r.scenario}: the pipeline run failed (launcher exit {r.code})")
@@ -383,7 +405,7 @@ def run(args: argparse.Namespace) -> int:
         if len(results) < len(runs):
             problems.append("scenarios without a recording are left out of the JSON")
     else:
-        results = run_all(scenarios, methods)
+        results = run_all(scenarios, methods, treat_all_static=args.treat_all_static)
     doc = eval_json(results, methods.names)
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -14,10 +14,13 @@ Per sample, exactly what the nodes do over Zenoh:
    ``perception/fused/tracks`` message carries them all) becomes a Detection at its position
    with its label and ``track`` id, so it is scored exactly like a classifier's report.
 
-The closed loop (the avoidance controller steering from the classifiers' output) is a seam:
-``controller`` is called after every sample with that sample's data and returns the command
-for the next step, or ``None`` for the scenario's own motion. ``None`` as the controller is the
-open loop used until the controller core exists.
+6. the avoidance controller (optional: the closed loop) plans the next step's command from this
+   sample's pose, segments and fused tracks, as the controller node does with the same seq's
+   ``map/pose``, ``features/objects`` and ``perception/fused/tracks``; the simulator applies it
+   on its next step. Without a controller the scenario's own motion (script or straight
+   pursuit) moves the robot: the open loop.
+
+:func:`avoidance_controller` builds the controller of a goal-driven scenario.
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from services.classifiers.base import Classifier
+from services.controller.core import ObstacleTrack, config_for_robot, plan
 from services.convert import EMPTY_SCAN, NO_POSE
 from services.features.core import extract_features
 from services.fusion.core import FusedTrack, Fusion
@@ -45,9 +49,30 @@ FUSED = "fused"
 Command = tuple[float, float]
 """(v px/sample, omega rad/sample) for the next simulation step."""
 
-Controller = Callable[[SimSample, PoseEstimate, Mapping[str, Sequence[Detection]]], Command | None]
-"""The avoidance controller's seam: this sample's truth-free inputs (the simulator sample is
-passed for its scan; a controller must not read its ground truth) -> next command or None."""
+Controller = Callable[[PoseEstimate, Sequence[Segment], Sequence[FusedTrack]], Command | None]
+"""The closed loop's seam: this sample's estimated pose, feature segments and fused tracks (no
+ground truth) -> the command for the next step, or None for the scenario's own motion."""
+
+
+def avoidance_controller(scenario: Scenario, *, treat_all_static: bool = False) -> Controller:
+    """The avoidance controller of a goal-driven `scenario` (ValueError for a scripted one)."""
+    goal = scenario.robot.goal
+    if goal is None:
+        raise ValueError(f"scenario {scenario.name!r} is scripted: there is no goal to drive to")
+    config = config_for_robot(scenario.robot, treat_all_static=treat_all_static)
+    target = (float(goal[0]), float(goal[1]))
+
+    def control(
+        pose: PoseEstimate, segments: Sequence[Segment], tracks: Sequence[FusedTrack]
+    ) -> Command:
+        obstacles = [
+            ObstacleTrack(position=t.position, velocity=t.velocity, dynamic=t.label == "dynamic")
+            for t in tracks
+        ]
+        cmd = plan(pose, target, segments, obstacles, config)
+        return (cmd.speed, cmd.omega_rad)
+
+    return control
 
 
 @dataclass(frozen=True)
@@ -221,6 +246,7 @@ def run_scenario(
             compute_ms[method.name].append((time.perf_counter() - started) * 1000.0)
             detections[method.name].append(found)
             this_sample[method.name] = found
+        tracks: list[FusedTrack] = []
         if fusion is not None:
             started = time.perf_counter()
             tracks = fusion.update(dict(this_sample), pose.omega_rad)
@@ -229,7 +255,7 @@ def run_scenario(
             detections[FUSED].append(fused)
             this_sample[FUSED] = fused
 
-        command = controller(sample, pose, this_sample) if controller is not None else None
+        command = controller(pose, segments, tracks) if controller is not None else None
         if progress is not None:
             progress(sim.sample, scenario.samples)
 

@@ -173,6 +173,8 @@ class RunOptions:
     exclude: tuple[str, ...] = ()
     """Services of the graph not to start (e.g. ``controller`` for an open-loop run); what
     then has no input publisher and is optional is dropped too."""
+    treat_all_static: bool = False
+    """The controller predicts every track as standing still (what classification buys)."""
     fusion_deadline_s: float | None = None
     """Fusion's per-seq deadline; None = half of `await_timeout_s` in lockstep, the fusion
     node's own default in real time."""
@@ -192,7 +194,8 @@ def plan(
     graph: Graph, opts: RunOptions, methods: Sequence[str], scenario: Scenario | None = None
 ) -> tuple[Graph, list[str]]:
     """The graph to run (templates expanded, `opts.exclude` and missing optional services
-    dropped, no controller for a scripted `scenario`) + warnings."""
+    dropped, no ``needs_goal`` service such as the controller for a scripted `scenario`) +
+    warnings."""
     g = graph.expand(methods)
     warnings = []
     names = {s.name for s in g.services}
@@ -202,9 +205,9 @@ def plan(
     if "simulator" in opts.exclude:
         raise ValueError("exclude: the simulator cannot be left out")
     drop = list(opts.exclude)
-    if scenario is not None and scenario.robot.goal is None and "controller" in names:
+    if scenario is not None and scenario.robot.goal is None:
         # The controller refuses a scenario without a goal; the script moves the robot.
-        drop.append("controller")
+        drop += [s.name for s in g.services if s.needs_goal and s.name not in drop]
     missing = [s.name for s in g.services
                if s.optional and s.name not in drop and not s.installed()]
     for name in missing:
@@ -237,6 +240,12 @@ def command_for(spec: ServiceSpec, opts: RunOptions, g: Graph) -> list[str]:
             deadline = opts.await_timeout_s / 2.0
         if deadline is not None:
             argv += ["--deadline-s", str(deadline)]
+    if spec.name == "controller" and opts.treat_all_static:
+        argv.append("--treat-all-static")
+    if spec.name == "controller" and not opts.realtime:
+        # In lockstep the controller must wait for this seq's tracks, which may themselves
+        # wait up to fusion's deadline: answer before the simulator gives up on the sample.
+        argv += ["--deadline-s", str(0.75 * opts.await_timeout_s)]
     return argv
 
 
@@ -495,6 +504,8 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--fusion-deadline-s", type=float, default=None,
                    help="fusion's per-seq deadline (default: half the await timeout in "
                         "lockstep, the fusion node's own in real time)")
+    p.add_argument("--treat-all-static", action="store_true",
+                   help="the controller ignores the tracks' velocities (what classification buys)")
     p.add_argument("--no-score", dest="score", action="store_false",
                    help="no recorder, no score table at the end")
     p.set_defaults(func=run_from_args)
@@ -520,6 +531,7 @@ def run_from_args(args: argparse.Namespace) -> int:
             score=args.score,
             exclude=tuple(args.without),
             fusion_deadline_s=args.fusion_deadline_s,
+            treat_all_static=args.treat_all_static,
         )
     except ValueError as exc:
         say(f"error: {exc}", sys.stderr)

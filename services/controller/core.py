@@ -3,8 +3,10 @@
 The paper shows avoidance only as an illustration (Fig. 27); this is dynobs' choice, the
 dynamic-window approach (Fox, Burgard & Thrun 1997) adapted to moving obstacles:
 
-- Candidate commands are a grid of forward speeds in [0, max_speed] and turn rates in
-  [-max_turn, max_turn] per sample (the robot's limits; the simulator clips to the same).
+- Candidate commands are a grid of forward speeds in [0, cruise_speed] and turn rates in
+  [-max_turn, max_turn] per sample (within the robot's limits, which the simulator clips to).
+  The robot never speeds up beyond its cruise speed: outrunning a walker is not avoiding it,
+  and the paper's scenes are set at the robot's cruise speed.
 - Each candidate is rolled out for ``horizon_samples`` with the unicycle midpoint rule.
   Obstacles are the feature extractor's edges (static, sampled as points) and the fused
   tracks. A *dynamic* track is predicted forward by its velocity, so the rollout is tested
@@ -12,8 +14,9 @@ dynamic-window approach (Fox, Burgard & Thrun 1997) adapted to moving obstacles:
   ``treat_all_static`` predicts every track as standing still — the switch that shows what
   classification buys.
 - The first future sample at which the robot's disc comes within ``safety_margin_px`` of an
-  obstacle is the candidate's time to collision (TTC). Costs: heading error to the goal at the
-  end of the rollout, progress toward the goal, 1/TTC, and low clearance. The cheapest wins.
+  obstacle is the candidate's time to collision (TTC). Costs: heading error to the goal and
+  progress toward it, both taken where the rollout comes closest to the goal (a rollout at
+  constant speed overshoots a near goal), 1/TTC, and low clearance. The cheapest wins.
 - Within ``goal_tolerance_px`` of the goal the robot stops.
 """
 
@@ -21,6 +24,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -77,6 +81,21 @@ class ControllerConfig:
                 raise ValueError(f"{name}: must be >= 2")
 
 
+def config_for_robot(robot: Any, *, treat_all_static: bool = False) -> ControllerConfig:
+    """The planner's limits from a scenario's ``[robot]`` (a ``sim.scenario.RobotSpec``).
+
+    The simulator clips commands to the same limits, so the planner never plans what the
+    robot cannot do. Shared by the controller node and the in-process runner.
+    """
+    return ControllerConfig(
+        robot_radius_px=float(robot.radius),
+        max_speed=float(robot.max_speed),
+        cruise_speed=float(robot.speed),
+        max_turn_rad=float(np.radians(robot.max_turn_deg)),
+        treat_all_static=treat_all_static,
+    )
+
+
 @dataclass(frozen=True)
 class Command:
     speed: float
@@ -124,7 +143,7 @@ def plan(
     if dist_goal <= cfg.goal_tolerance_px:
         return Command(0.0, 0.0, "goal reached")
 
-    speeds = np.linspace(0.0, cfg.max_speed, cfg.speed_steps)
+    speeds = np.linspace(0.0, cfg.cruise_speed, cfg.speed_steps)
     turns = np.linspace(-cfg.max_turn_rad, cfg.max_turn_rad, cfg.turn_steps)
     sv, tw = (a.ravel() for a in np.meshgrid(speeds, turns, indexing="ij"))
     # Never plan to overshoot the goal within one sample.
@@ -152,18 +171,19 @@ def plan(
     first_hit = np.where(hit.any(axis=1), hit.argmax(axis=1) + 1, H + 1)  # samples to collision
     min_clear = np.clip(clear.min(axis=1), 0.0, 50.0)
 
-    end = traj[:, -1]
+    d_goal = np.hypot(goal[0] - traj[:, :, 0], goal[1] - traj[:, :, 1])  # (C, H)
+    nearest = d_goal.argmin(axis=1)
+    end = traj[np.arange(len(traj)), nearest]
     goal_dir = np.arctan2(goal[1] - end[:, 1], goal[0] - end[:, 0])
     heading_err = np.abs(np.angle(np.exp(1j * (goal_dir - end[:, 2]))))
-    progress = (dist_goal - np.hypot(goal[0] - end[:, 0], goal[1] - end[:, 1])) / (
-        cfg.max_speed * H
-    )
+    heading_err = np.where(d_goal.min(axis=1) <= cfg.goal_tolerance_px, 0.0, heading_err)
+    progress = (dist_goal - d_goal.min(axis=1)) / (cfg.cruise_speed * H)
     cost = (
         cfg.heading_weight * heading_err / np.pi
         - cfg.progress_weight * progress
         + cfg.ttc_weight * np.where(first_hit <= H, 1.0 / first_hit, 0.0)
         + cfg.clearance_weight / (1.0 + min_clear)
-        + 0.1 * np.abs(sv - cfg.cruise_speed) / cfg.max_speed
+        + 0.1 * np.abs(sv - cfg.cruise_speed) / cfg.cruise_speed
     )
     best = int(np.argmin(cost))
     reason = "goal"

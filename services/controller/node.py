@@ -49,7 +49,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from protocol import Features, Pose, Tracks, VelocityCommand, keys
-from services.controller.core import Command, ControllerConfig, ObstacleTrack, plan
+from services.controller.core import (
+    Command,
+    ControllerConfig,
+    ObstacleTrack,
+    config_for_robot,
+    plan,
+)
 from services.convert import features_to_segments, pose_to_estimate
 from services.runtime import (
     Node,
@@ -267,13 +273,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error(f"--scenario {args.scenario}: scenario {scenario.name!r} is scripted "
                      "([robot] script) and has no [robot] goal to drive to")
     try:
-        controller_config = ControllerConfig(
-            robot_radius_px=robot.radius,
-            max_speed=robot.max_speed,
-            cruise_speed=robot.speed,
-            max_turn_rad=math.radians(robot.max_turn_deg),
-            treat_all_static=args.treat_all_static,
-        )
+        controller_config = config_for_robot(robot, treat_all_static=args.treat_all_static)
         node_config = ControllerNodeConfig(sample_period_s=scenario.sample_period_s,
                                            deadline_s=args.deadline_s)
     except ValueError as exc:

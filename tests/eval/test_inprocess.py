@@ -3,17 +3,17 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from typing import ClassVar
 
 import numpy as np
 import pytest
 
-from deploy.inprocess import points_of_sample, run_scenario
+from deploy.inprocess import avoidance_controller, points_of_sample, run_scenario
 from services.classifiers.base import Classifier, Input
-from services.types import Detection, Observation, PoseEstimate
+from services.fusion.core import FusedTrack
+from services.types import Detection, Observation, PoseEstimate, Segment
 from sim.scenario import Scenario, parse_scenario
-from sim.simulation import SimSample
 
 X0, Y0 = 200.0, 200.0
 SAMPLES = 12
@@ -152,16 +152,16 @@ def test_runner_is_deterministic_and_resets_classifiers() -> None:
 
 
 def test_controller_seam_drives_the_robot() -> None:
-    commands: list[int] = []
+    poses: list[PoseEstimate] = []
 
     def spin(
-        sample: SimSample, pose: PoseEstimate, reports: Mapping[str, Sequence[Detection]]
+        pose: PoseEstimate, segments: Sequence[Segment], tracks: Sequence[FusedTrack]
     ) -> tuple[float, float]:
-        commands.append(sample.seq)
+        poses.append(pose)
         return (0.0, math.radians(10.0))
 
     result = run_scenario(tiny_scenario(turn_deg=0.0), [LeftIsMoving()], controller=spin)
-    assert commands == list(range(SAMPLES))
+    assert len(poses) == SAMPLES
     # sample 0 never moves; every later step follows the controller, not the script
     assert [round(math.degrees(f.omega_rad)) for f in result.frames] == [0] + [10] * (SAMPLES - 1)
 
@@ -179,3 +179,29 @@ def test_fusion_is_recorded_as_fused() -> None:
     fused = result.score()["fused"].overall
     # one method voting dynamic on the walker: fusion follows it (after track confirmation)
     assert fused.tp > 0 and fused.fp == 0
+
+
+
+def test_closed_loop_avoids_what_the_open_loop_hits() -> None:
+    """fig27 straight at its goal hits both walkers; with the avoidance controller it does not."""
+    from pathlib import Path
+
+    from services.classifiers import registry
+    from services.fusion.core import Fusion
+    from sim.scenario import load_scenario
+
+    scenario = load_scenario(
+        Path(__file__).resolve().parents[2] / "sim" / "scenarios" / "paper" / "fig27.toml"
+    )
+    open_loop = run_scenario(scenario, [registry.create("kf")], fusion=Fusion())
+    closed = run_scenario(
+        scenario,
+        [registry.create("kf")],
+        fusion=Fusion(),
+        controller=avoidance_controller(scenario),
+    )
+    assert open_loop.collisions > 0
+    assert closed.collisions == 0
+    assert closed.min_clearance_px > 0
+    with pytest.raises(ValueError, match="scripted"):
+        avoidance_controller(tiny_scenario())

@@ -100,7 +100,9 @@ def test_file_loads_and_runs_to_the_end(path: Path) -> None:
     assert sc.description and "\n" not in sc.description
     if path.parent.name == "paper":
         assert "Fig." in sc.description
-    assert 10 <= sc.samples <= 90
+    # Long enough to show the event, short enough to stay a quick test; a goal-driven scene
+    # runs until the robot can reach its goal.
+    assert 10 <= sc.samples <= (140 if sc.robot.goal is not None else 90)
     samples = run(sc.name)
     assert [s.seq for s in samples] == list(range(sc.samples))
     assert sc.robot.radius == 5.0
