@@ -128,9 +128,11 @@ def test_first_sample_readings_have_no_past_and_are_not_decided() -> None:
 def test_rear_sensor_rule_fires_on_far_to_medium() -> None:
     sta = StaClassifier()
     sta.classify(obs(0, {}))
-    for i, r in enumerate([95.0, 85.0, 76.0]):
+    # an overtaker closing at 4 px/sample (object 6, robot 2 px/sample: §2.1's extremes)
+    readings = [96.0, 92.0, 88.0, 84.0, 80.0, 76.0, 72.0]
+    for i, r in enumerate(readings):
         assert not sta.classify(obs(1 + i, {23: r}))
-    dets = sta.classify(obs(4, {23: 66.0}))
+    dets = sta.classify(obs(1 + len(readings), {23: 68.0}))
     assert dets and sta.last_dynamic[23]
     assert dets[0].confidence == pytest.approx(StaConfig().rear_confidence)
     # a rear object receding (the robot outrunning it) never fires
@@ -138,6 +140,78 @@ def test_rear_sensor_rule_fires_on_far_to_medium() -> None:
     sta.classify(obs(0, {}))
     for i, r in enumerate([60.0, 66.0, 75.0, 85.0]):
         assert not sta.classify(obs(1 + i, {22: r}))
+
+
+@pytest.mark.parametrize("readings", [
+    [71.6, 71.0, 71.5, 70.9, 71.4, 70.8],  # static object flickering across far|medium
+    [80.1, 82.1, 59.3],  # receding, then the cone swept onto a nearer static object
+])
+def test_rear_rule_needs_an_average_decrease_not_flicker_or_a_jump(
+        readings: list[float]) -> None:
+    sta = StaClassifier()
+    sta.classify(obs(0, {}))
+    for i, r in enumerate(readings):
+        # sensor 1's centre-ward neighbour 2 watches the same range, so no sudden near
+        assert not sta.classify(obs(1 + i, {1: r})), (i, r)
+
+
+def test_rear_sensor_sudden_near_is_checked_by_table_i() -> None:
+    # an object crossing behind the robot: suddenly near in rear sensor 21, nothing next to it
+    sta = StaClassifier()
+    sta.classify(obs(0, {}))
+    sta.classify(obs(1, {}))
+    assert sta.classify(obs(2, {21: 30.0})) and sta.last_dynamic[21]
+    # an overtaker moving forward from rear sensor 21 into 20 (its outward neighbour, seen
+    # since the first sample) is left to the rear rule
+    sta = StaClassifier()
+    sta.classify(obs(0, {21: 36.0}))
+    assert not sta.classify(obs(1, {21: 35.0, 20: 34.0}))
+    # a static object drifting back into rear sensor 18 from sensor 17, which watched it
+    # close in at the robot's speed ([9, 9], static), inherits that decision
+    sta = StaClassifier()
+    r, seq = 103.0, 0
+    while r >= 42.4:
+        sta.classify(obs(seq, {17: r}))
+        r -= 3.2
+        seq += 1
+    assert not sta.classify(obs(seq, {17: r}))
+    assert not sta.classify(obs(seq + 1, {17: r - 3.2, 18: 38.0}))
+    assert not sta.last_dynamic[18]
+
+
+def test_table_i_looks_back_over_the_blind_gap_between_cones() -> None:
+    sta = StaClassifier()
+    r = 103.0
+    seq = 0
+    while r >= 42.4:  # [9, 9] on sensor 11: static
+        sta.classify(obs(seq, {11: r}))
+        r -= 3.2
+        seq += 1
+    sta.classify(obs(seq, {11: r}))
+    # the object's edge is in the gap: sensor 11 reads nothing when 12 picks it up
+    sta.classify(obs(seq + 1, {}))
+    assert not sta.classify(obs(seq + 2, {12: 33.0}))
+    # beyond the window the neighbour's reading no longer counts: sudden near is dynamic
+    window = StaConfig().neighbour_window_samples
+    sta.classify(obs(seq + 3, {}))
+    for i in range(window + 1):
+        sta.classify(obs(seq + 4 + i, {}))
+    assert sta.classify(obs(seq + 5 + window, {13: 30.0}))
+
+
+def test_a_perceived_object_stays_reported_while_it_is_followed() -> None:
+    sta = StaClassifier()
+    sta.classify(obs(0, {}))
+    sta.classify(obs(1, {}))
+    assert sta.classify(obs(2, {5: 40.0}))  # Fig. 20: sudden near on sensor 5, dynamic
+    # it recedes into medium (the sensor's decision is over) and is still reported ...
+    assert sta.classify(obs(3, {5: 44.0}))
+    assert sta.classify(obs(4, {5: 48.0}))
+    # ... moves on into sensor 4's cone, which takes it over ...
+    assert sta.classify(obs(5, {4: 51.0}))
+    assert sta.last_dynamic[4] and not sta.last_dynamic[5]
+    # ... and is dropped when the sensor jumps to something else
+    assert not sta.classify(obs(6, {4: 90.0}))
 
 
 def test_rotation_freezes_and_extrapolates_the_unfinished_voc() -> None:
@@ -196,3 +270,9 @@ def test_config_checks() -> None:
         StaConfig(rotation_threshold_rad=0.0)
     with pytest.raises(ValueError, match="rear_confidence"):
         StaConfig(rear_confidence=0.0)
+    with pytest.raises(ValueError, match="rear_min_closing_px"):
+        StaConfig(rear_min_closing_px=-1.0)
+    with pytest.raises(ValueError, match="rear_max_step_px"):
+        StaConfig(rear_max_step_px=0.0)
+    with pytest.raises(ValueError, match="neighbour_window_samples"):
+        StaConfig(neighbour_window_samples=-1)

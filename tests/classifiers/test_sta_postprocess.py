@@ -11,6 +11,7 @@ from services.classifiers.sta.fuzzy import FuzzyClass
 from services.classifiers.sta.postprocess import (
     adjacent_table,
     centre_beam,
+    closing_rate_px,
     extrapolate_voc,
     rear_mask,
     rear_rule,
@@ -61,6 +62,26 @@ def test_rear_rule_needs_far_then_closer() -> None:
     voc = np.array([[3, 0], [3, 1], [0, 2], [2, 0]])
     classes = np.array([FuzzyClass.FAR, FuzzyClass.MEDIUM, FuzzyClass.MEDIUM, FuzzyClass.NEAR])
     assert rear_rule(voc, classes).tolist() == [False, True, False, True]
+
+
+def test_rear_rule_with_history_needs_a_steady_average_decrease() -> None:
+    voc = np.array([[3, 1]] * 4)
+    classes = np.full(4, FuzzyClass.MEDIUM)
+    history = np.array([
+        [80.0, 76.0, 72.0, 68.0],  # steady 4 px/sample: fires
+        [71.4, 70.8, 71.3, 70.9],  # noise flicker: no average decrease
+        [np.nan, 84.2, 86.0, 64.2],  # a jump onto another object
+        [np.nan, np.nan, 75.0, 69.0],  # too few readings to average
+    ])
+    assert rear_rule(voc, classes, history, 1.0, 8.0).tolist() == [True, False, False, False]
+    assert rear_rule(voc, classes).tolist() == [True] * 4  # the bare rule of §2.1.1
+
+
+def test_closing_rate_is_the_least_squares_fall_per_sample() -> None:
+    h = np.array([[10.0, 8.0, 6.0, 4.0], [np.nan, np.nan, 5.0, 7.0], [np.nan] * 3 + [1.0]])
+    rate = closing_rate_px(h)
+    assert rate[0] == pytest.approx(2.0) and rate[1] == pytest.approx(-2.0)
+    assert np.isnan(rate[2])
 
 
 def test_extrapolation_completes_a_steady_approach() -> None:

@@ -24,6 +24,17 @@ Choices where the paper is silent (each tested in tests/classifiers/test_sta_cla
   are reported once, located from the last scan before the rotation. When the rotation ends
   every sequence starts afresh.
 - The robot velocity input v_r is the pose's average velocity ``PoseEstimate.v``.
+- Table I's comparator looks at sensor m's most recent reading *within the last
+  ``neighbour_window_samples``*, not only at this sample's: the cones are 10° wide and 15°
+  apart (§2.1), so the edge of an object passing outward from m to n crosses a 5° blind gap
+  and m often reads nothing (or something behind) at the very sample n picks the object up.
+  m's decision is then the one it had at that reading. The training data leaves out exactly
+  these experiences with the same window (:class:`.dataset.DatasetConfig`), because at run
+  time Table I decides them.
+- The rear-sensor rule also checks §2.1.1's "average decrease in distance of separation over
+  a time window" (:func:`.postprocess.rear_rule`).
+- A dynamic object, once perceived, stays reported while the sensors follow it, from cone to
+  cone (:mod:`.carry`): §2.1.1 identifies the object for tracking and avoidance.
 """
 
 from __future__ import annotations
@@ -40,9 +51,17 @@ from services.features.core import extract_features
 from services.odometry.core import project_scan
 from services.types import Detection, Observation, PoseEstimate, ScanData
 
+from .carry import CarryConfig, DynamicCarrier
 from .fuzzy import FuzzyClass, FuzzyConfig, classify_ranges, comparable
 from .network import NumpyNet
-from .postprocess import adjacent_table, extrapolate_voc, rear_mask, rear_rule, table_i
+from .postprocess import (
+    adjacent_table,
+    closing_rate_px,
+    extrapolate_voc,
+    rear_mask,
+    rear_rule,
+    table_i,
+)
 from .voc import TemporalOrderExtractor, VocConfig
 
 DEFAULT_WEIGHTS = Path(__file__).with_name("weights.npz")
@@ -66,6 +85,19 @@ class StaConfig:
     rear_confidence: float = 0.9
     """Confidence reported for the rear-sensor rule, which has no network output; below 1
     because the rule only knows the range fell from far to medium."""
+    rear_min_closing_px: float = 1.0
+    """Least average decrease of a rear sensor's range, px/sample, over its last readings
+    (§2.1.1's "average decrease ... over a time window"): twice the 0.5 px noise (DESIGN §6),
+    so flicker never fires; an overtaker slower than this is no threat for many samples."""
+    rear_max_step_px: float = 8.0
+    """A rear sensor's range falling by more than this in one sample is a jump onto another
+    object, not an approach: an object behind closes by at most its own speed, 6 px/sample in
+    §2.1's data, plus noise and cone drift."""
+    neighbour_window_samples: int = 5
+    """How recent sensor m's reading may be for Table I's comparator (module doc); the same
+    window as DatasetConfig.neighbour_window."""
+    carry: CarryConfig = field(default_factory=CarryConfig)
+    """Following a perceived dynamic object from sensor to sensor (:mod:`.carry`)."""
 
     def __post_init__(self) -> None:
         if not 0 < self.decision_threshold < 1:
@@ -80,6 +112,16 @@ class StaConfig:
             raise ValueError(f"rear_beyond_rad must be in (0, pi), got {self.rear_beyond_rad}")
         if not 0 < self.rear_confidence <= 1:
             raise ValueError(f"rear_confidence must be in (0, 1], got {self.rear_confidence}")
+        if not self.rear_min_closing_px >= 0:
+            raise ValueError(
+                f"rear_min_closing_px must be >= 0, got {self.rear_min_closing_px}"
+            )
+        if not self.rear_max_step_px > 0:
+            raise ValueError(f"rear_max_step_px must be > 0, got {self.rear_max_step_px}")
+        if self.neighbour_window_samples < 0:
+            raise ValueError(
+                f"neighbour_window_samples must be >= 0, got {self.neighbour_window_samples}"
+            )
         if self.voc.max_range_px != self.fuzzy.max_range_px:
             raise ValueError(
                 f"voc.max_range_px ({self.voc.max_range_px}) must equal fuzzy.max_range_px "
@@ -125,7 +167,14 @@ class StaClassifier(Classifier):
         b = len(bearings_rad)
         self._n_beams = b
         self._extractor = TemporalOrderExtractor(b, self.config.voc)
+        self._carrier = DynamicCarrier(b, self.config.carry)
         self._adjacent = adjacent_table(bearings_rad)
+        full_ring = float(np.ptp(np.unwrap(np.sort(bearings_rad)))) > math.pi
+        ids = np.arange(b)
+        outward = 2 * ids - self._adjacent
+        # The neighbour away from the centre; on a full ring sensor 0's is the last one.
+        self._outward = np.where(full_ring, outward % b, np.where(
+            (outward >= 0) & (outward < b), outward, ids))
         self._rear = rear_mask(bearings_rad, self.config.rear_beyond_rad)
         self._allocate(b)
 
@@ -139,6 +188,19 @@ class StaClassifier(Classifier):
         self._prob = np.zeros(b)
         self.vocs = np.zeros((b, 2), dtype=np.int64)
         """VOC each sensor's current decision was made on (extrapolated under rotation)."""
+        self._t = 0
+        """Samples classified since the last reset (the clock of the records below)."""
+        k = self.config.voc.history_samples
+        # Each sensor's state at its last live sample, for Table I's windowed comparator.
+        self._seen_t = np.full(b, -(10**6), dtype=np.int64)
+        self._seen_class = np.zeros(b, dtype=np.int8)
+        self._seen_start = np.zeros(b, dtype=np.int64)
+        """Sample the then-current sequence began."""
+        self._seen_decision = np.full(b, -1, dtype=np.int8)
+        """-1 undecided, else the dynamic (1) / static (0) decision the sensor held."""
+        self._seen_inherited = np.zeros(b, dtype=bool)
+        self._seen_counts = np.zeros((b, 2), dtype=np.int64)
+        self._seen_history = np.full((b, k), np.nan)
 
     def _clear_decisions(self, mask: np.ndarray) -> None:
         self._net_c[mask] = False
@@ -161,11 +223,15 @@ class StaClassifier(Classifier):
             if self._frozen:
                 return []
             self._frozen = True
+            self._t += 1
             return self._extrapolate()
         if self._frozen:
             self._frozen = False
             self._extractor.reset()
             self._clear_decisions(np.ones(self._n_beams, dtype=bool))
+            self._carrier.reset()
+            # Readings before the turn lie in other directions now: no neighbour record holds.
+            self._seen_t[:] = -(10**6)
 
         step = self._extractor.update(limited, classes)
         self._clear_decisions(step.restarted)
@@ -192,39 +258,105 @@ class StaClassifier(Classifier):
                         y = bool(table_i(int(c_m), int(y), 1))
                 self._y[n] = y
 
-        fires = self._rear & ~self._rear_fired & rear_rule(step.voc, classes)
+        # A rear sensor that suddenly reads an object near (§2.1.1's "sudden decrease") gets
+        # the same Table I check as a front one, with C_n = 1 as for any [0, 0] (§2.1: dynamic
+        # "irrespective of the robot's velocity"): the rear rule below only sees objects that
+        # close in from far, and an object crossing behind the robot never does. A static
+        # object reaches a rear cone only by drifting back through its centre-ward neighbour,
+        # which Table I then consults. One that arrives from the outward (rear-ward)
+        # neighbour is overtaking from behind: the case §2.1.1 gives to the rear rule, so it
+        # is left to it (Fig. 20's walker is perceived by sensor 5, not earlier).
+        rear_sudden = np.flatnonzero(step.completed & self._rear & ~step.inherited & step.sudden)
+        for n in rear_sudden:
+            if self._seen_by(self._outward[n], int(n), classes):
+                continue
+            c_m = self._neighbour_decision(int(self._adjacent[n]), int(n), classes, pose.v)
+            self._y[n] = bool(table_i(0, 1, 0) if c_m is None else table_i(int(c_m), 1, 1))
+            self._has_net[n] = True
+            self._prob[n] = self.config.rear_confidence
+            self.vocs[n] = step.voc[n]
+
+        ex = self._extractor
+        fires = self._rear & ~self._rear_fired & ~step.inherited & rear_rule(
+            step.voc, classes, ex.history_px, self.config.rear_min_closing_px,
+            self.config.rear_max_step_px)
         self._rear_fired |= fires
         self._prob[fires] = self.config.rear_confidence
         self.vocs[fires] = step.voc[fires]
 
         live = classes != FuzzyClass.BLANK
-        dynamic = (self._y & (step.completed | step.holding)) | (self._rear_fired & live)
-        self.last_dynamic = dynamic
+        decided = (self._y & (step.completed | step.holding)) | (self._rear_fired & live)
+        decided_static = self._has_net & ~self._y & (step.completed | step.holding)
+        carried = self._carrier.update(limited, decided, -closing_rate_px(ex.history_px),
+                                       self._prob, ex.length, decided_static)
+        handed = carried & ~decided
+        self._prob[handed] = self._carrier.confidence[handed]
+        self._remember(live, carried)
+        self._t += 1
+        self.last_dynamic = carried
         self._last = (scan, pose)
-        return self._detections(scan, pose, np.flatnonzero(dynamic))
+        return self._detections(scan, pose, np.flatnonzero(carried))
+
+    def _seen_by(self, k: int, n: int, classes: np.ndarray) -> bool:
+        """Whether sensor k read something comparable with n's reading now or within the
+        last ``neighbour_window_samples``."""
+        if k == n:
+            return False
+        if classes[k] != FuzzyClass.BLANK and comparable(int(classes[n]), int(classes[k])):
+            return True
+        return bool(self._t - int(self._seen_t[k]) <= self.config.neighbour_window_samples
+                    and comparable(int(classes[n]), int(self._seen_class[k])))
+
+    def _remember(self, live: np.ndarray, dynamic: np.ndarray) -> None:
+        """Record every live sensor's state for Table I's windowed comparator."""
+        ex = self._extractor
+        self._seen_t[live] = self._t
+        self._seen_class[live] = self.last_classes[live]
+        self._seen_start[live] = self._t - ex.length[live] + 1
+        decision = np.where(self._has_net | dynamic, (self._y | dynamic).astype(np.int8), -1)
+        self._seen_decision[live] = decision[live]
+        self._seen_inherited[live] = ex.inherited[live]
+        self._seen_counts[live] = ex.counts[live]
+        self._seen_history[live] = ex.history_px[live]
 
     def _neighbour_decision(self, m: int, n: int, classes: np.ndarray,
                             v_r: float) -> bool | None:
         """C_m of Table I when the comparator C is 1, or None when C = 0.
 
-        C = 1 needs m's latest reading in the same or an adjacent fuzzy set as n's, and m to
-        "have experienced the object earlier" (§2.1.1): m's sequence began before n's. C_m is
-        then m's final decision if it has one; for a sequence inherited from the start of the
-        run it is 0 (the scene the robot wakes up to counts as static); otherwise m's
+        C = 1 needs a reading of m in the same or an adjacent fuzzy set as n's latest, and m to
+        "have experienced the object earlier" (§2.1.1): the sequence m was following then began
+        before n's. m's reading is its current one or, failing that, its last one within
+        ``neighbour_window_samples`` (module doc: the blind gap between cones). C_m is then
+        m's decision at that reading if it had one; for a sequence inherited from the start of
+        the run it is 0 (the scene the robot wakes up to counts as static); otherwise m's
         unfinished VOC is completed by the §2.2 extrapolation and classified, and one that is
         not closing in (no completion) is a static experience.
         """
+        if m == n:
+            return None
         ex = self._extractor
-        if m == n or not comparable(int(classes[n]), int(classes[m])):
+        start_n = self._t - int(ex.length[n]) + 1
+        live_m = classes[m] != FuzzyClass.BLANK
+        if (live_m and comparable(int(classes[n]), int(classes[m]))
+                and self._t - int(ex.length[m]) + 1 < start_n):
+            if self._has_net[m]:
+                return bool(self._y[m])
+            if self._carrier.carrying[m]:
+                return True
+            inherited, history = bool(ex.inherited[m]), ex.history_px[m]
+            counts = (int(ex.counts[m, 0]), int(ex.counts[m, 1]))
+        elif (self._t - int(self._seen_t[m]) <= self.config.neighbour_window_samples
+              and comparable(int(classes[n]), int(self._seen_class[m]))
+              and int(self._seen_start[m]) < start_n):
+            if self._seen_decision[m] >= 0:
+                return bool(self._seen_decision[m])
+            inherited, history = bool(self._seen_inherited[m]), self._seen_history[m]
+            counts = (int(self._seen_counts[m, 0]), int(self._seen_counts[m, 1]))
+        else:
             return None
-        if ex.length[m] <= ex.length[n]:
-            return None
-        if self._has_net[m]:
-            return bool(self._y[m])
-        if ex.inherited[m] or self._rear[m]:
+        if inherited or self._rear[m]:
             return False
-        voc = extrapolate_voc(ex.history_px[m], (int(ex.counts[m, 0]), int(ex.counts[m, 1])),
-                              self.config.fuzzy)
+        voc = extrapolate_voc(history, counts, self.config.fuzzy)
         if voc is None:
             return False
         return bool(self.net.probability(v_r, np.array([voc]))[0] >= self.config.decision_threshold)

@@ -76,6 +76,18 @@ class DatasetConfig:
     (the cones leave 5° blind gaps, so m may have lost it a few samples before n picks it up)."""
     holdout_fraction: float = 0.2
     """Share of episodes (the last ones) kept out of training for the confusion matrix."""
+    static_side_px: float = 55.0
+    """Static objects are centred up to this far either side of the robot's path. Widening
+    it to the random scenes' 80 px (with walls of 30-100 px and crossings up to 50 px off the
+    path) was measured: held-out accuracy 0.826, random-suite F1 (straight) 0.379 against
+    0.389, and Fig. 19's [7, 0] and [8, 0] no longer dynamic; so the defaults stay."""
+    wall_length_px: tuple[float, float] = (40.0, 100.0)
+    """Length range of static walls, at any orientation (up to Fig. 3c's 100 px; longer ones
+    met at a grazing angle close in on a side sensor as fast as Fig. 18's walker, see the
+    module doc)."""
+    meet_side_px: float = 30.0
+    """A dynamic object's course crosses at most this far either side of the robot's path
+    (§2.1: "at various orientations"); see ``static_side_px`` for a wider setting tried."""
 
     def __post_init__(self) -> None:
         if self.episodes < 2:
@@ -96,6 +108,13 @@ class DatasetConfig:
             raise ValueError(
                 f"start_clearance_px must be >= 0, got {self.start_clearance_px}"
             )
+        if not self.static_side_px >= 0:
+            raise ValueError(f"static_side_px must be >= 0, got {self.static_side_px}")
+        lo, hi = self.wall_length_px
+        if not 0 < lo <= hi:
+            raise ValueError(f"wall_length_px must satisfy 0 < low <= high, got {(lo, hi)}")
+        if not self.meet_side_px >= 0:
+            raise ValueError(f"meet_side_px must be >= 0, got {self.meet_side_px}")
         if self.neighbour_window < 0:
             raise ValueError(f"neighbour_window must be >= 0, got {self.neighbour_window}")
         if not self.robot_radius_px > 0:
@@ -134,21 +153,22 @@ def _episode_object(rng: np.random.Generator, v_r: float, dynamic: bool,
         kind = rng.choice(["box", "post", "wall"], p=[0.4, 0.2, 0.4])
         # Somewhere the robot will pass close to: ahead along its path, off to either side.
         ahead = rng.uniform(60.0, 110.0 + 0.6 * v_r * config.samples)
-        side = rng.uniform(-55.0, 55.0)
+        side = rng.uniform(-config.static_side_px, config.static_side_px)
         if kind == "post":
             return ObstacleSpec(id="obj", circle=(side, ahead, float(rng.uniform(4.0, 10.0))))
         if kind == "box":
             w, h = rng.uniform(8.0, 35.0, size=2)
             return ObstacleSpec(id="obj", polygon=_box(side, ahead, w, h,
                                                        float(rng.uniform(0, math.pi))))
-        length = rng.uniform(40.0, 100.0)
+        length = rng.uniform(*config.wall_length_px)
         return ObstacleSpec(id="obj", polygon=_box(side, ahead, length, 6.0,
                                                    float(rng.uniform(0, math.pi))))
     v_o = float(rng.uniform(*config.object_speed_range))
     # Courses that meet the robot's path: a meeting time, a lateral miss distance, and an
     # approach direction relative to the robot's heading (0 = from behind, 180 = head-on).
     t_meet = float(rng.uniform(8.0, config.samples - 5.0))
-    meet = np.array([rng.uniform(-30.0, 30.0), v_r * t_meet + rng.uniform(-20.0, 20.0)])
+    meet = np.array([rng.uniform(-config.meet_side_px, config.meet_side_px),
+                     v_r * t_meet + rng.uniform(-20.0, 20.0)])
     approach = float(rng.uniform(-math.pi, math.pi))
     travel = np.array([-math.sin(approach), -math.cos(approach)])
     velocity = v_o * travel

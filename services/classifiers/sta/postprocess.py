@@ -65,19 +65,56 @@ def rear_mask(bearings_rad: np.ndarray, rear_beyond_rad: float = math.pi / 2) ->
     return np.asarray(np.abs(wrapped) > rear_beyond_rad + 1e-9)
 
 
-def rear_rule(voc: np.ndarray, classes: np.ndarray) -> np.ndarray:
+def rear_rule(voc: np.ndarray, classes: np.ndarray, history_px: np.ndarray | None = None,
+              min_closing_px: float = 0.0, max_step_px: float = math.inf,
+              min_readings: int = 3) -> np.ndarray:
     """(B,) bool: the rear-sensor rule of §2.1.1 for every sensor.
 
     An object approaching from behind is dynamic "when the second component in the VOC of a
     rear sensor takes a finite value, indicating a decrease in the experience of the object
     from far to medium": the sequence holds a far reading and has now come closer than far
     (medium, or straight to near). A sequence that starts at medium is not a decrease the
-    sensor witnessed, so it does not fire. The robot only moves forward, so a static object
-    behind it only recedes and never fires this rule.
+    sensor witnessed, so it does not fire.
+
+    §2.1.1 also says what the decrease must be: "one need only check for an average decrease
+    in distance of separation over a time window". With `history_px` ((B, k) last readings of
+    each sequence, oldest first, NaN before it began) the rule also needs the least-squares
+    closing rate over those readings to be at least `min_closing_px` per sample, over at
+    least `min_readings` of them, with no single step closer than `max_step_px`. Without it
+    a static object that sits at the far/medium crossover and flickers across it by sensor
+    noise fires, and so does a rear cone that is swept past a receding object onto a nearer
+    static one behind the robot (a jump in, not an approach). A real overtaker closes
+    steadily, by at most its own speed per sample (the robot moves away from it).
     """
     v = np.asarray(voc)
     c = np.asarray(classes)
-    return np.asarray((v[:, 0] >= 1) & (c >= FuzzyClass.MEDIUM))
+    fires = (v[:, 0] >= 1) & (c >= FuzzyClass.MEDIUM)
+    if history_px is not None:
+        h = np.asarray(history_px, dtype=float)
+        with np.errstate(invalid="ignore"):
+            steps = -np.diff(h, axis=1)
+            steady = ~np.any(steps > max_step_px, axis=1)
+        enough = np.isfinite(h).sum(axis=1) >= min_readings
+        fires &= (closing_rate_px(h) >= min_closing_px) & steady & enough
+    return np.asarray(fires)
+
+
+def closing_rate_px(history_px: np.ndarray) -> np.ndarray:
+    """(B,) least-squares rate at which each row's readings fall, px/sample (positive =
+    closing); NaN where a row has fewer than two finite readings. Rows are oldest first."""
+    h = np.atleast_2d(np.asarray(history_px, dtype=float))
+    ok = np.isfinite(h)
+    n = ok.sum(axis=1)
+    t = np.broadcast_to(np.arange(h.shape[1], dtype=float), h.shape)
+    hz = np.where(ok, h, 0.0)
+    tz = np.where(ok, t, 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t_mean = tz.sum(axis=1) / n
+        h_mean = hz.sum(axis=1) / n
+        dt = np.where(ok, t - t_mean[:, None], 0.0)
+        dh = np.where(ok, h - h_mean[:, None], 0.0)
+        slope = (dt * dh).sum(axis=1) / (dt * dt).sum(axis=1)
+    return np.where(n >= 2, -slope, np.nan)
 
 
 _FUZZY = FuzzyConfig()
