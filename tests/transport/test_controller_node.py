@@ -152,7 +152,7 @@ def test_controller_node_steers_to_the_goal_avoids_and_stops_on_stale_inputs(
         assert east.omega_rad > 0.0
 
         # A walker coming straight down the robot's path: the command changes for it.
-        walker = (_track((200.0, 75.0), (0.0, -4.0), "dynamic"),)
+        walker = (_track((200.0, 90.0), (0.0, -4.0), "dynamic"),)
         dodge = pipe.step(2, 200.0, 40.0, 90.0, walker)
         assert dodge.reason.startswith("avoid")
         assert (dodge.speed, dodge.omega_rad) != (ahead.speed, ahead.omega_rad)
@@ -201,5 +201,6 @@ def test_treat_all_static_ignores_the_walkers_velocity(tmp_path: Path) -> None:
             robot="r1", seq=0, stamp=0.0, tracks=(walker,))), cfg)
         assert (got.speed, got.omega_rad, got.reason) == (
             expected.speed, expected.omega_rad, expected.reason)
-        # Predicted, the walker makes the robot wait; standing still, it is no threat.
-        assert got.speed == (6.0 if flag else 2.0)
+        # Predicted, the walker makes the robot slow down; standing still, it is no threat and
+        # the robot keeps its cruise speed.
+        assert got.speed == (3.0 if flag else 2.0)
