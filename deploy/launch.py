@@ -65,10 +65,9 @@ from deploy.launcher import (
     RunOptions,
     command_for,
     connect_endpoint,
-    counts_table,
     plan,
+    report_end,
     say,
-    score_table,
     scored_methods,
     spawn,
     status_line,
@@ -642,7 +641,7 @@ def launch_host(plan_: HostPlan, start_timeout_s: float = 60.0, peer_timeout_s: 
     import zenoh
 
     from deploy.recorder import SERVICE as RECORDER
-    from deploy.recorder import Recorder, RunAccumulator, describe_missing
+    from deploy.recorder import Recorder, RunAccumulator
     from services.runtime import alive_services, query_json
     from sim.scenario import load_scenario
 
@@ -812,18 +811,7 @@ def launch_host(plan_: HostPlan, start_timeout_s: float = 60.0, peer_timeout_s: 
             with contextlib.suppress(Exception):
                 handle.undeclare()
         session.close()
-    if final:
-        say(counts_table(final))
-    if recorded is not None:
-        say(score_table(recorded))
-        if missing:
-            say("warning: the recorder did not receive everything, so the score is not the "
-                "whole run's:\n" + describe_missing(missing), sys.stderr)
-    for c in children:
-        if c.name not in failed and (c.killed or c.proc.returncode not in (0, None)):
-            failed.append(c.name)
-            say(f"error: {c.name} exited with status {c.proc.returncode}"
-                + (" after SIGKILL" if c.killed else ""), sys.stderr)
+    report_end(final, recorded, missing, children, failed)
     if interrupted:
         return 130
     if failed:

@@ -337,6 +337,30 @@ def run(opts: RunOptions) -> int:
     return execute(opts).code
 
 
+def report_end(
+    statuses: dict[str, Any] | None,
+    recorded: RunResult | None,
+    missing: Mapping[str, Sequence[int]] | None,
+    children: Sequence[Child],
+    failed: list[str],
+) -> None:
+    """Print the end-of-run tables and add every child that exited badly to `failed`."""
+    from deploy.recorder import describe_missing
+
+    if statuses:
+        say(counts_table(statuses))
+    if recorded is not None:
+        say(score_table(recorded))
+        if missing:
+            say("warning: the recorder did not receive everything, so the score is not the "
+                "whole run's:\n" + describe_missing(missing), sys.stderr)
+    for c in children:
+        if c.name not in failed and (c.killed or c.proc.returncode not in (0, None)):
+            failed.append(c.name)
+            say(f"error: {c.name} exited with status {c.proc.returncode}"
+                + (" after SIGKILL" if c.killed else ""), sys.stderr)
+
+
 def execute(opts: RunOptions) -> RunOutcome:
     """:func:`run`, also returning the recording (for ``dynobs eval --pipeline``)."""
     if threading.current_thread() is threading.main_thread():
@@ -346,7 +370,7 @@ def execute(opts: RunOptions) -> RunOutcome:
     import zenoh
 
     from deploy.recorder import SERVICE as RECORDER
-    from deploy.recorder import Recorder, RunAccumulator, describe_missing
+    from deploy.recorder import Recorder, RunAccumulator
     from deploy.zenoh_config import profile, to_zenoh
     from services.runtime import query_json
     from sim.scenario import ScenarioError, load_scenario
@@ -457,20 +481,7 @@ def execute(opts: RunOptions) -> RunOutcome:
                 missing = recorder.accumulator.missing()
             recorder.close()
         session.close()
-    if final:
-        say(counts_table(final))
-    if recorded is not None:
-        say(score_table(recorded))
-        if missing:
-            say("warning: the recorder did not receive everything, so the score is not the "
-                "whole run's:\n" + describe_missing(missing), sys.stderr)
-    for c in children:
-        if c.name in failed:
-            continue
-        if c.killed or (c.proc.returncode not in (0, None)):
-            failed.append(c.name)
-            say(f"error: {c.name} exited with status {c.proc.returncode}"
-                + (" after SIGKILL" if c.killed else ""), sys.stderr)
+    report_end(final, recorded, missing, children, failed)
     if interrupted:
         code = 130
     elif failed:
