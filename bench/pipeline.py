@@ -49,9 +49,12 @@ def run_graph(
     port: int,
     methods: Sequence[str],
     scenario: Path = PIPELINE_SCENE,
+    end_key: str | None = None,
     before_start: Callable[[str], Any] | None = None,
 ) -> dict[str, Any]:
-    """Run the graph once; per seq, the scan stamp and the cmd_vel receive time (seconds).
+    """Run the graph once and time it, all in seconds of this host's clock, per seq:
+    ``scan_stamp`` (the simulator's stamp), ``scan_at`` (when this client got the scan) and
+    ``end_at`` (when it first got `end_key`, ``control/cmd_vel`` by default).
 
     `before_start(endpoint)` runs once every service is up and before the first sample; its
     result is returned under ``"before_start"``.
@@ -60,13 +63,16 @@ def run_graph(
 
     endpoint = f"tcp/127.0.0.1:{port}"
     scan_stamp: dict[int, float] = {}
+    scan_at: dict[int, float] = {}
     cmd_at: dict[int, float] = {}
     lock = threading.Lock()
 
     def on_scan(s: Any) -> None:
+        now = time.time()
         msg = msgpack.unpackb(s.payload.to_bytes(), raw=False)
         with lock:
             scan_stamp[msg["seq"]] = msg["stamp"]
+            scan_at[msg["seq"]] = now
 
     def on_cmd(s: Any) -> None:
         now = time.time()
@@ -102,7 +108,7 @@ def run_graph(
             raise RuntimeError(f"the launcher's router on {endpoint} never came up")
         try:
             session.declare_subscriber(keys.scan(), on_scan)
-            session.declare_subscriber(keys.cmd_vel(), on_cmd)
+            session.declare_subscriber(end_key or keys.cmd_vel(), on_cmd)
             if before_start is not None:
                 extra["before_start"] = before_start(endpoint)
             token = session.liveliness().declare_token(keys.alive("bench"))
@@ -114,7 +120,8 @@ def run_graph(
         raise RuntimeError(f"the pipeline run failed (launcher exit {result.get('rc')})")
     with lock:
         extra["scan_stamp"] = dict(scan_stamp)
-        extra["cmd_at"] = dict(cmd_at)
+        extra["scan_at"] = dict(scan_at)
+        extra["end_at"] = dict(cmd_at)
     return extra
 
 
@@ -126,7 +133,7 @@ def realtime_section(methods: Sequence[str], *, samples: int, port: int) -> dict
         methods=methods,
         before_start=lambda endpoint: hop_latency_ms(endpoint, count=300),
     )
-    stamps, cmds = got["scan_stamp"], got["cmd_at"]
+    stamps, cmds = got["scan_stamp"], got["end_at"]
     e2e = np.array([cmds[s] - stamps[s] for s in cmds if s in stamps]) * 1000.0
     hop = np.array(got["before_start"])
     e2e_p50 = float(np.percentile(e2e, 50)) if e2e.size else float("nan")
@@ -145,7 +152,7 @@ def realtime_section(methods: Sequence[str], *, samples: int, port: int) -> dict
 
 def lockstep_section(methods: Sequence[str], *, samples: int, port: int) -> dict[str, Any]:
     got = run_graph(samples, realtime=False, port=port, methods=methods)
-    stamps, cmds = got["scan_stamp"], got["cmd_at"]
+    stamps, cmds = got["scan_stamp"], got["end_at"]
     if len(cmds) < 2:
         return {"samples_per_s": 0.0, "samples": len(cmds)}
     span = max(cmds.values()) - min(stamps.values())
