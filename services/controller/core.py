@@ -154,8 +154,15 @@ def plan(
     static_pts = _edge_points(segments, cfg.edge_sample_px)  # (S, 2)
     clear = np.full(traj.shape[:2], np.inf)  # (C, H) clearance from robot rim
     if len(static_pts):
-        d = np.linalg.norm(traj[:, :, None, :2] - static_pts[None, None], axis=3)
-        clear = np.minimum(clear, d.min(axis=2) - cfg.robot_radius_px)
+        # |a - b|^2 = |a|^2 + |b|^2 - 2 a.b: one matrix product instead of a (C, H, S, 2) array.
+        xy = traj[:, :, :2].reshape(-1, 2)
+        d2 = (
+            (xy**2).sum(axis=1)[:, None]
+            + (static_pts**2).sum(axis=1)[None, :]
+            - 2.0 * xy @ static_pts.T
+        )
+        nearest = np.sqrt(np.maximum(d2.min(axis=1), 0.0)).reshape(traj.shape[:2])
+        clear = np.minimum(clear, nearest - cfg.robot_radius_px)
     if tracks:
         k = np.arange(1, H + 1)[:, None]
         pos = np.array([t.position for t in tracks])  # (T, 2)
