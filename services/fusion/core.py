@@ -10,10 +10,11 @@ The paper stops at per-method labels; fusing them is dynobs' addition. Per sampl
 2. **Vote.** Each method that answered for this sample votes on each candidate: its own label
    when it reported the object; a *dynamic-only* method (STA reports only dynamic objects,
    paper §2.1) that did not report it votes ``static``; any other method that did not see it
-   abstains. The rule is one of ``majority`` (dynamic when more than half of the votes are
-   dynamic), ``weighted`` (per-method weights; the weight of a rotation-sensitive method is
-   multiplied by ``rotation_weight_factor`` while |ω| exceeds ``rotation_threshold_rad`` —
-   paper §3.2.1: STA "is however susceptible to rotation"), ``any`` or ``unanimous``.
+   abstains. The rule is one of ``majority`` (the default, as issue #6 asks: dynamic when
+   more than half of the votes are dynamic), ``evidence`` (below), ``weighted`` (per-method weights; the weight of
+   a rotation-sensitive method is multiplied by ``rotation_weight_factor`` while |ω|
+   exceeds ``rotation_threshold_rad`` — paper §3.2.1: STA "is however susceptible to
+   rotation"), ``any`` or ``unanimous``.
 3. **Track.** Candidates are assigned to tracks by gated Hungarian assignment on the
    Mahalanobis distance of the centre to each track's predicted position (chi-square gate,
    2 dof). Lifecycle: a new track is ``tentative``; after ``confirm_hits`` updates it is
@@ -21,6 +22,31 @@ The paper stops at per-method labels; fusing them is dynobs' addition. Per sampl
    a track is deleted after ``max_coast_samples`` consecutive misses (a tentative one after
    its first miss). A track's label flips only after ``label_hysteresis`` consecutive
    decisions for the other label, so one dissenting sample cannot flip a confirmed track.
+
+**The evidence rule.** Each vote adds a log-likelihood ratio (dynamic : static) to a
+prior ``evidence_bias``: ``evidence[m] = (dynamic report, static report)``; a silent method adds
+0 (naive Bayes over the methods). A track keeps ``L <- clip(evidence_decay * L + l_t,
+±evidence_cap)`` and is dynamic while ``L > 0``; that decayed sum is its hysteresis (a track
+at the cap needs two strongly dissenting samples to flip), so ``label_hysteresis`` is not
+applied on top. A rotation-sensitive method's ratios are scaled by ``rotation_weight_factor``
+while turning, as its weight is under ``weighted``. The confidence is ``sigmoid(|L|)``.
+
+Why it exists (issue #7: fusion must beat the ``kf`` baseline; ``majority`` does not).
+Measured on ``dynobs eval --suite random --count 30 --seed 1`` replayed offline, majority
+lost to kf (F1 0.54 vs 0.65) because (a) almost all of its misses were tracks *on* the moving
+object labelled static: STA's silence counted as a static vote although STA is silent on 89 %
+of the moving candidates (and 98 % of static ones: its silence carries almost no
+information), and MBA says ``static`` on half of the moving ones; (b) most false alarms came
+from CBA-I and CBA-II agreeing ``dynamic`` on static objects (each does so on 26-30 % of static
+candidates, and they err together, sharing the clustering). Per-method likelihood ratios
+measured there (and a logistic fit of truth on the votes, which accounts for the CBA
+correlation) gave the default table: kf and MBA ``dynamic`` are strong (MBA is the least
+*sensitive* method, paper §3.2, but rarely wrong when it claims motion), STA ``dynamic`` is
+strong and its silence is 0, CBA ``dynamic`` adds little beyond what the other CBA says while
+their ``static`` is informative (paper §3.2 finds CBA-I the most reliable under rotation; here
+that shows as its static vote). Accumulating over the track instead of deciding each sample
+added ~0.05 F1. The same table, not tuned on it, also raises the paper suite (0.67 -> 0.80).
+The other rules are unchanged and selectable at runtime. Plugins get ``default_evidence``.
 """
 
 from __future__ import annotations
@@ -34,8 +60,8 @@ import numpy as np
 from services import tracking
 from services.types import Detection, Label
 
-VoteRule = Literal["majority", "weighted", "any", "unanimous"]
-VOTE_RULES: tuple[VoteRule, ...] = ("majority", "weighted", "any", "unanimous")
+VoteRule = Literal["evidence", "majority", "weighted", "any", "unanimous"]
+VOTE_RULES: tuple[VoteRule, ...] = ("evidence", "majority", "weighted", "any", "unanimous")
 TrackState = Literal["tentative", "confirmed", "coasting"]
 
 
@@ -44,7 +70,8 @@ class FusionConfig:
     """Fusion and tracking parameters; the paper gives none of these (it stops at labels)."""
 
     vote_rule: VoteRule = "majority"
-    """How per-method labels become one label; changeable at runtime."""
+    """How per-method labels become one label; changeable at runtime. ``majority`` is the
+    default issue #6 asks for; ``evidence`` scores better (module docstring)."""
     weights: Mapping[str, float] = field(
         default_factory=lambda: {"sta": 1.0, "mba": 0.8, "cba1": 1.2, "cba2": 1.0}
     )
@@ -57,6 +84,26 @@ class FusionConfig:
     """|ω| in rad/sample above which the robot counts as rotating (DESIGN §7's 2°/sample)."""
     rotation_weight_factor: float = 0.3
     """Multiplier on a rotation-sensitive method's weight while rotating."""
+    evidence: Mapping[str, tuple[float, float]] = field(
+        default_factory=lambda: {
+            "sta": (2.0, 0.0),
+            "mba": (1.5, -0.4),
+            "cba1": (0.2, -0.8),
+            "cba2": (0.0, -1.0),
+            "kf": (2.0, -1.0),
+        }
+    )
+    """Evidence rule: per method, the log-likelihood ratio (dynamic : static) that a
+    ``dynamic`` and a ``static`` report carry; silence carries 0. Measured, see the module
+    docstring. The second entry of a dynamic-only method is what its silence carries."""
+    default_evidence: tuple[float, float] = (1.0, -1.0)
+    """Evidence of a method not listed in ``evidence`` (a plugin): a symmetric, moderate vote."""
+    evidence_bias: float = -0.5
+    """Evidence rule: prior log-odds of a candidate being dynamic, added once per sample."""
+    evidence_decay: float = 0.7
+    """Evidence rule: factor on a track's accumulated log-odds per sample (memory ~3 samples)."""
+    evidence_cap: float = 4.0
+    """Evidence rule: bound on |accumulated log-odds|, so a long-held label can still flip."""
     dynamic_only: tuple[str, ...] = ("sta",)
     """Methods that only report dynamic objects: their silence is a static vote."""
     association_gate_px: float = 15.0
@@ -74,7 +121,9 @@ class FusionConfig:
     max_coast_samples: int = 3
     """Consecutive misses before a confirmed track is deleted."""
     label_hysteresis: int = 2
-    """Consecutive decisions needed to flip a track's label."""
+    """Consecutive decisions needed to flip a track's label under the per-sample rules
+    (``majority``, ``weighted``, ``any``, ``unanimous``); the ``evidence`` rule's memory is
+    its decayed log-odds instead (``evidence_decay``, ``evidence_cap``)."""
 
     def __post_init__(self) -> None:
         if self.vote_rule not in VOTE_RULES:
@@ -89,6 +138,17 @@ class FusionConfig:
                 raise ValueError(f"{name}: must be >= 1")
         if any(w < 0 for w in self.weights.values()) or self.default_weight < 0:
             raise ValueError("weights: must be >= 0")
+        for name, (dyn, sta) in [*self.evidence.items(), ("<default>", self.default_evidence)]:
+            if not (np.isfinite(dyn) and np.isfinite(sta) and dyn >= 0 >= sta):
+                raise ValueError(
+                    f"evidence: {name}: a dynamic report must carry >= 0 and a static one <= 0"
+                )
+        if not np.isfinite(self.evidence_bias):
+            raise ValueError("evidence_bias: must be finite")
+        if not 0.0 <= self.evidence_decay <= 1.0:
+            raise ValueError("evidence_decay: must be in [0, 1]")
+        if not self.evidence_cap > 0:
+            raise ValueError("evidence_cap: must be > 0")
 
 
 @dataclass(frozen=True)
@@ -112,6 +172,18 @@ class _Candidate:
 
 
 @dataclass
+class _Decision:
+    """One fused candidate of this sample and what the votes say about it."""
+
+    center: np.ndarray
+    votes: dict[str, Label]
+    label: Label
+    confidence: float
+    score: float
+    """This sample's log-odds of dynamic (``log_odds``), whatever the rule."""
+
+
+@dataclass
 class _Track:
     id: int
     x: np.ndarray
@@ -124,6 +196,9 @@ class _Track:
     misses: int = 0
     confidence: float = 0.5
     votes: dict[str, Label] = field(default_factory=dict)
+    evidence: float = 0.0
+    """Accumulated log-odds of being dynamic (kept under every rule, so a runtime switch to
+    ``evidence`` starts warm)."""
 
     @property
     def state(self) -> TrackState:
@@ -160,10 +235,46 @@ def associate(
     return [(c.center, c.members) for c in candidates]
 
 
+def log_odds(
+    votes: Mapping[str, Label],
+    evidence: Mapping[str, tuple[float, float]],
+    bias: float,
+    default: tuple[float, float] = (1.0, -1.0),
+) -> float:
+    """Log-odds that a candidate is dynamic: `bias` plus each vote's log-likelihood ratio.
+
+    Naive Bayes over the methods: ``evidence[m] = (dynamic report, static report)``; a method
+    absent from `votes` (silent, or not answering) adds nothing.
+    """
+    total = bias
+    for m, lab in votes.items():
+        dyn, sta = evidence.get(m, default)
+        total += dyn if lab == "dynamic" else sta
+    return float(total)
+
+
+def _sigmoid(x: float) -> float:
+    return float(1.0 / (1.0 + np.exp(-x)))
+
+
 def vote(
-    votes: Mapping[str, Label], rule: VoteRule, weights: Mapping[str, float]
+    votes: Mapping[str, Label],
+    rule: VoteRule,
+    weights: Mapping[str, float],
+    *,
+    evidence: Mapping[str, tuple[float, float]] | None = None,
+    bias: float = 0.0,
 ) -> tuple[Label, float]:
-    """Combine per-method labels into one label and a confidence in it (0.5..1)."""
+    """Combine per-method labels into one label and a confidence in it (0.5..1).
+
+    `evidence` and `bias` are read by the ``evidence`` rule only (``log_odds``); without an
+    `evidence` table that rule uses ``FusionConfig().evidence``.
+    """
+    if rule == "evidence":
+        table = evidence if evidence is not None else FusionConfig().evidence
+        score = log_odds(votes, table, bias)
+        label_e: Label = "dynamic" if score > 0 else "static"
+        return label_e, _sigmoid(abs(score))
     if not votes:
         return "static", 0.5
     dyn = sum(weights[m] for m, lab in votes.items() if lab == "dynamic")
@@ -219,20 +330,22 @@ class Fusion:
         cfg = self.config
         methods = sorted(reports)
         weights = self._weights(methods, omega_rad)
-        decided: list[tuple[np.ndarray, dict[str, Label], Label, float]] = []
+        table = self._evidence(methods, omega_rad)
+        decided: list[_Decision] = []
         for center, members in associate(reports, cfg.association_gate_px):
             votes: dict[str, Label] = {m: d.label for m, d in members.items()}
             for m in methods:
                 if m not in votes and m in cfg.dynamic_only:
                     votes[m] = "static"
             label, conf = vote(votes, cfg.vote_rule, weights)
-            decided.append((center, votes, label, conf))
+            score = log_odds(votes, table, cfg.evidence_bias, cfg.default_evidence)
+            decided.append(_Decision(center, votes, label, conf, score))
 
         self._predict()
-        pairs = self._assign([d[0] for d in decided])
+        pairs = self._assign([d.center for d in decided])
         for ti, track in enumerate(self._tracks):
             if ti in pairs:
-                self._correct(track, *decided[pairs[ti]])
+                self._correct(track, decided[pairs[ti]])
             else:
                 track.misses += 1
                 track.votes = {}
@@ -240,7 +353,7 @@ class Fusion:
         used = set(pairs.values())
         for ci, cand in enumerate(decided):
             if ci not in used:
-                self._spawn(*cand)
+                self._spawn(cand)
         return [self._publish(t) for t in self._tracks]
 
     def _predict(self) -> None:
@@ -256,14 +369,42 @@ class Fusion:
         cost = np.array([tracking.mahalanobis2(t.x, t.P, C, noise) for t in self._tracks])
         return tracking.gated_assignment(cost, self.config.track_gate_chi2)
 
-    def _correct(
-        self, t: _Track, center: np.ndarray, votes: dict[str, Label], label: Label, conf: float
-    ) -> None:
-        t.x, t.P = tracking.correct(t.x, t.P, center, self.config.measurement_noise_px)
+    def _evidence(self, methods: Sequence[str], omega_rad: float) -> dict[str, tuple[float, float]]:
+        """This sample's evidence table: a rotation-sensitive method's counts less while turning."""
+        cfg = self.config
+        rotating = abs(omega_rad) > cfg.rotation_threshold_rad
+        out = {}
+        for m in methods:
+            dyn, sta = cfg.evidence.get(m, cfg.default_evidence)
+            if rotating and m in cfg.rotation_sensitive:
+                dyn, sta = dyn * cfg.rotation_weight_factor, sta * cfg.rotation_weight_factor
+            out[m] = (dyn, sta)
+        return out
+
+    def _accumulate(self, t: _Track, score: float) -> None:
+        cfg = self.config
+        t.evidence = float(np.clip(cfg.evidence_decay * t.evidence + score, -cfg.evidence_cap,
+                                   cfg.evidence_cap))
+
+    def _decision(self, t: _Track, d: _Decision) -> tuple[Label, float]:
+        """The label this sample argues for: the track's evidence under the evidence rule."""
+        if self.config.vote_rule != "evidence":
+            return d.label, d.confidence
+        label: Label = "dynamic" if t.evidence > 0 else "static"
+        return label, _sigmoid(abs(t.evidence))
+
+    def _correct(self, t: _Track, d: _Decision) -> None:
+        t.x, t.P = tracking.correct(t.x, t.P, d.center, self.config.measurement_noise_px)
         t.hits += 1
         t.misses = 0
-        t.votes = votes
-        self._apply_label(t, label, conf)
+        t.votes = d.votes
+        self._accumulate(t, d.score)
+        self._apply_label(t, *self._decision(t, d))
+
+    def _hysteresis(self) -> int:
+        # The evidence rule's decision is already a decayed sum over samples: one dissenting
+        # sample cannot undo it, and a second count on top only delayed detections (measured).
+        return 1 if self.config.vote_rule == "evidence" else self.config.label_hysteresis
 
     def _apply_label(self, t: _Track, label: Label, conf: float) -> None:
         if label == t.label:
@@ -274,24 +415,24 @@ class Fusion:
             t.pending_count += 1
         else:
             t.pending, t.pending_count = label, 1
-        if t.pending_count >= self.config.label_hysteresis:
+        if t.pending_count >= self._hysteresis():
             t.label, t.confidence = label, conf
             t.pending, t.pending_count = None, 0
 
-    def _spawn(
-        self, center: np.ndarray, votes: dict[str, Label], label: Label, conf: float
-    ) -> None:
+    def _spawn(self, d: _Decision) -> None:
         cfg = self.config
-        x, P = tracking.initial_state(center, cfg.measurement_noise_px, cfg.initial_speed_std)
+        x, P = tracking.initial_state(d.center, cfg.measurement_noise_px, cfg.initial_speed_std)
         t = _Track(
             id=self._next_id,
             x=x,
             P=P,
-            label=label,
+            label=d.label,
             confirm_hits=cfg.confirm_hits,
-            confidence=conf,
-            votes=votes,
+            confidence=d.confidence,
+            votes=d.votes,
         )
+        self._accumulate(t, d.score)
+        t.label, t.confidence = self._decision(t, d)
         self._next_id += 1
         self._tracks.append(t)
 

@@ -7,8 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from services.fusion.core import Fusion, FusionConfig, associate, vote
-from services.types import Detection
+from services.fusion.core import Fusion, FusionConfig, associate, log_odds, vote
+from services.types import Detection, Label
+
+
+EVIDENCE = FusionConfig(vote_rule="evidence")
 
 
 def det(x: float, y: float, label: str = "dynamic") -> Detection:
@@ -17,7 +20,9 @@ def det(x: float, y: float, label: str = "dynamic") -> Detection:
 
 def test_majority_with_four_three_and_two_methods() -> None:
     w = {m: 1.0 for m in ("sta", "mba", "cba1", "cba2")}
-    four = {"sta": "dynamic", "mba": "dynamic", "cba1": "dynamic", "cba2": "static"}
+    four: dict[str, Label] = {
+        "sta": "dynamic", "mba": "dynamic", "cba1": "dynamic", "cba2": "static"
+    }
     assert vote(four, "majority", w)[0] == "dynamic"
     assert vote({"mba": "dynamic", "cba1": "static", "cba2": "dynamic"}, "majority", w)[0] == (
         "dynamic"
@@ -32,7 +37,7 @@ def test_majority_with_four_three_and_two_methods() -> None:
 
 def test_any_and_unanimous() -> None:
     w = {"a": 1.0, "b": 1.0}
-    split = {"a": "dynamic", "b": "static"}
+    split: dict[str, Label] = {"a": "dynamic", "b": "static"}
     assert vote(split, "any", w)[0] == "dynamic"
     assert vote(split, "unanimous", w)[0] == "static"
     assert vote({"a": "dynamic", "b": "dynamic"}, "unanimous", w) == ("dynamic", 1.0)
@@ -86,7 +91,8 @@ def test_lifecycle_coasting_then_deleted() -> None:
 
 
 def test_hysteresis_keeps_a_confirmed_dynamic_track_on_one_dissent() -> None:
-    fusion = Fusion(FusionConfig(label_hysteresis=2))
+    # label_hysteresis governs the per-sample rules; the evidence rule is tested below.
+    fusion = Fusion(FusionConfig(vote_rule="majority", label_hysteresis=2))
     for t in range(5):
         fusion.update({"mba": [det(10 + 3 * t, 50)], "cba1": [det(10 + 3 * t, 50)]})
     dissent = {"mba": [det(25, 50, "static")], "cba1": [det(25, 50, "static")]}
@@ -112,3 +118,88 @@ def test_two_objects_keep_their_ids() -> None:
     ids = {tr.id: tr.position for tr in out}
     assert len(ids) == 2
     assert np.allclose(sorted(ids), [1, 2])
+
+
+def test_evidence_one_dissent_does_not_flip_a_dynamic_track() -> None:
+    assert Fusion().config.vote_rule == "majority"  # the default issue #6 asks for
+    fusion = Fusion(EVIDENCE)
+    for t in range(6):
+        out = fusion.update({"mba": [det(10 + 3 * t, 50)], "cba1": [det(10 + 3 * t, 50)]})
+    assert out[0].label == "dynamic" and out[0].state == "confirmed"
+    dissent = {"mba": [det(28, 50, "static")], "cba1": [det(28, 50, "static")]}
+    assert fusion.update(dissent)[0].label == "dynamic"
+    labels = [fusion.update(dissent)[0].label for _ in range(2)]
+    assert labels[-1] == "static"
+
+
+def test_evidence_silence_of_sta_adds_nothing_and_cba_agreement_alone_is_not_motion() -> None:
+    cfg = FusionConfig()
+    assert log_odds({"sta": "static"}, cfg.evidence, cfg.evidence_bias) == cfg.evidence_bias
+    # Both CBA methods claim motion, kf and MBA see a static object: the measured FP pattern.
+    votes: dict[str, Label] = {
+        "cba1": "dynamic", "cba2": "dynamic", "kf": "static", "mba": "static", "sta": "static"
+    }
+    assert vote(votes, "evidence", {}, evidence=cfg.evidence, bias=cfg.evidence_bias)[0] == (
+        "static"
+    )
+    three: dict[str, Label] = {
+        "cba1": "dynamic", "cba2": "dynamic", "kf": "dynamic", "mba": "static"
+    }
+    label, conf = vote(three, "evidence", {}, evidence=cfg.evidence, bias=cfg.evidence_bias)
+    assert label == "dynamic" and 0.5 < conf < 1.0
+    # kf alone (others silent) is enough: its dynamic vote is the strongest measured.
+    assert vote({"kf": "dynamic"}, "evidence", {}, evidence=cfg.evidence, bias=-0.5)[0] == (
+        "dynamic"
+    )
+
+
+def test_evidence_rule_beats_majority_on_sta_silence() -> None:
+    reports = {"sta": [], "mba": [det(0, 0, "static")], "kf": [det(1, 0)]}
+    assert Fusion(EVIDENCE).update(reports)[0].label == "dynamic"
+    # Majority counts STA's silence as a static vote: two static against one dynamic.
+    assert Fusion(FusionConfig(vote_rule="majority")).update(reports)[0].label == "static"
+
+
+def test_evidence_of_sta_drops_while_rotating() -> None:
+    reports = {"sta": [det(10, 10)], "mba": [det(10, 11, "static")]}
+    assert Fusion(EVIDENCE).update(reports, omega_rad=0.0)[0].label == "dynamic"
+    assert Fusion(EVIDENCE).update(reports, omega_rad=math.radians(10))[0].label == "static"
+
+
+def test_evidence_accumulates_over_a_track() -> None:
+    # One weak dynamic vote per sample (CBA-I: 0.2 against the -0.5 prior) never makes it
+    # dynamic; a strong one (kf) does at once, and the log-odds stays within the cap.
+    weak = Fusion(EVIDENCE)
+    strong = Fusion(EVIDENCE)
+    for t in range(6):
+        w = weak.update({"cba1": [det(3.0 * t, 0)]})
+        s = strong.update({"kf": [det(3.0 * t, 0)]})
+        assert w[0].label == "static"
+        assert s[0].label == "dynamic"
+    # 1.5 per sample with decay 0.7 would settle at 5; the cap holds it at 4.
+    cap = FusionConfig().evidence_cap
+    assert s[0].confidence == pytest.approx(1 / (1 + math.exp(-cap)))
+
+
+def test_runtime_switch_to_evidence_and_back() -> None:
+    reports = {"sta": [], "mba": [det(0, 0, "static")], "kf": [det(1, 0)]}
+    fusion = Fusion(FusionConfig(vote_rule="majority"))
+    assert fusion.update(reports)[0].label == "static"
+    fusion.set_rule("evidence")
+    # The track's evidence was kept under majority, so the switch takes effect at once.
+    assert fusion.update(reports)[0].label == "dynamic"
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [
+        ({"evidence": {"kf": (-1.0, -1.0)}}, "evidence"),
+        ({"default_evidence": (1.0, 0.5)}, "evidence"),
+        ({"evidence_decay": 1.5}, "evidence_decay"),
+        ({"evidence_cap": 0.0}, "evidence_cap"),
+        ({"evidence_bias": float("nan")}, "evidence_bias"),
+    ],
+)
+def test_evidence_config_is_checked(kwargs: dict[str, object], field: str) -> None:
+    with pytest.raises(ValueError, match=field):
+        FusionConfig(**kwargs)  # type: ignore[arg-type]
