@@ -14,9 +14,11 @@ from services.classifiers.cba import (
     ClassifyConfig,
     cba1_analyse,
     cba2_analyse,
+    classify_cluster,
     decouple,
     pemd_time,
 )
+from services.classifiers.cba.classify import centroid_motion, subdivides
 from services.classifiers.cba.stats import cluster_stats
 from services.types import Observation, PoseEstimate, ScanData
 
@@ -124,7 +126,9 @@ def test_decoupling_leaves_one_object_alone() -> None:
 
 @pytest.mark.parametrize("field,value", [("kappa", 0.0), ("min_points", 0),
                                          ("decouple_link_px", 0.0), ("pemd_min_shift_px", 0.0),
-                                         ("pemd_grazing_sin", 1.0)])
+                                         ("pemd_grazing_sin", 1.0),
+                                         ("min_speed_px_per_sample", -1.0),
+                                         ("still_max_scatter_px", 0.0)])
 def test_config_rejects_bad_values_naming_the_field(field: str, value: Any) -> None:
     with pytest.raises(ValueError, match=field):
         ClassifyConfig(**{field: value})
@@ -167,3 +171,51 @@ def test_pemd_needs_more_than_the_cone_jitter_far_away() -> None:
     far = PoseEstimate(90.0, 3.0, np.pi, v=0.0)
     assert pemd_time(rows[:, :2], rows[:, 2], st, near, cfg) is not None
     assert pemd_time(rows[:, :2], rows[:, 2], st, far, cfg) is None
+
+
+def _corner(velocity: tuple[float, float], rng: np.random.Generator) -> np.ndarray:
+    # A box corner seen over five samples: two perpendicular faces, an L whose
+    # sqrt(lambda_2)/sqrt(lambda_1) is far above kappa.
+    a = scanned((150.0, 100.0), (150.0, 120.0), velocity, rng)
+    b = scanned((150.0, 100.0), (170.0, 100.0), velocity, rng)
+    b[:, 3] = -1.0 - b[:, 3]  # the beams go on round the corner: one surface per sample
+    return np.vstack([a, b])
+
+
+def _classify_whole(rows: np.ndarray, config: ClassifyConfig | None = None) -> Any:
+    return classify_cluster(rows[:, :2], rows[:, 2], rows[:, 3], np.arange(len(rows)), POSE,
+                            config or ClassifyConfig())
+
+
+def test_a_standing_corner_is_static_whatever_its_shape() -> None:
+    rows = _corner((0.0, 0.0), np.random.default_rng(11))
+    report = _classify_whole(rows)
+    assert report.stats.std_ratio > 0.3
+    assert report.label == "static" and report.rule == "still"
+    # Without the standing-cluster test the same cluster passes CBA-I_CLAS as dynamic.
+    off = _classify_whole(rows, ClassifyConfig(min_speed_px_per_sample=0.0))
+    assert off.label == "dynamic" and off.rule == "eigen"
+
+
+def test_a_moving_corner_stays_dynamic() -> None:
+    rows = _corner((-3.0, 0.0), np.random.default_rng(12))  # the slowest speed of §2.1
+    report = _classify_whole(rows)
+    assert report.label == "dynamic" and report.rule == "eigen"
+
+
+def test_centroid_motion_speed_and_scatter() -> None:
+    t = np.repeat(np.arange(5.0), 2)
+    xy = np.column_stack([2.0 * t + np.tile([0.0, 1.0], 5), np.zeros(10)])
+    speed, scatter = centroid_motion(xy, t)
+    assert speed == pytest.approx(2.0) and scatter == pytest.approx(0.0, abs=1e-9)
+    # Out and back (one walker's early samples, another's late ones): slow but scattered.
+    back = np.column_stack([np.array([0.0, 6.0, 12.0, 6.0, 0.0]), np.zeros(5)])
+    speed, scatter = centroid_motion(back, np.arange(5.0))
+    assert speed < 1.5 and scatter > ClassifyConfig().still_max_scatter_px
+    assert centroid_motion(xy[:2], np.zeros(2)) == (0.0, 0.0)
+
+
+def test_a_cluster_holding_two_objects_in_one_sample_subdivides() -> None:
+    rows = np.array([[0.0, 0.0, 0.0, 3.0], [40.0, 0.0, 0.0, 9.0], [1.0, 0.0, 1.0, 3.0]])
+    assert subdivides(rows[:, :2], rows[:, 2], rows[:, 3], 15.0)
+    assert not subdivides(rows[[0, 2], :2], rows[[0, 2], 2], rows[[0, 2], 3], 15.0)

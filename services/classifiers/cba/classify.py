@@ -20,6 +20,31 @@
   ``0.5 + 0.5 tanh(|ratio - kappa| / ratio_scale)``. *Choice*: a cluster whose major-axis
   std is below ``min_shape_std_px`` (one sonar rescanning one spot: a round blob of noise,
   ratio ~1) has no shape; its echoes stayed put over the window, so it is static.
+- **Standing clusters are static** (our addition, in the spirit of §2.3.2-3): before any
+  shape test, the cluster's vectors are split by timestamp and the per-sample centroids are
+  fitted with a straight line in time (least squares); if that centroid speed is below
+  ``min_speed_px_per_sample`` the cluster is static whatever its shape. The paper's premise is
+  that a static object's echoes, rescanned over the five samples, stay on the object and
+  enclose area only through the shape the object itself has, while a moving edge's echoes are
+  displaced from sample to sample. A box corner seen over five samples is an L (ratio > kappa),
+  an arc on a round post is broad too, and a beam entering or leaving a static wall jumps one
+  end (PEMD); in all three each sample's echoes lie where the previous sample's lay, so the
+  centroid stays put. The fit over all samples (not first against last) keeps one sample
+  whose beams happen to hit other spots of the object from deciding. The threshold is half
+  the slowest object speed of §2.1 (3 px/sample): a robot-induced slide of the echoes on a
+  static surface is mostly below it, every object of the paper's speed range above it. A
+  cluster seen in a single sample shows no motion and is static too. The test is skipped
+  (the shape decides) when the cluster subdivides within some sample (the per-sample
+  components of the decoupling below): it then holds more than one object, as when one
+  walker reaches where another was (Fig. 24) in too few samples for the decoupling, and the
+  centroid of a mixture can stand still while both move. It is skipped too when the
+  centroids scatter about their fitted line by more than ``still_max_scatter_px`` (RMS): a
+  standing object's centroid wanders only by the cone jitter and a beam entering or leaving,
+  whereas a cluster holding one walker's early samples and another's late ones (Fig. 24,
+  time-disjoint, so no sample subdivides) goes out and comes back. Not compensated for the
+  cone jitter r tan(cone/2): that jitter is not independent per sample (an echo keeps its
+  ray while the geometry changes slowly), and on the random suite widening the threshold by
+  it cost far more dynamic detections than static ones it removed (see the report).
 - **Time-based PEMD** (§2.3.3 with MBA-PEMD of §2.2.2): a line-like cluster is dynamic if one
   of its ends passes the place its other end held ``eps < n_th`` samples earlier. Per sample
   t the cluster's vectors are projected on its principal axis phi_1, giving a rear
@@ -45,6 +70,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
@@ -59,7 +85,7 @@ from services.types import Label, PoseEstimate
 
 from .stats import ClusterStats, cluster_stats, regularised_covariance
 
-Rule = Literal["eigen", "pemd"]
+Rule = Literal["eigen", "still", "pemd"]
 
 
 @dataclass(frozen=True)
@@ -100,6 +126,14 @@ class ClassifyConfig:
     object makes a round blob of ratio ~1). Its echoes stayed put over the window, so it is
     static. An object seen by one beam while moving >= 1.5 px/sample spreads its five echoes
     wider than this (std of 0, v, .., 4v is v sqrt 2); slower ones are missed."""
+    min_speed_px_per_sample: float = 1.5
+    """A cluster whose per-sample centroids move slower than this (least-squares fit over the
+    window) is static whatever its shape: half the slowest object speed of §2.1 (3-6
+    px/sample). 0 disables the test (module doc, "standing clusters")."""
+    still_max_scatter_px: float = 3.5
+    """The standing-cluster test applies only when the per-sample centroids lie within this
+    RMS distance of their fitted line (module doc); chosen on the random suite, where the
+    centroids of static objects scatter by ~2.7 px (median), mixtures of two walkers more."""
     prior_std_px: float = 2.0
     """Regularisation of the decoupling Mahalanobis distance (as ClusConfig.prior_std_px)."""
     prior_weight: float = 2.0
@@ -132,6 +166,12 @@ class ClassifyConfig:
             raise ValueError(f"pemd_grazing_sin must be in [0, 1), got {self.pemd_grazing_sin}")
         if not self.min_shape_std_px >= 0:
             raise ValueError(f"min_shape_std_px must be >= 0, got {self.min_shape_std_px}")
+        if not self.min_speed_px_per_sample >= 0:
+            raise ValueError(
+                f"min_speed_px_per_sample must be >= 0, got {self.min_speed_px_per_sample}"
+            )
+        if not self.still_max_scatter_px > 0:
+            raise ValueError(f"still_max_scatter_px must be > 0, got {self.still_max_scatter_px}")
         if not self.prior_std_px > 0:
             raise ValueError(f"prior_std_px must be > 0, got {self.prior_std_px}")
         if not self.prior_weight > 0:
@@ -146,7 +186,8 @@ class ClusterReport:
     label: Label
     confidence: float
     rule: Rule
-    """Which test decided: the eigenvalue ratio, or PEMD on a line-like cluster."""
+    """Which test decided: the eigenvalue ratio (also for noise-sized blobs), the standing
+    centroid ("still"), or PEMD on a line-like cluster."""
     endpoints: tuple[tuple[float, float], tuple[float, float]]
     """Extreme projections on phi_1, lowest first."""
     beams: tuple[int, ...]
@@ -281,6 +322,42 @@ def static_slide_px(axis: np.ndarray, center: np.ndarray, pose: PoseEstimate | N
     return float(d @ tau - (d @ n) * (r @ tau) / rn)
 
 
+def centroid_motion(xy: np.ndarray, t: np.ndarray) -> tuple[float, float]:
+    """(speed px/sample, RMS scatter px) of a cluster's per-sample centroids about the
+    least-squares line through them against time. (0, 0) when one sample holds every vector
+    (no motion can be seen)."""
+    # Timestamps are sample indices (small integers): bincount groups them in one pass.
+    t_idx = (t - t.min()).astype(np.intp)
+    counts = np.bincount(t_idx).astype(float)
+    seen = counts > 0
+    if int(np.count_nonzero(seen)) < 2:
+        return 0.0, 0.0
+    ts = np.flatnonzero(seen).astype(float)
+    cx = np.bincount(t_idx, weights=xy[:, 0])[seen] / counts[seen]
+    cy = np.bincount(t_idx, weights=xy[:, 1])[seen] / counts[seen]
+    # Every sample weighs the same, however many beams saw the object in it: the centroid
+    # of each sample is one observation of where the object is.
+    dt = ts - ts.mean()
+    den = float(dt @ dt)
+    vx = float(dt @ (cx - cx.mean())) / den
+    vy = float(dt @ (cy - cy.mean())) / den
+    rx = cx - cx.mean() - vx * dt
+    ry = cy - cy.mean() - vy * dt
+    return math.hypot(vx, vy), math.sqrt(float(rx @ rx + ry @ ry) / ts.size)
+
+
+def subdivides(xy: np.ndarray, t: np.ndarray, beams: np.ndarray, link_px: float) -> bool:
+    """Whether some sample's vectors of a cluster fall into two or more per-sample components
+    (:func:`sample_components`): the cluster then holds several objects at that instant."""
+    t_idx = (t - t.min()).astype(np.intp)
+    if not np.any(np.bincount(t_idx) >= 2):
+        return False
+    comp = sample_components(xy, t, beams, link_px)
+    n_t = int(t_idx.max()) + 1
+    pairs = np.unique(comp * n_t + t_idx)
+    return bool(np.any(np.bincount(pairs % n_t, minlength=n_t) >= 2))
+
+
 def pemd_time(
     xy: np.ndarray, t: np.ndarray, stats: ClusterStats, pose: PoseEstimate | None,
     config: ClassifyConfig = ClassifyConfig(),
@@ -354,11 +431,24 @@ def classify_cluster(
     label: Label
     rule: Rule = "eigen"
     major_std_px = float(np.sqrt(st.eigvals_px2[0]))
+    speed_px, scatter_px = centroid_motion(xy[indices], t[indices])
     if major_std_px < config.min_shape_std_px:
         # Five samples' echoes within the noise: the object did not move, and the ratio of
         # noise says nothing (see ClassifyConfig.min_shape_std_px).
         label = "static"
         conf = squash(1.0 - major_std_px / config.min_shape_std_px, 0.5)
+    elif (
+        speed_px < config.min_speed_px_per_sample
+        and scatter_px <= config.still_max_scatter_px
+        and not subdivides(
+            xy[indices], t[indices], beams[indices], config.decouple_link_px
+        )
+    ):
+        # The echoes stayed where they were in every sample: a static object's own shape
+        # (a box corner, a post's arc) or beams entering and leaving a static edge
+        # (ClassifyConfig.min_speed_px_per_sample).
+        label, rule = "static", "still"
+        conf = squash(1.0 - speed_px / config.min_speed_px_per_sample, 0.5)
     elif ratio > config.kappa:
         label = "dynamic"
         conf = squash(ratio - config.kappa, config.ratio_scale)
