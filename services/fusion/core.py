@@ -11,10 +11,10 @@ The paper stops at per-method labels; fusing them is dynobs' addition. Per sampl
    when it reported the object; a *dynamic-only* method (STA reports only dynamic objects,
    paper §2.1) that did not report it votes ``static``; any other method that did not see it
    abstains. The rule is one of ``majority`` (the default, as issue #6 asks: dynamic when
-   more than half of the votes are dynamic), ``evidence`` (below), ``weighted`` (per-method weights; the weight of
-   a rotation-sensitive method is multiplied by ``rotation_weight_factor`` while |ω|
-   exceeds ``rotation_threshold_rad`` — paper §3.2.1: STA "is however susceptible to
-   rotation"), ``any`` or ``unanimous``.
+   more than half of the votes are dynamic), ``evidence`` (below), ``weighted`` (per-method
+   weights; the weight of a rotation-sensitive method is multiplied by
+   ``rotation_weight_factor`` while |ω| exceeds ``rotation_threshold_rad`` — paper §3.2.1:
+   STA "is however susceptible to rotation"), ``any`` or ``unanimous``.
 3. **Track.** Candidates are assigned to tracks by gated Hungarian assignment on the
    Mahalanobis distance of the centre to each track's predicted position (chi-square gate,
    2 dof). Lifecycle: a new track is ``tentative``; after ``confirm_hits`` updates it is

@@ -10,7 +10,6 @@ import pytest
 from services.fusion.core import Fusion, FusionConfig, associate, log_odds, vote
 from services.types import Detection, Label
 
-
 EVIDENCE = FusionConfig(vote_rule="evidence")
 
 
