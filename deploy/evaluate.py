@@ -49,6 +49,8 @@ FusionFactory = Callable[[], Any]
 SUITES = ("paper", "rotation", "random")
 """The suites of ``sim.suites`` (DESIGN §8 ``--suite NAME``)."""
 PAPER_ORDER = ("sta", "mba", "cba1", "cba2")
+FUSION_RULES = ("majority", "evidence", "weighted", "any", "unanimous")
+"""The vote rules of services.fusion.core (not imported here: it is only needed to run)."""
 """Built-ins in the paper's order (§2.1-2.4); plugins follow, sorted by name."""
 
 EXIT_USAGE = 2
@@ -73,16 +75,24 @@ class MethodSet:
         return [*self.classifiers, *([FUSED] if self.fusion is not None else [])]
 
 
-def _fusion_factory() -> FusionFactory:
-    from services.fusion.core import Fusion
+def _fusion_factory(rule: str | None = None) -> FusionFactory:
+    from services.fusion.core import Fusion, FusionConfig
 
-    return Fusion
+    if rule is None:
+        return Fusion
+    config = FusionConfig(vote_rule=rule)  # type: ignore[arg-type]  # checked in __post_init__
+    return lambda: Fusion(config)
 
 
-def resolve_methods(requested: Sequence[str] | None, warn: Callable[[str], None]) -> MethodSet:
+def resolve_methods(
+    requested: Sequence[str] | None,
+    warn: Callable[[str], None],
+    fusion_rule: str | None = None,
+) -> MethodSet:
     """Classifier factories for `requested` names, or for every registered one if None.
 
     A factory is tried once here so that a broken method is reported before any run starts.
+    `fusion_rule` overrides fusion's default vote rule.
     """
     factories: dict[str, ClassifierFactory] = {}
     fusion: FusionFactory | None = None
@@ -93,7 +103,7 @@ def resolve_methods(requested: Sequence[str] | None, warn: Callable[[str], None]
             continue
         try:
             if name == FUSED:
-                fusion = _fusion_factory()
+                fusion = _fusion_factory(fusion_rule)
                 fusion()
                 continue
             registry.create(name)
@@ -334,6 +344,10 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     parser.add_argument("--json", type=Path, metavar="OUT", help="write the DESIGN §8 JSON here")
     parser.add_argument("--report", type=Path, metavar="DIR", help="write PNG plots + report.md")
     parser.add_argument(
+        "--fusion-rule", choices=FUSION_RULES, default=None,
+        help="fusion's vote rule (default: fusion's own default, majority)",
+    )
+    parser.add_argument(
         "--treat-all-static", action="store_true",
         help="closed-loop scenes: the controller ignores track velocities (what classification "
         "buys)",
@@ -378,7 +392,9 @@ def run(args: argparse.Namespace) -> int:
         scenarios = _scenarios(args)
         if not scenarios:
             raise EvalError("no scenarios to evaluate")
-        methods = resolve_methods(args.methods, lambda text: print(text, file=sys.stderr))
+        methods = resolve_methods(
+            args.methods, lambda text: print(text, file=sys.stderr), args.fusion_rule
+        )
     except EvalError as exc:
         print(f"dynobs eval: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -393,6 +409,7 @@ def run(args: argparse.Namespace) -> int:
             methods,
             listen=args.listen or DEFAULT_ROUTER_ENDPOINT,
             treat_all_static=args.treat_all_static,
+            fusion_rule=args.fusion_rule,
         )
         for r in runs:
             if r.code != 0:

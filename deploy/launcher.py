@@ -175,6 +175,8 @@ class RunOptions:
     then has no input publisher and is optional is dropped too."""
     treat_all_static: bool = False
     """The controller predicts every track as standing still (what classification buys)."""
+    fusion_rule: str | None = None
+    """Fusion's vote rule; None = the fusion node's default."""
     fusion_deadline_s: float | None = None
     """Fusion's per-seq deadline; None = half of `await_timeout_s` in lockstep, the fusion
     node's own default in real time."""
@@ -240,6 +242,8 @@ def command_for(spec: ServiceSpec, opts: RunOptions, g: Graph) -> list[str]:
             deadline = opts.await_timeout_s / 2.0
         if deadline is not None:
             argv += ["--deadline-s", str(deadline)]
+        if opts.fusion_rule is not None:
+            argv += ["--rule", opts.fusion_rule]
     if spec.name == "controller" and opts.treat_all_static:
         argv.append("--treat-all-static")
     if spec.name == "controller" and not opts.realtime:
@@ -515,6 +519,9 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--fusion-deadline-s", type=float, default=None,
                    help="fusion's per-seq deadline (default: half the await timeout in "
                         "lockstep, the fusion node's own in real time)")
+    p.add_argument("--fusion-rule", default=None,
+                   choices=("majority", "evidence", "weighted", "any", "unanimous"),
+                   help="fusion's vote rule (default: the fusion node's, majority)")
     p.add_argument("--treat-all-static", action="store_true",
                    help="the controller ignores the tracks' velocities (what classification buys)")
     p.add_argument("--no-score", dest="score", action="store_false",
@@ -543,6 +550,7 @@ def run_from_args(args: argparse.Namespace) -> int:
             exclude=tuple(args.without),
             fusion_deadline_s=args.fusion_deadline_s,
             treat_all_static=args.treat_all_static,
+            fusion_rule=args.fusion_rule,
         )
     except ValueError as exc:
         say(f"error: {exc}", sys.stderr)

@@ -25,7 +25,7 @@ Choices of this adapter (the paper has no fusion; DESIGN §1 and §5 fix only th
   a new run: the tracks are reset. Below that, a seq-0 report is indistinguishable from a
   very late one (a classifier's first call may be slow while it warms up) and is dropped.
 - The vote rule can be read and changed at runtime on ``admin/fusion/rule``: a query with
-  the payload (or parameter ``rule``) ``majority|weighted|any|unanimous`` sets it from the
+  the payload (or parameter ``rule``) ``majority|evidence|weighted|any|unanimous`` sets it from the
   next fused seq on; the reply is ``{"ok": bool, "rule": current, ...}``. No payload only
   reads it.
 """
