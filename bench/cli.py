@@ -1,7 +1,8 @@
 """``dynobs bench --json OUT``: compute cost, scaling with beams, Zenoh latency, and targets.
 
 Prints a table and writes the JSON of issue #7:
-``{"compute": {...}, "scaling": {...}, "pipeline": {...}, "targets": [...]}``. A missed target
+``{"compute": {...}, "scaling": {...}, "pipeline": {...}, "targets": [...]}``, plus ``spine``
+(the map builder's and the feature extractor's per-sample cost). A missed target
 is a finding, not a failure: the command exits 0 whenever it could measure.
 """
 
@@ -72,6 +73,7 @@ def _target(name: str, value: float, limit: float) -> dict[str, Any]:
 
 def run(args: argparse.Namespace) -> int:
     from bench.compute import SCALING_BEAMS, compute_section, scaling_section
+    from bench.spine import spine_section
     from services.classifiers import registry
     from sim.suites import get_suite
 
@@ -84,7 +86,9 @@ def run(args: argparse.Namespace) -> int:
     def say(text: str) -> None:
         print(f"bench: {text}", file=sys.stderr, flush=True)
 
+    say("spine cores")
     report: dict[str, Any] = {
+        "spine": spine_section(scenes, max_samples=args.samples),
         "compute": compute_section(methods, scenes, max_samples=args.samples, progress=say),
         "scaling": scaling_section(
             methods, scenes, beams=beams, max_samples=args.samples, progress=say
@@ -111,6 +115,10 @@ def _jsonable(value: Any) -> Any:
 
 
 def _print(report: dict[str, Any]) -> None:
+    for sensor, stages in report.get("spine", {}).items():
+        print(f"spine {sensor}: " + ", ".join(
+            f"{stage} p50 {v['p50_ms']:.3f} ms p99 {v['p99_ms']:.3f} ms"
+            for stage, v in stages.items()))
     comp = report["compute"]
     head = ("method", "sonar24 p50", "p99", "laser360 p50", "p99", "exp")
     print("{:<8} {:>12} {:>9} {:>13} {:>9} {:>6}".format(*head))
