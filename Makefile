@@ -32,5 +32,11 @@ pytest: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/dynobs bench --json bench-results.json
 
+# The README's two tables: the paper's scenes and 100 procedural ones.
+eval: $(STAMP)
+	$(BIN)/dynobs eval --suite paper --json docs/eval/paper/eval.json --report docs/eval/paper
+	$(BIN)/dynobs eval --suite random --count 100 --seed 1 \
+		--json docs/eval/random/eval.json --report docs/eval/random
+
 clean:
 	rm -rf $(VENV) .mypy_cache .pytest_cache .ruff_cache
