@@ -136,3 +136,33 @@ def test_bad_inputs_and_config() -> None:
         PdmdConfig(window_samples=1)
     with pytest.raises(ValueError, match="certainty_samples"):
         PdmdConfig(certainty_samples=0)
+
+
+def _vectorised_pdmd_rates(t, centers, robot) -> tuple[float, float]:
+    """The array form of Eqs. (1)-(3) that pdmd_rates computes in plain floats (the oracle of
+    the test below: the float loop exists for speed and must round exactly like this)."""
+    t = np.asarray(t, dtype=float)
+    elapsed = float(t[-1] - t[0])
+    to_object = centers - robot
+    d = np.hypot(to_object[:, 0], to_object[:, 1])
+    motion = np.diff(robot, axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        unit = np.nan_to_num(to_object[1:] / d[1:, None])
+    c_cos = motion[:, 0] * unit[:, 0] + motion[:, 1] * unit[:, 1]
+    c_sin = motion[:, 0] * unit[:, 1] - motion[:, 1] * unit[:, 0]
+    d_prev = d[:-1]
+    radicand = (d_prev - c_sin) * (d_prev + c_sin)
+    d_hat = np.where(radicand >= 0.0, -c_cos + np.sqrt(np.maximum(radicand, 0.0)), d_prev - c_cos)
+    return float(d[0] - d[-1]) / elapsed, float(np.sum(d_prev - d_hat)) / elapsed
+
+
+def test_float_loop_rounds_exactly_like_the_array_form() -> None:
+    rng = np.random.default_rng(3)
+    for trial in range(300):
+        n = int(rng.integers(2, 8))
+        t = np.cumsum(rng.integers(1, 3, n))
+        robot = np.cumsum(rng.normal(0.0, 3.0, (n, 2)), axis=0)
+        centers = robot[-1] + rng.normal(0.0, 20.0 if trial % 3 else 2.0, (n, 2))
+        if trial % 10 == 0:
+            centers[1] = robot[1]  # the robot's centre on the object's: zero distance
+        assert pdmd_rates(t, centers, robot) == _vectorised_pdmd_rates(t, centers, robot)

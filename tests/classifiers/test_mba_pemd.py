@@ -179,3 +179,28 @@ def test_an_edge_that_split_is_not_judged() -> None:
     front = np.array([[0.0, 40.0], [0.0, 40.0]])
     assert not pemd_over_history(t, rear, front).dynamic
     assert pemd_over_history(t, rear, front, PemdConfig(length_change_max=1.0)).dynamic
+
+
+def test_best_pair_on_prepared_rows_equals_pemd_over_history() -> None:
+    """The MBA calls PEMD's loop directly on rows it caches per track point; given the same
+    rows it must return exactly what the checked entry point returns."""
+    from services.classifiers.mba.pemd import best_pair
+
+    rng = np.random.default_rng(5)
+    config = PemdConfig()
+    for _ in range(200):
+        n = int(rng.integers(2, 9))
+        t = np.cumsum(rng.integers(1, 3, n)).astype(float)
+        rear = rng.normal(0.0, 10.0, (n, 2)).cumsum(axis=0)
+        front = rear + rng.normal(0.0, 12.0, (n, 2))
+        floor = rng.uniform(0.0, 8.0, n)
+        rear_ok = rng.random(n) > 0.2
+        front_ok = rng.random(n) > 0.2
+        for latest_only in (False, True):
+            expected = pemd_over_history(t, rear, front, config, latest_only, floor,
+                                         rear_ok, front_ok)
+            span = front - rear
+            got = best_pair(t.tolist(), rear.tolist(), front.tolist(), span.tolist(),
+                            np.hypot(span[:, 0], span[:, 1]).tolist(), floor.tolist(),
+                            rear_ok.tolist(), front_ok.tolist(), config, latest_only)
+            assert got == expected

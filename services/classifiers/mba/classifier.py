@@ -50,11 +50,12 @@ from typing import ClassVar, Literal
 import numpy as np
 
 from services.classifiers.base import Classifier, Input
+from services.odometry.core import is_full_ring
 from services.types import Detection, Label, Observation
 
 from .ends import NO_EVIDENCE, EndConfig, EndInfo, examine_ends
 from .pdmd import PdmdConfig, pdmd_certainty, pdmd_line_rates, pdmd_partial, pdmd_rates
-from .pemd import NOT_JUDGED, PemdConfig, PemdResult, pemd_over_history
+from .pemd import NOT_JUDGED, PemdConfig, PemdResult, best_pair
 from .tracker import ObjectTracker, TrackerConfig, TrackPoint
 
 PdmdReference = Literal["centre", "end", "line", "none"]
@@ -140,40 +141,37 @@ class _TrackState:
     last_label: Label = "static"
 
 
-def _beam_gap_px(point: TrackPoint) -> float:
-    """Spacing of the edge's echoes: how well its ends are known (0 for one echo)."""
-    beams = len(point.segment.beams)
-    return point.segment.length_px / (beams - 1) if beams > 1 else 0.0
-
-
 def _pemd(points: list[TrackPoint], cfg: MbaConfig) -> PemdResult:
     """PEMD over the track's recent points, one end moving at a time (module doc): each end's
     distance to cross is at least ``gap_factor`` times the larger of the edge's echo spacing
-    and that end's own quantum."""
-    if len(points) < 2:
+    and that end's own quantum.
+
+    Calls PEMD's loop (:func:`~.pemd.best_pair`) on rows cached per track point rather than
+    :func:`~.pemd.pemd_over_history`, which would rebuild and recheck them every sample; the
+    rows are the same values, so the verdict is too."""
+    n = len(points)
+    if n < 2:
         return NOT_JUDGED
-    t = [p.seq for p in points]
-    rear = np.array([p.ends[0] for p in points])
-    front = np.array([p.ends[1] for p in points])
+    t = [float(p.seq) for p in points]
+    rows = [p.end_rows for p in points]
+    rear = [r[0] for r in rows]
+    front = [r[1] for r in rows]
+    spans = [r[2] for r in rows]
+    lengths = [r[3] for r in rows]
+    none = [False] * n
     best = NOT_JUDGED
     for row in (0, 1):
         valid = [not p.end_clipped[row] for p in points]
         if not any(valid):
             continue
         floor = [
-            cfg.gap_factor * max(_beam_gap_px(p), p.end_quantum_px[row]) if ok else 0.0
+            cfg.gap_factor * max(p.beam_gap_px, p.end_quantum_px[row]) if ok else 0.0
             for p, ok in zip(points, valid, strict=True)
         ]
-        none = [False] * len(points)
-        result = pemd_over_history(
-            t,
-            rear,
-            front,
-            cfg.pemd,
-            latest_only=True,
-            min_crossing_px=floor,
-            rear_valid=valid if row == 0 else none,
-            front_valid=valid if row == 1 else none,
+        result = best_pair(
+            t, rear, front, spans, lengths, floor,
+            valid if row == 0 else none, valid if row == 1 else none,
+            cfg.pemd, latest_only=True,
         )
         if result.progress > best.progress:
             best = result
@@ -227,6 +225,17 @@ class MbaClassifier(Classifier):
         self._last_seq: int | None = None
         self.decisions: list[TrackDecision] = []
         """The per-track reasons behind the latest :meth:`classify` result, same order."""
+        self._ring_key: bytes | None = None
+        self._ring = False
+
+    def _is_ring(self, bearings_rad: np.ndarray) -> bool:
+        """is_full_ring of the scan's bearings, recomputed only when they change (np.unwrap
+        on every sample was a tenth of the MBA's time; the bearings are fixed per sensor)."""
+        key = bearings_rad.tobytes()
+        if key != self._ring_key:
+            self._ring_key = key
+            self._ring = is_full_ring(bearings_rad)
+        return self._ring
 
     def reset(self) -> None:
         self.tracker.reset()
@@ -239,10 +248,10 @@ class MbaClassifier(Classifier):
             self.reset()
         self._last_seq = obs.seq
         cfg = self.config
-        infos: list[EndInfo] = [
-            examine_ends(seg, obs.scan, obs.pose, cfg.ends) if cfg.clip_aware else NO_EVIDENCE
-            for seg in obs.segments
-        ]
+        infos: list[EndInfo] = [NO_EVIDENCE] * len(obs.segments)
+        if cfg.clip_aware and obs.segments:
+            ring = self._is_ring(np.asarray(obs.scan.bearings_rad, dtype=float))
+            infos = [examine_ends(seg, obs.scan, obs.pose, cfg.ends, ring) for seg in obs.segments]
         tracks = self.tracker.update(
             obs.seq,
             obs.segments,

@@ -56,15 +56,16 @@ class EndConfig:
 
 
 def _range_to_line(
-    sensor_xy: np.ndarray, ray: np.ndarray, point: np.ndarray, direction: np.ndarray
+    sensor_x: float, sensor_y: float, ray_x: float, ray_y: float,
+    point_x: float, point_y: float, dir_x: float, dir_y: float,
 ) -> float:
-    """Range along ``ray`` from ``sensor_xy`` to the line ``point + λ·direction``; inf if the
+    """Range along the ray from the sensor to the line ``point + λ·direction``; inf if the
     ray is parallel to it or meets it behind the sensor."""
-    denom = float(ray[0] * direction[1] - ray[1] * direction[0])
+    denom = ray_x * dir_y - ray_y * dir_x
     if abs(denom) < 1e-9:
         return math.inf
-    rel = point - sensor_xy
-    r = float(rel[0] * direction[1] - rel[1] * direction[0]) / denom
+    rel_x, rel_y = point_x - sensor_x, point_y - sensor_y
+    r = (rel_x * dir_y - rel_y * dir_x) / denom
     return r if r > 0.0 else math.inf
 
 
@@ -88,12 +89,15 @@ def examine_ends(
     scan: ScanData,
     pose: PoseEstimate,
     config: EndConfig = EndConfig(),
+    ring: bool | None = None,
 ) -> EndInfo:
     """Which ends of ``segment`` are clipped, and how well the true ones are known.
 
     ``scan`` is the sweep the segment was extracted from and ``pose`` the pose it was projected
     with (both as the classifier receives them). A scan without beams, or one that does not
     cover the segment's beams, gives no evidence (:data:`NO_EVIDENCE`, the paper's own view).
+    ``ring`` is ``is_full_ring(scan.bearings_rad)``; the classifier passes it once per scan
+    rather than have it recomputed for every edge (it is computed here when None).
     """
     ranges = np.asarray(scan.ranges_px, dtype=float)
     bearings = np.asarray(scan.bearings_rad, dtype=float)
@@ -101,30 +105,35 @@ def examine_ends(
     beams = segment.beams
     if n == 0 or not beams or max(beams) >= n or min(beams) < 0:
         return NO_EVIDENCE
-    ring = is_full_ring(bearings)
-    robot = np.array([pose.x, pose.y], dtype=float)
-    ends = np.asarray(segment.endpoints, dtype=float).reshape(2, 2)
-    direction = ends[1] - ends[0]
-    single = len(beams) == 1 or float(np.hypot(direction[0], direction[1])) < 1e-9
+    if ring is None:
+        ring = is_full_ring(bearings)
+    # Plain floats below: two ends per edge, every edge every sample, and numpy's per-call
+    # overhead on (2,) vectors dominated. Same IEEE arithmetic; hypot stays numpy's.
+    rx, ry = float(pose.x), float(pose.y)
+    (e0x, e0y), (e1x, e1y) = np.asarray(segment.endpoints, dtype=float).reshape(2, 2).tolist()
+    dx, dy = e1x - e0x, e1y - e0y
+    single = len(beams) == 1 or float(np.hypot(dx, dy)) < 1e-9
+    rim = scan.sensor_radius_px
+    max_range = scan.max_range_px
 
-    def judge(end_beam: int, step: int, end_xy: np.ndarray) -> tuple[bool, float]:
+    def judge(end_beam: int, step: int, end_x: float, end_y: float) -> tuple[bool, float]:
         k = end_beam + step
         if ring:
             k %= n
         elif not 0 <= k < n:
             return True, math.inf  # the edge runs off the fan's coverage
         angle = pose.theta_rad + float(bearings[k])
-        ray = np.array([math.cos(angle), math.sin(angle)])
-        sensor = robot + scan.sensor_radius_px * ray
+        ray_x, ray_y = math.cos(angle), math.sin(angle)
+        sx, sy = rx + rim * ray_x, ry + rim * ray_y
         if single:
             predicted = float(ranges[end_beam])
         else:
-            predicted = _range_to_line(sensor, ray, ends[0], direction)
+            predicted = _range_to_line(sx, sy, ray_x, ray_y, e0x, e0y, dx, dy)
         if not math.isfinite(predicted):
             return True, math.inf
         seen = float(ranges[k])
-        if not math.isfinite(seen) or seen >= scan.max_range_px:
-            clipped = predicted > scan.max_range_px - config.range_margin_px
+        if not math.isfinite(seen) or seen >= max_range:
+            clipped = predicted > max_range - config.range_margin_px
         else:
             # Nearer than the line: an occluder. On the line: the surface runs on into the
             # next beam and the feature extractor only cut it there (a corner it could not
@@ -132,8 +141,9 @@ def examine_ends(
             clipped = seen < predicted + config.beyond_margin_px
         if clipped:
             return True, math.inf
-        return False, float(np.hypot(*(sensor + predicted * ray - end_xy)))
+        return False, float(np.hypot(sx + predicted * ray_x - end_x,
+                                     sy + predicted * ray_y - end_y))
 
-    first, q_first = judge(beams[0], -1, ends[0])
-    last, q_last = judge(beams[-1], +1, ends[1])
+    first, q_first = judge(beams[0], -1, e0x, e0y)
+    last, q_last = judge(beams[-1], +1, e1x, e1y)
     return EndInfo(clipped=(first, last), quantum_px=(q_first, q_last))

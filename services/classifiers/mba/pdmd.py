@@ -37,6 +37,7 @@ Choices where the paper is silent, written down here and tested:
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -69,6 +70,19 @@ class PdmdConfig:
             raise ValueError(f"window_samples must be at least 2, got {self.window_samples}")
 
 
+def _unit_component(value: float, norm: float) -> float:
+    """``value / norm`` as ``np.nan_to_num`` leaves it: NaN (0/0) is 0, ±inf the largest
+    finite float of that sign."""
+    if norm == 0.0:  # numpy's division, for its inf / NaN where Python's would raise
+        with np.errstate(invalid="ignore", divide="ignore"):
+            q = float(np.float64(value) / np.float64(norm))
+    else:
+        q = value / norm
+    if math.isfinite(q):
+        return q
+    return 0.0 if math.isnan(q) else math.copysign(sys.float_info.max, q)
+
+
 def pdmd_rates(
     t_samples: ArrayLike, centers_xy: ArrayLike, robot_xy: ArrayLike
 ) -> tuple[float, float]:
@@ -94,18 +108,26 @@ def pdmd_rates(
     if elapsed <= 0:
         raise ValueError("t_samples must be strictly increasing")
     to_object = centers - robot
-    d = np.hypot(to_object[:, 0], to_object[:, 1])
-    s_bar = float(d[0] - d[-1]) / elapsed
-    motion = np.diff(robot, axis=0)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        unit = np.nan_to_num(to_object[1:] / d[1:, None])
-    c_cos = motion[:, 0] * unit[:, 0] + motion[:, 1] * unit[:, 1]
-    c_sin = motion[:, 0] * unit[:, 1] - motion[:, 1] * unit[:, 0]
-    d_prev = d[:-1]
-    radicand = (d_prev - c_sin) * (d_prev + c_sin)
-    root = np.sqrt(np.maximum(radicand, 0.0))
-    d_hat = np.where(radicand >= 0.0, -c_cos + root, d_prev - c_cos)
-    s_hat = float(np.sum(d_prev - d_hat)) / elapsed
+    d_arr = np.hypot(to_object[:, 0], to_object[:, 1])
+    s_bar = float(d_arr[0] - d_arr[-1]) / elapsed
+    # Plain floats for the few steps of the window (numpy's per-call cost on 4-element arrays
+    # dominated): the same IEEE operations in the same order; hypot and the final sum stay
+    # numpy so that their rounding and summation order are unchanged.
+    d = d_arr.tolist()
+    obj = to_object.tolist()
+    rob = robot.tolist()
+    terms = []
+    for i in range(1, len(d)):
+        mx, my = rob[i][0] - rob[i - 1][0], rob[i][1] - rob[i - 1][1]
+        ux, uy = _unit_component(obj[i][0], d[i]), _unit_component(obj[i][1], d[i])
+        c_cos = mx * ux + my * uy
+        c_sin = mx * uy - my * ux
+        d_prev = d[i - 1]
+        radicand = (d_prev - c_sin) * (d_prev + c_sin)
+        # An imaginary root (the path crosses the centre) falls back to the d >> c limit.
+        d_hat = -c_cos + math.sqrt(max(radicand, 0.0)) if radicand >= 0.0 else d_prev - c_cos
+        terms.append(d_prev - d_hat)
+    s_hat = float(np.sum(np.array(terms))) / elapsed
     return s_bar, s_hat
 
 

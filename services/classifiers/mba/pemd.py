@@ -128,17 +128,20 @@ def n_th_samples(length_px: float, config: PemdConfig = PemdConfig()) -> int:
 
 
 def _axis_progress(
-    span: np.ndarray, displacement: np.ndarray, ratio: float, axis_floor: float
+    span_x: float, span_y: float, disp_x: float, disp_y: float, length: float, ratio: float,
+    axis_floor: float,
 ) -> float:
     """min over constrained axes of sign(span)·Δ / (|span|/n); the four orderings of front and
-    rear (x_f ≷ x_r, y_f ≷ y_r) are the four sign combinations."""
-    length = float(np.hypot(span[0], span[1]))
+    rear (x_f ≷ x_r, y_f ≷ y_r) are the four sign combinations. ``length`` is |span|.
+
+    Plain floats, not (2,) arrays: this runs for every pair of every track each sample, and
+    numpy's per-call overhead on two-element arrays is most of its cost."""
     progress = math.inf
-    for axis in (0, 1):
-        if abs(span[axis]) < axis_floor * length:
+    for span, disp in ((span_x, disp_x), (span_y, disp_y)):
+        if abs(span) < axis_floor * length:
             continue
-        need = abs(span[axis]) * ratio
-        progress = min(progress, math.copysign(1.0, span[axis]) * displacement[axis] / need)
+        need = abs(span) * ratio
+        progress = min(progress, math.copysign(1.0, span) * disp / need)
     return progress
 
 
@@ -181,57 +184,96 @@ def pemd_over_history(
 
     This is the function CBA's §2.3.3 time-based PEMD calls with a cluster's ends per stamp.
     """
-    t = np.asarray(t_samples, dtype=float).reshape(-1)
-    rear = np.asarray(rear_xy, dtype=float).reshape(-1, 2)
-    front = np.asarray(front_xy, dtype=float).reshape(-1, 2)
-    if not (len(t) == len(rear) == len(front)):
+    t_arr = np.asarray(t_samples, dtype=float).reshape(-1)
+    rear_arr = np.asarray(rear_xy, dtype=float).reshape(-1, 2)
+    front_arr = np.asarray(front_xy, dtype=float).reshape(-1, 2)
+    n = len(t_arr)
+    if not (n == len(rear_arr) == len(front_arr)):
         raise ValueError(
             f"t_samples, rear_xy and front_xy must have equal lengths, got "
-            f"{len(t)}, {len(rear)}, {len(front)}"
+            f"{n}, {len(rear_arr)}, {len(front_arr)}"
         )
-    if len(t) > 1 and np.any(np.diff(t) <= 0):
+    # Python floats from here on: the loops below run on a handful of rows, where each numpy
+    # scalar operation would cost a microsecond. The arithmetic is the same IEEE double
+    # arithmetic; only hypot stays numpy (math.hypot rounds differently in the last ulp).
+    t = t_arr.tolist()
+    if any(b - a <= 0 for a, b in zip(t, t[1:], strict=False)):
         raise ValueError("t_samples must be strictly increasing")
-    axis_floor = math.sin(math.radians(config.axis_tol_deg))
-    lengths = np.hypot(*(front - rear).T)
+    span_arr = front_arr - rear_arr
+    lengths = np.hypot(span_arr[:, 0], span_arr[:, 1]).tolist()
     floor_px = (
-        np.zeros(len(t))
+        [0.0] * n
         if min_crossing_px is None
-        else np.asarray(min_crossing_px, dtype=float).reshape(-1)
+        else np.asarray(min_crossing_px, dtype=float).reshape(-1).tolist()
     )
-    if len(floor_px) != len(t):
-        raise ValueError(f"min_crossing_px must have {len(t)} rows, got {len(floor_px)}")
+    if len(floor_px) != n:
+        raise ValueError(f"min_crossing_px must have {n} rows, got {len(floor_px)}")
     valid = {}
     for label, given in (("rear_valid", rear_valid), ("front_valid", front_valid)):
         flags = (
-            np.ones(len(t), dtype=bool)
+            [True] * n
             if given is None
-            else np.asarray(given, dtype=bool).reshape(-1)
+            else np.asarray(given, dtype=bool).reshape(-1).tolist()
         )
-        if len(flags) != len(t):
-            raise ValueError(f"{label} must have {len(t)} rows, got {len(flags)}")
+        if len(flags) != n:
+            raise ValueError(f"{label} must have {n} rows, got {len(flags)}")
         valid[label] = flags
+    return best_pair(
+        t, rear_arr.tolist(), front_arr.tolist(), span_arr.tolist(), lengths, floor_px,
+        valid["rear_valid"], valid["front_valid"], config, latest_only,
+    )
+
+
+def best_pair(
+    t: list[float],
+    rear: list[list[float]],
+    front: list[list[float]],
+    spans: list[list[float]],
+    lengths: list[float],
+    floor_px: list[float],
+    rear_ok: list[bool],
+    front_ok: list[bool],
+    config: PemdConfig,
+    latest_only: bool,
+) -> PemdResult:
+    """The loop of :func:`pemd_over_history` on already checked plain-float rows (``spans`` =
+    front − rear, ``lengths`` = np.hypot of them). The MBA calls it directly with rows it
+    keeps per track point, so nothing is converted or checked again on every sample."""
+    axis_floor = math.sin(math.radians(config.axis_tol_deg))
+    n = len(t)
     best = NOT_JUDGED
-    for i in range(len(t) - 1):
-        span = front[i] - rear[i]
-        length = float(np.hypot(span[0], span[1]))
+    for i in range(n - 1):
+        sx, sy = spans[i]
+        length = lengths[i]
         if not math.isfinite(length) or length < config.min_length_px:
             continue
+        if latest_only:
+            # The one pair (i, n - 1) is skipped below unless one direction's ends are valid
+            # and the length held; testing that first spares n_th for most rows (same result).
+            j = n - 1
+            if not ((rear_ok[i] and rear_ok[j]) or (front_ok[i] and front_ok[j])):
+                continue
+            if abs(lengths[j] - length) > config.length_change_max * max(lengths[j], length):
+                continue
         ratio = crossing_ratio(length, config)
         if length * ratio < floor_px[i]:
             ratio = floor_px[i] / length
         n_th = n_th_samples(length, config)
-        for j in range(len(t) - 1 if latest_only else i + 1, len(t)):
+        for j in range(n - 1 if latest_only else i + 1, n):
             if t[j] - t[i] >= n_th:
                 break
             if abs(lengths[j] - length) > config.length_change_max * max(lengths[j], length):
                 continue
-            for direction, moving, disp_span, ok in (
-                ("rear_to_front", rear, span, valid["rear_valid"]),
-                ("front_to_rear", front, -span, valid["front_valid"]),
+            for direction, moving, dsx, dsy, ok in (
+                ("rear_to_front", rear, sx, sy, rear_ok),
+                ("front_to_rear", front, -sx, -sy, front_ok),
             ):
                 if not (ok[i] and ok[j]):
                     continue
-                progress = _axis_progress(disp_span, moving[j] - moving[i], ratio, axis_floor)
+                progress = _axis_progress(
+                    dsx, dsy, moving[j][0] - moving[i][0], moving[j][1] - moving[i][1],
+                    length, ratio, axis_floor,
+                )
                 if math.isfinite(progress) and progress > best.progress:
                     best = PemdResult(
                         dynamic=progress > 1.0,

@@ -32,6 +32,7 @@ import math
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -101,6 +102,22 @@ class TrackPoint:
     """Other tracks, left without an edge this sample, whose last centre is also within the
     gate of this edge: the edge may be two objects merged into one (see the module doc)."""
 
+    @cached_property
+    def beam_gap_px(self) -> float:
+        """Spacing of the edge's echoes: how well its ends are known (0 for one echo). Cached:
+        PEMD asks for it for every point of a track's window on every sample."""
+        beams = len(self.segment.beams)
+        return self.segment.length_px / (beams - 1) if beams > 1 else 0.0
+
+    @cached_property
+    def end_rows(self) -> tuple[list[float], list[float], list[float], float]:
+        """``ends`` as plain floats for PEMD: row 0, row 1, their span (row 1 − row 0) and its
+        length (np.hypot, as :func:`~.pemd.pemd_over_history` computes it). Cached per point,
+        since a point stays in its track's PEMD window for n_th_max samples."""
+        first, second = self.ends.tolist()
+        span = [second[0] - first[0], second[1] - first[1]]
+        return first, second, span, float(np.hypot(span[0], span[1]))
+
 
 @dataclass(eq=False)
 class Track:
@@ -142,12 +159,16 @@ def _line_offset(segment: Segment, point: np.ndarray) -> float:
     return abs(m * float(point[0]) - float(point[1]) + b) / math.hypot(m, 1.0)
 
 
-def _ordered_ends(segment: Segment, robot_xy: np.ndarray) -> tuple[np.ndarray, bool]:
+def _ordered_ends(
+    segment: Segment, robot_x: float, robot_y: float
+) -> tuple[np.ndarray, bool]:
     """The ends, clockwise-most first, and whether that reversed ``segment.endpoints``."""
     ends = np.asarray(segment.endpoints, dtype=float).reshape(2, 2)
-    a, b = ends[0] - robot_xy, ends[1] - robot_xy
-    # a cross b > 0: b lies counter-clockwise of a, i.e. a is the clockwise end.
-    if a[0] * b[1] - a[1] * b[0] >= 0:
+    (x0, y0), (x1, y1) = ends.tolist()
+    ax, ay, bx, by = x0 - robot_x, y0 - robot_y, x1 - robot_x, y1 - robot_y
+    # a cross b > 0: b lies counter-clockwise of a, i.e. a is the clockwise end. (Plain floats:
+    # this runs for every edge every sample.)
+    if ax * by - ay * bx >= 0:
         return ends, False
     return ends[::-1].copy(), True
 
@@ -198,6 +219,7 @@ class ObjectTracker:
                     f"{name} must have one pair per segment ({len(segments)}), got {len(given)}"
                 )
         robot = np.asarray(robot_xy, dtype=float)
+        robot_x, robot_y = robot.tolist()
         centers = np.array([s.center for s in segments], dtype=float).reshape(-1, 2)
         live = list(self._tracks.values())
         assigned: dict[int, Track] = {}
@@ -240,7 +262,7 @@ class ObjectTracker:
 
         result: list[Track] = []
         for i, segment in enumerate(segments):
-            ends, flipped = _ordered_ends(segment, robot)
+            ends, flipped = _ordered_ends(segment, robot_x, robot_y)
             clip = (False, False) if end_clipped is None else tuple(end_clipped[i])
             quantum = (0.0, 0.0) if end_quantum_px is None else tuple(end_quantum_px[i])
             point = TrackPoint(

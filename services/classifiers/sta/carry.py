@@ -74,6 +74,13 @@ class DynamicCarrier:
             raise ValueError(f"n_sensors must be >= 1, got {n_sensors}")
         self.n_sensors = n_sensors
         self.config = config
+        ids = np.arange(n_sensors)
+        self._sources = [
+            ((ids + offset >= 0) & (ids + offset < n_sensors),
+             np.clip(ids + offset, 0, n_sensors - 1))
+            for offset in (0, -1, 1)
+        ]
+        """Per source offset n, n - 1, n + 1: which sensors have it, and its index (clipped)."""
         self.reset()
 
     def reset(self) -> None:
@@ -113,30 +120,32 @@ class DynamicCarrier:
         # Candidate sources n, n - 1, n + 1 (no wrap-around: a fan has no neighbour past its
         # edge, and on a ring the sensors at the wrap look straight behind); the nearest
         # predicted range within handoff_px wins, ties to the lower offset in this order.
-        ids = np.arange(self.n_sensors)
         best_gap = np.full(self.n_sensors, np.inf)
         source = np.full(self.n_sensors, -1)
-        for offset in (0, -1, 1):
-            k = ids + offset
-            ok = (k >= 0) & (k < self.n_sensors)
-            kc = np.clip(k, 0, self.n_sensors - 1)
+        # Only young sensors can receive; most samples have none, and the search is then a
+        # no-op.
+        for ok, kc in self._sources if young.any() else ():
             gap = np.where(ok & recent[kc], np.abs(r - predicted[kc]), np.inf)
             better = young & (gap <= cfg.handoff_px) & (gap < best_gap)
             best_gap[better] = gap[better]
             source[better] = kc[better]
         new = source >= 0
 
+        # Each masked assignment is guarded by its mask's any(): most samples carry nothing,
+        # and numpy's per-call cost on empty selections is the bulk of this update.
         rate = np.zeros(self.n_sensors)
-        step = r - self.last_px
-        rate[follows] = np.clip(step[follows] / (self.age_samples[follows] + 1),
-                                -cfg.max_rate_px, cfg.max_rate_px)
-        rate[new] = self.rate_px[source[new]]
-        own = np.nan_to_num(np.asarray(decided_rate_px, dtype=float), nan=0.0)
-        rate[decided] = np.clip(own[decided], -cfg.max_rate_px, cfg.max_rate_px)
-
+        if follows.any():
+            step = r[follows] - self.last_px[follows]
+            rate[follows] = np.clip(step / (self.age_samples[follows] + 1),
+                                    -cfg.max_rate_px, cfg.max_rate_px)
         conf = self.confidence.copy()
-        conf[new] = self.confidence[source[new]]
-        conf[decided] = np.asarray(confidence, dtype=float)[decided]
+        if new.any():
+            rate[new] = self.rate_px[source[new]]
+            conf[new] = self.confidence[source[new]]
+        if decided.any():
+            own = np.nan_to_num(np.asarray(decided_rate_px, dtype=float)[decided], nan=0.0)
+            rate[decided] = np.clip(own, -cfg.max_rate_px, cfg.max_rate_px)
+            conf[decided] = np.asarray(confidence, dtype=float)[decided]
 
         carrying = decided | follows | new
         self.age_samples = np.where(carrying, 0, self.age_samples + 1)

@@ -64,6 +64,10 @@ from .postprocess import (
 )
 from .voc import TemporalOrderExtractor, VocConfig
 
+_BLANK = int(FuzzyClass.BLANK)
+_MEDIUM = int(FuzzyClass.MEDIUM)
+"""FuzzyClass members as plain ints (an IntEnum member lookup costs about a microsecond)."""
+
 DEFAULT_WEIGHTS = Path(__file__).with_name("weights.npz")
 """The trained network shipped with the package (``dynobs train sta`` rewrites it)."""
 
@@ -277,17 +281,30 @@ class StaClassifier(Classifier):
             self.vocs[n] = step.voc[n]
 
         ex = self._extractor
-        fires = self._rear & ~self._rear_fired & ~step.inherited & rear_rule(
-            step.voc, classes, ex.history_px, self.config.rear_min_closing_px,
-            self.config.rear_max_step_px)
+        # The rear rule and the closing rate cost more than everything else in a quiet
+        # sample; both are skipped when they cannot matter: the rule is False wherever its
+        # first condition (a far reading, now medium or closer) is, and the carrier reads the
+        # rate only of sensors decided dynamic.
+        maybe = self._rear & ~self._rear_fired & ~step.inherited
+        closing: np.ndarray | None = None
+        if np.any(maybe & (step.voc[:, 0] >= 1) & (classes >= _MEDIUM)):
+            closing = closing_rate_px(ex.history_px)
+            fires = maybe & rear_rule(
+                step.voc, classes, ex.history_px, self.config.rear_min_closing_px,
+                self.config.rear_max_step_px, closing_px=closing)
+        else:
+            fires = np.zeros(self._n_beams, dtype=bool)
         self._rear_fired |= fires
         self._prob[fires] = self.config.rear_confidence
         self.vocs[fires] = step.voc[fires]
 
-        live = classes != FuzzyClass.BLANK
+        live = classes != _BLANK
         decided = (self._y & (step.completed | step.holding)) | (self._rear_fired & live)
         decided_static = self._has_net & ~self._y & (step.completed | step.holding)
-        carried = self._carrier.update(limited, decided, -closing_rate_px(ex.history_px),
+        if closing is None and decided.any():
+            closing = closing_rate_px(ex.history_px)
+        rate = np.zeros(self._n_beams) if closing is None else -closing
+        carried = self._carrier.update(limited, decided, rate,
                                        self._prob, ex.length, decided_static)
         handed = carried & ~decided
         self._prob[handed] = self._carrier.confidence[handed]

@@ -28,6 +28,11 @@ class FuzzyClass(IntEnum):
     VERY_NEAR = 4
 
 
+_BLANK = int(FuzzyClass.BLANK)
+_VERY_NEAR = int(FuzzyClass.VERY_NEAR)
+"""Plain ints for the per-sample path (an IntEnum member lookup costs about a microsecond)."""
+
+
 @dataclass(frozen=True)
 class FuzzyConfig:
     """Breakpoints of the membership functions of Fig. 5 (px, measured from the sensor).
@@ -111,8 +116,8 @@ def classify_ranges(ranges_px: np.ndarray, config: FuzzyConfig = FuzzyConfig()) 
     # searchsorted over the ascending boundaries is the argmax of `memberships` without
     # building the (B, 4) matrix: index 0 = very near ... 3 = far.
     band = np.searchsorted(config.boundaries_px, r, side="right")
-    cls = (FuzzyClass.VERY_NEAR - band).astype(np.int8)
-    cls[~(r < config.max_range_px)] = FuzzyClass.BLANK
+    cls = (_VERY_NEAR - band).astype(np.int8)
+    cls[~(r < config.max_range_px)] = _BLANK
     return cls
 
 

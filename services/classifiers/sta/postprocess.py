@@ -67,7 +67,7 @@ def rear_mask(bearings_rad: np.ndarray, rear_beyond_rad: float = math.pi / 2) ->
 
 def rear_rule(voc: np.ndarray, classes: np.ndarray, history_px: np.ndarray | None = None,
               min_closing_px: float = 0.0, max_step_px: float = math.inf,
-              min_readings: int = 3) -> np.ndarray:
+              min_readings: int = 3, closing_px: np.ndarray | None = None) -> np.ndarray:
     """(B,) bool: the rear-sensor rule of §2.1.1 for every sensor.
 
     An object approaching from behind is dynamic "when the second component in the VOC of a
@@ -85,6 +85,9 @@ def rear_rule(voc: np.ndarray, classes: np.ndarray, history_px: np.ndarray | Non
     noise fires, and so does a rear cone that is swept past a receding object onto a nearer
     static one behind the robot (a jump in, not an approach). A real overtaker closes
     steadily, by at most its own speed per sample (the robot moves away from it).
+
+    `closing_px` is ``closing_rate_px(history_px)`` when the caller has it already (the
+    classifier needs it for the carrier too); it is computed here when None.
     """
     v = np.asarray(voc)
     c = np.asarray(classes)
@@ -95,7 +98,8 @@ def rear_rule(voc: np.ndarray, classes: np.ndarray, history_px: np.ndarray | Non
             steps = -np.diff(h, axis=1)
             steady = ~np.any(steps > max_step_px, axis=1)
         enough = np.isfinite(h).sum(axis=1) >= min_readings
-        fires &= (closing_rate_px(h) >= min_closing_px) & steady & enough
+        closing = closing_rate_px(h) if closing_px is None else closing_px
+        fires &= (closing >= min_closing_px) & steady & enough
     return np.asarray(fires)
 
 

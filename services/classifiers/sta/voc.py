@@ -41,6 +41,13 @@ import numpy as np
 
 from .fuzzy import FuzzyClass
 
+# Plain ints of the classes for the per-sample update: an IntEnum member lookup costs about a
+# microsecond each, on a path that runs a few dozen of them every sample.
+_BLANK = int(FuzzyClass.BLANK)
+_FAR = int(FuzzyClass.FAR)
+_MEDIUM = int(FuzzyClass.MEDIUM)
+_NEAR = int(FuzzyClass.NEAR)
+
 
 @dataclass(frozen=True)
 class VocConfig:
@@ -126,8 +133,8 @@ class TemporalOrderExtractor:
                 f"ranges_px and classes must have shape ({self.n_sensors},), "
                 f"got {r.shape} and {c.shape}"
             )
-        blank = c == FuzzyClass.BLANK
-        close = c >= FuzzyClass.NEAR
+        blank = c == _BLANK
+        close = c >= _NEAR
         # A decided sequence is exempt: an object passing close by recedes within near, and
         # restarting there would turn its tail into a fresh, sudden [0, 0].
         lost = (
@@ -151,13 +158,13 @@ class TemporalOrderExtractor:
             self._fresh = False
         # A restarted sequence's "previous reading" is free space, so a restart straight into
         # near is a sudden decrease, as in Fig. 4.
-        self.prev_class[restart] = FuzzyClass.BLANK
+        self.prev_class[restart] = _BLANK
 
         live = ~blank
         holding = self.decided & live & close
         completed = ~self.decided & live & close
-        self.counts[:, 0] += live & ~self.decided & (c == FuzzyClass.FAR)
-        self.counts[:, 1] += live & ~self.decided & (c == FuzzyClass.MEDIUM)
+        self.counts[:, 0] += live & ~self.decided & (c == _FAR)
+        self.counts[:, 1] += live & ~self.decided & (c == _MEDIUM)
         entering = live & (self.length == 0)
         self.entry_px[entering] = r[entering]
         jump = np.abs(c.astype(np.int16) - self.prev_class) > 1
@@ -166,7 +173,8 @@ class TemporalOrderExtractor:
 
         self.length[live] += 1
         self.closest_px[live] = np.minimum(self.closest_px[live], r[live])
-        self.history_px[live] = np.roll(self.history_px[live], -1, axis=1)
+        # Shift the live rows one reading older (the fancy-indexed right side is a copy).
+        self.history_px[live, :-1] = self.history_px[live, 1:]
         self.history_px[live, -1] = r[live]
         self.prev_class = np.where(live, c, self.prev_class).astype(np.int8)
         self.decided |= completed
