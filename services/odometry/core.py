@@ -12,6 +12,7 @@ Pure numpy; no transport. Units: px, samples, radians (DESIGN §3).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -74,6 +75,13 @@ def is_full_ring(bearings_rad: np.ndarray) -> bool:
     fov < 360° has N-1 spacings of fov/(N-1) and closes the circle with a wider gap.
     Fewer than three beams never form a ring.
     """
+    # A sensor's bearings never change, and every core asks this every sample: cache it.
+    return _is_full_ring(np.ascontiguousarray(bearings_rad, dtype=np.float64).tobytes())
+
+
+@functools.lru_cache(maxsize=32)
+def _is_full_ring(raw: bytes) -> bool:
+    bearings_rad = np.frombuffer(raw, dtype=np.float64)
     n = int(bearings_rad.shape[0])
     if n < 3:
         return False
