@@ -23,6 +23,9 @@ Choices of the launcher:
   output does not depend on process scheduling (DESIGN §2: lockstep and in-process results
   must be identical), and still answers before the simulator gives up on the sample.
 
+A classifier, fusion or the controller that dies mid-run is reported and the run goes on; a
+stage of the spine that dies ends it.
+
 Exit status: 0 when every service exited 0, 1 when any failed (crashed, or had to be
 killed), 2 for a bad command line or graph, 130 after Ctrl-C.
 """
@@ -83,6 +86,29 @@ def _pump(name: str, stream: IO[str], width: int) -> None:
     stream.close()
 
 
+def _load_prctl() -> Any:
+    if sys.platform != "linux":
+        return None
+    try:
+        import ctypes
+
+        return ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+
+
+# Looked up once here: the child may run nothing but this foreign call between fork and exec
+# (the launcher has threads, so an import there could deadlock on a lock held at fork).
+_PRCTL = _load_prctl()
+_PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent() -> None:
+    """In the child, before exec: SIGTERM when the launcher dies, even by SIGKILL, so no
+    service outlives it and rejoins the next run's router on the same port (Linux only)."""
+    _PRCTL(_PR_SET_PDEATHSIG, int(signal.SIGTERM))
+
+
 def spawn(name: str, argv: Sequence[str], width: int) -> Child:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(
@@ -95,6 +121,7 @@ def spawn(name: str, argv: Sequence[str], width: int) -> Child:
         # Own process group: a terminal Ctrl-C reaches only the launcher, which then stops
         # the services in order instead of all of them racing each other.
         start_new_session=True,
+        preexec_fn=_die_with_parent if _PRCTL is not None else None,
     )
     assert proc.stdout is not None
     reader = threading.Thread(target=_pump, args=(name, proc.stdout, width), daemon=True)
@@ -385,7 +412,8 @@ def execute(opts: RunOptions) -> RunOutcome:
     try:
         scenario = load_scenario(opts.scenario)
         methods = loadable_methods(opts.methods)
-        g, warnings = plan(load_graph(opts.graph), opts, methods, scenario)
+        template = load_graph(opts.graph)
+        g, warnings = plan(template, opts, methods, scenario)
     except (ScenarioError, ValueError) as exc:
         say(f"error: {exc}", sys.stderr)
         return RunOutcome(2)
@@ -447,9 +475,14 @@ def execute(opts: RunOptions) -> RunOutcome:
         children.append(sim)
         admin_all = keys.admin("*", "status", opts.robot)
         next_line = time.monotonic() + opts.status_interval_s
+        # Once running, a classifier, fusion or the controller may die without ending the run
+        # (fusion stops waiting for a dead classifier; the controller's watchdog stops the
+        # robot when fusion dies): it is reported and makes the exit status 1. The spine
+        # cannot do without any of its stages.
+        essential = {s.name for s in template.services if not (s.per_method or s.optional)}
         while True:
             check_children()
-            if failed:
+            if essential & set(failed):
                 raise RuntimeError("a service failed")
             st = query_json(session, keys.admin("simulator", "status", opts.robot), 0.5)
             sim_status: dict[str, Any] = next(iter(st.values()), {})
