@@ -3,7 +3,8 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-SCENARIO ?= sim/scenarios/paper/fig18.toml
+# Fig. 27: the closed loop, every service including the avoidance controller.
+SCENARIO ?= sim/scenarios/paper/fig27.toml
 
 .PHONY: run test lint typecheck pytest bench eval clean
 
