@@ -65,7 +65,15 @@ def run_graph(
     scan_stamp: dict[int, float] = {}
     scan_at: dict[int, float] = {}
     cmd_at: dict[int, float] = {}
+    stamps: dict[str, dict[int, float]] = {}
     lock = threading.Lock()
+
+    def on_any(s: Any) -> None:
+        # Every message's own stamp (taken as its producer publishes it), per key and seq.
+        msg = msgpack.unpackb(s.payload.to_bytes(), raw=False)
+        if isinstance(msg, dict) and isinstance(msg.get("seq"), int):
+            with lock:
+                stamps.setdefault(str(s.key_expr), {}).setdefault(msg["seq"], msg["stamp"])
 
     def on_scan(s: Any) -> None:
         now = time.time()
@@ -109,6 +117,7 @@ def run_graph(
         try:
             session.declare_subscriber(keys.scan(), on_scan)
             session.declare_subscriber(end_key or keys.cmd_vel(), on_cmd)
+            session.declare_subscriber(f"{keys.robot_prefix()}/**", on_any)
             if before_start is not None:
                 extra["before_start"] = before_start(endpoint)
             token = session.liveliness().declare_token(keys.alive("bench"))
@@ -122,6 +131,7 @@ def run_graph(
         extra["scan_stamp"] = dict(scan_stamp)
         extra["scan_at"] = dict(scan_at)
         extra["end_at"] = dict(cmd_at)
+        extra["stamps"] = {k: dict(v) for k, v in stamps.items()}
     return extra
 
 
@@ -137,6 +147,14 @@ def realtime_section(methods: Sequence[str], *, samples: int, port: int) -> dict
     e2e = np.array([cmds[s] - stamps[s] for s in cmds if s in stamps]) * 1000.0
     hop = np.array(got["before_start"])
     e2e_p50 = float(np.percentile(e2e, 50)) if e2e.size else float("nan")
+    # Where the time goes: each stage's output stamp after its scan's, median over samples.
+    stages = {}
+    for key, by_seq in sorted(got["stamps"].items()):
+        lag = [by_seq[q] - stamps[q] for q in by_seq if q in stamps and q >= 0]
+        if lag and key != keys.scan():
+            stages[key.removeprefix(keys.robot_prefix() + "/")] = round(
+                float(np.percentile(lag, 50)) * 1000.0, 3
+            )
     hop_p50 = float(np.percentile(hop, 50)) if hop.size else float("nan")
     return {
         "rate_hz": 10,
@@ -147,6 +165,7 @@ def realtime_section(methods: Sequence[str], *, samples: int, port: int) -> dict
         "hops": HOPS,
         "overhead_ratio": round(e2e_p50 / (HOPS * hop_p50), 2),
         "dropped": int(samples - len(e2e)),
+        "stage_p50_ms": stages,
     }
 
 
