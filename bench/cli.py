@@ -20,6 +20,7 @@ import numpy as np
 TARGETS_P99_MS = {"sta": 0.3, "mba": 1.0, "cba1": 3.0, "cba2": 10.0}
 """Issue #7: compute p99 on the sonar ring."""
 TARGET_EXPONENT = 1.3
+PAPER_METHODS = ("sta", "mba", "cba1", "cba2")
 BENCH_SCENES = ("fig18", "fig22", "fig23", "fig25")
 """Paper scenes with static and dynamic objects, short enough to run at 720 beams."""
 
@@ -98,8 +99,10 @@ def run(args: argparse.Namespace) -> int:
     if not args.no_pipeline:
         from bench.pipeline import pipeline_section
 
-        say("pipeline over Zenoh")
-        report["pipeline"] = pipeline_section(methods, port=args.port, progress=say)
+        # Issue #7: end to end "with all four classifiers and fusion running as processes".
+        four = [m for m in PAPER_METHODS if m in methods] or list(methods)
+        say(f"pipeline over Zenoh ({', '.join(four)}, fusion, controller)")
+        report["pipeline"] = pipeline_section(four, port=args.port, progress=say)
     report["targets"] = _targets(report)
     _print(report)
     if args.json:
