@@ -147,7 +147,9 @@ def test_node_process_survives_bad_input_reports_it_and_exits_0_on_sigterm(
         assert up, output(proc, 1.0)
         odom = s.declare_publisher(keys.odom())
         scan = s.declare_publisher(keys.scan())
-        assert wait_until(lambda: scan.matching_status.matching, 5.0)
+        assert wait_until(
+            lambda: scan.matching_status.matching and odom.matching_status.matching, 5.0
+        )
         scan.put(b"garbage")
         odom.put(msgpack.packb([1, 2, 3]))  # valid msgpack, not a map
         odom.put(msgpack.packb({"v": 99, "type": "Odometry"}))  # unknown schema version
