@@ -56,7 +56,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import math
 import os
 import signal
 import threading
@@ -74,6 +73,7 @@ from services.classifiers import registry
 from services.classifiers.base import Classifier
 from services.convert import (
     EMPTY_SCAN,
+    NO_POSE,
     detections_to_report,
     features_to_segments,
     pose_to_estimate,
@@ -88,7 +88,7 @@ from services.runtime import (
     setup_logging,
     to_jsonable,
 )
-from services.types import Observation, PoseEstimate
+from services.types import Observation
 
 log = logging.getLogger("dynobs.classifiers.node")
 
@@ -99,8 +99,6 @@ INPUT_KEYS: dict[str, tuple[Callable[[str], str], type[Message]]] = {
     "features": (keys.features, Features),
 }
 """Classifier.inputs name -> (key of DESIGN §4, message type); deploy/graph.toml lists the same."""
-
-NO_POSE = PoseEstimate(x=math.nan, y=math.nan, theta_rad=math.nan, v=math.nan, omega_rad=math.nan)
 
 ADMIN_POLL_S = 0.1
 """Longest wait in the node loop before swap/stop queries are looked at when no input comes."""
