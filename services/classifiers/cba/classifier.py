@@ -119,8 +119,14 @@ def _shared_tail(
         [d for g in groups for d in decouple(xy, points[:, 2], g, classify, points[:, 3])],
         classify.min_points,
     )
+    # Most clusters pass merging and decoupling unchanged: their statistics are known.
+    known = {c.indices.tobytes(): c for c in clusters}
     reports = [
-        classify_cluster(xy, points[:, 2], points[:, 3], g, pose, classify) for g in decoupled
+        classify_cluster(
+            xy, points[:, 2], points[:, 3], g, pose, classify,
+            known.get(np.asarray(g, dtype=np.intp).tobytes()),
+        )
+        for g in decoupled
     ]
     return Stages(points, labels, tuple(groups), tuple(decoupled), tuple(reports))
 

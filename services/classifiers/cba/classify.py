@@ -212,17 +212,25 @@ def sample_components(
         close = np.einsum("ijk,ijk->ij", d, d) <= link_px * link_px
         close &= t[:, None] == t[None, :]
         close &= np.abs(beams[:, None] - beams[None, :]) <= 1
-        # Label propagation (each vector takes the smallest label among its links) needs as
-        # many rounds as the longest chain, a handful on one sample of one object; scipy's
-        # sparse graph machinery costs more than that at this size.
-        lab = np.arange(n)
-        for _ in range(n):
-            new = np.min(np.where(close, lab[None, :], n), axis=1)
-            if np.array_equal(new, lab):
-                break
-            lab = new
-        _, dense = np.unique(lab, return_inverse=True)
-        small: np.ndarray = dense.reshape(-1).astype(np.intp)
+        # Union-find over the few dozen links in plain Python, each set rooted at its smallest
+        # member, so components are numbered in order of their smallest vector (as the
+        # sparse-graph path below numbers them); scipy's machinery costs more at this size.
+        ii, jj = np.nonzero(np.triu(close, 1))
+        root = list(range(n))
+        for a, b in zip(ii.tolist(), jj.tolist(), strict=True):
+            while root[a] != a:
+                a = root[a]
+            while root[b] != b:
+                b = root[b]
+            if a != b:
+                root[max(a, b)] = min(a, b)
+        comp_of: dict[int, int] = {}
+        small = np.empty(n, dtype=np.intp)
+        for v in range(n):
+            r = v
+            while root[r] != r:
+                r = root[r]
+            small[v] = comp_of.setdefault(r, len(comp_of))
         return small
     else:
         pairs = cKDTree(xy).query_pairs(link_px, output_type="ndarray")
@@ -419,11 +427,17 @@ def pemd_time(
 def classify_cluster(
     xy: np.ndarray, t: np.ndarray, beams: np.ndarray, indices: np.ndarray,
     pose: PoseEstimate | None, config: ClassifyConfig = ClassifyConfig(),
+    stats: ClusterStats | None = None,
 ) -> ClusterReport:
-    """CBA-I_CLAS (§2.3.2) then, for a line-like cluster, time-based PEMD (§2.3.3)."""
-    st = cluster_stats(xy, indices)
+    """CBA-I_CLAS (§2.3.2) then, for a line-like cluster, time-based PEMD (§2.3.3).
+
+    ``stats`` may pass ``cluster_stats(xy, indices)`` when the caller already has it (a
+    cluster that came through merging and decoupling unchanged)."""
+    st = stats if stats is not None else cluster_stats(xy, indices)
     ratio = st.std_ratio
-    s = (xy[indices] - st.center) @ st.major_axis
+    pts = xy[indices]
+    tt = t[indices]
+    s = (pts - st.center) @ st.major_axis
     e0 = st.center + st.major_axis * float(s.min())
     e1 = st.center + st.major_axis * float(s.max())
     endpoints = ((float(e0[0]), float(e0[1])), (float(e1[0]), float(e1[1])))
@@ -431,7 +445,7 @@ def classify_cluster(
     label: Label
     rule: Rule = "eigen"
     major_std_px = float(np.sqrt(st.eigvals_px2[0]))
-    speed_px, scatter_px = centroid_motion(xy[indices], t[indices])
+    speed_px, scatter_px = centroid_motion(pts, tt)
     if major_std_px < config.min_shape_std_px:
         # Five samples' echoes within the noise: the object did not move, and the ratio of
         # noise says nothing (see ClassifyConfig.min_shape_std_px).
@@ -440,9 +454,7 @@ def classify_cluster(
     elif (
         speed_px < config.min_speed_px_per_sample
         and scatter_px <= config.still_max_scatter_px
-        and not subdivides(
-            xy[indices], t[indices], beams[indices], config.decouple_link_px
-        )
+        and not subdivides(pts, tt, beams[indices], config.decouple_link_px)
     ):
         # The echoes stayed where they were in every sample: a static object's own shape
         # (a box corner, a post's arc) or beams entering and leaving a static edge
@@ -453,7 +465,7 @@ def classify_cluster(
         label = "dynamic"
         conf = squash(ratio - config.kappa, config.ratio_scale)
     else:
-        pemd = pemd_time(xy[indices], t[indices], st, pose, config)
+        pemd = pemd_time(pts, tt, st, pose, config)
         if pemd is not None:
             label, conf, rule = "dynamic", pemd, "pemd"
         else:

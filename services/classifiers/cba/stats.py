@@ -129,8 +129,16 @@ def mean_nn_distance_px(xy: np.ndarray) -> float:
     forgetting-factor average of §2.3.1 settles at the typical step of the nearest-vector walk,
     which is the nearest-neighbour spacing.
     """
-    if len(xy) < 2:
+    n = len(xy)
+    if n < 2:
         return 0.0
+    if n <= 64:
+        # A cluster of a few dozen vectors: the full distance matrix costs less than building
+        # a tree, and gives the same numbers (sqrt(dx^2 + dy^2), as the tree computes them).
+        d = xy[:, None, :] - xy[None, :, :]
+        d2 = d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1]
+        np.fill_diagonal(d2, np.inf)
+        return float(np.mean(np.sqrt(d2.min(axis=1))))
     from scipy.spatial import cKDTree
 
     dist, _ = cKDTree(xy).query(xy, k=2)
