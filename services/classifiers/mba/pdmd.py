@@ -83,6 +83,16 @@ def _unit_component(value: float, norm: float) -> float:
     return 0.0 if math.isnan(q) else math.copysign(sys.float_info.max, q)
 
 
+def _elapsed_samples(t: np.ndarray) -> float:
+    """Samples from the first to the last of `t`; PDMD needs two samples, in order."""
+    if len(t) < 2:
+        raise ValueError(f"PDMD needs at least two samples, got {len(t)}")
+    elapsed = float(t[-1] - t[0])
+    if elapsed <= 0:
+        raise ValueError("t_samples must be strictly increasing")
+    return elapsed
+
+
 def pdmd_rates(
     t_samples: ArrayLike, centers_xy: ArrayLike, robot_xy: ArrayLike
 ) -> tuple[float, float]:
@@ -102,11 +112,7 @@ def pdmd_rates(
             f"t_samples, centers_xy and robot_xy must have equal lengths, got "
             f"{len(t)}, {len(centers)}, {len(robot)}"
         )
-    if len(t) < 2:
-        raise ValueError(f"PDMD needs at least two samples, got {len(t)}")
-    elapsed = float(t[-1] - t[0])
-    if elapsed <= 0:
-        raise ValueError("t_samples must be strictly increasing")
+    elapsed = _elapsed_samples(t)
     to_object = centers - robot
     d_arr = np.hypot(to_object[:, 0], to_object[:, 1])
     s_bar = float(d_arr[0] - d_arr[-1]) / elapsed
@@ -158,11 +164,7 @@ def pdmd_line_rates(
             f"t_samples, line_points_xy, line_dirs_xy and robot_xy must have equal lengths, "
             f"got {len(t)}, {len(points)}, {len(dirs)}, {len(robot)}"
         )
-    if len(t) < 2:
-        raise ValueError(f"PDMD needs at least two samples, got {len(t)}")
-    elapsed = float(t[-1] - t[0])
-    if elapsed <= 0:
-        raise ValueError("t_samples must be strictly increasing")
+    elapsed = _elapsed_samples(t)
     norm = np.hypot(dirs[:, 0], dirs[:, 1])
     if np.any(norm < 1e-12):
         raise ValueError("line_dirs_xy must be non-zero")
