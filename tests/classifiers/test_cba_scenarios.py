@@ -102,18 +102,32 @@ def test_fig23_split_wall_and_two_part_dynamic_object_merge(runs: Runs, method: 
     assert split >= 10 and merged / split >= 0.6, (split, merged)
 
 
-def test_fig23_outlier_clusters_are_dropped(runs: Runs) -> None:
-    noisy = 0
-    for sr in runs[("fig23", "cba1")]:
+@pytest.mark.parametrize("method", METHODS)
+def test_fig23_outlier_beside_object_5_is_dropped(runs: Runs, method: str) -> None:
+    """Fig. 23(b), §3.1: the outlier beside object 5 is never reported as an object."""
+    res = runs[("fig23", method)]
+    # The post is really in the windows, but as stray points, never as a track of its own.
+    post_rows = [sr.owner_points.get("post", 0) for sr in res]
+    assert sum(n > 0 for n in post_rows) >= 8 and max(post_rows) <= 2, post_rows
+    post_alone = natural = 0
+    for sr in res:
         st = sr.stages
+        assert all(owner != "post" for owner, _, _, _ in sr.clusters), sr.seq
         reported = np.concatenate([r.stats.indices for r in st.reports])
         for lab in np.unique(st.labels):
             idx = np.flatnonzero(st.labels == lab)
             if idx.size < 3:
-                noisy += 1
                 assert not np.isin(idx, reported).any(), (sr.seq, idx)
+                owners = {sr.row_owner[i] for i in idx}
+                post_alone += owners == {"post"}
+                natural += "post" not in owners
         assert all(r.stats.n >= 3 for r in st.reports)
-    assert noisy >= 5  # stray echoes (cone edges, grazing hits) do occur on the ring
+    if method == "cba1":
+        # CBA-I's walk isolates the post as its own noise cluster (the circle of Fig. 23b).
+        # GK has no such rule: on this scene it puts the post's vectors into neighbouring
+        # clusters, where the owner check above sees that they stay a minority.
+        assert post_alone >= 5, post_alone
+        assert natural >= 5  # stray echoes (cone edges, grazing hits) do occur on the ring
 
 
 # ----------------------------------------------------------------------------- Fig. 24

@@ -252,7 +252,9 @@ def test_fig22_two_objects_move_along_their_edges_one_across() -> None:
 def test_fig23_thin_static_walls_and_two_dynamic() -> None:
     sc = scenario("fig23")
     samples = run("fig23")
-    by_id = {o.id: o for o in sc.obstacles}
+    # The outlier of Fig. 23(b) ("post") is not one of the five objects; the classifier
+    # tests judge it.
+    by_id = {o.id: o for o in sc.obstacles if not o.id.startswith("post")}
     assert sorted(by_id) == ["1", "2", "3", "4", "5"]
     for obj_id in ("1", "3", "5"):
         assert not by_id[obj_id].moving
