@@ -18,7 +18,12 @@ from services.classifiers.cba import (
     decouple,
     pemd_time,
 )
-from services.classifiers.cba.classify import centroid_motion, subdivides
+from services.classifiers.cba.classify import (
+    centroid_motion,
+    line_scatter_px,
+    sample_components,
+    subdivides,
+)
 from services.classifiers.cba.stats import cluster_stats
 from services.types import Observation, PoseEstimate, ScanData
 
@@ -219,3 +224,76 @@ def test_a_cluster_holding_two_objects_in_one_sample_subdivides() -> None:
     rows = np.array([[0.0, 0.0, 0.0, 3.0], [40.0, 0.0, 0.0, 9.0], [1.0, 0.0, 1.0, 3.0]])
     assert subdivides(rows[:, :2], rows[:, 2], rows[:, 3], 15.0)
     assert not subdivides(rows[[0, 2], :2], rows[[0, 2], 2], rows[[0, 2], 3], 15.0)
+
+
+def _arc(radius_px: float, beams: int, samples: int, step_deg: float = 15.0) -> np.ndarray:
+    """Rows [x, y, t, beam]: one echo per beam per sample on a circle round the origin, the
+    beams ``step_deg`` apart (the ring's spacing): a surface facing the robot."""
+    rows = []
+    for t in range(samples):
+        for b in range(beams):
+            a = np.deg2rad(step_deg * b)
+            rows.append([radius_px * np.cos(a), radius_px * np.sin(a), float(t), float(b)])
+    return np.array(rows)
+
+
+@pytest.mark.parametrize("beams,samples", [(4, 3), (14, 5)])  # 12 and 70 rows: both paths
+def test_a_far_wall_is_one_component_per_sample_with_the_range_scaled_link(
+    beams: int, samples: int
+) -> None:
+    rows = _arc(75.0, beams, samples)  # neighbouring echoes 19.6 px apart, over the 15 px link
+    origin = np.zeros(2)
+    cfg = ClassifyConfig()
+    comp = sample_components(rows[:, :2], rows[:, 2], rows[:, 3], cfg.decouple_link_px,
+                             origin, cfg.decouple_link_rad)
+    assert len(np.unique(comp)) == samples
+    for t in range(samples):
+        assert len(np.unique(comp[rows[:, 2] == t])) == 1
+    # A fixed distance splits the wall into single beams.
+    fixed = sample_components(rows[:, :2], rows[:, 2], rows[:, 3], cfg.decouple_link_px)
+    assert len(np.unique(fixed)) == len(rows)
+
+
+def test_two_near_objects_on_neighbouring_beams_stay_apart() -> None:
+    # The same 15 deg beam step at 40 px: neighbouring echoes ~10 px apart on one surface;
+    # two echoes 19 px apart there are two objects (Fig. 24), however the link scales.
+    rows = np.array([[40.0, 0.0, 0.0, 0.0], [40.0, 19.0, 0.0, 1.0]])
+    cfg = ClassifyConfig()
+    comp = sample_components(rows[:, :2], rows[:, 2], rows[:, 3], cfg.decouple_link_px,
+                             np.zeros(2), cfg.decouple_link_rad)
+    assert comp[0] != comp[1]
+
+
+def test_line_scatter_corrects_for_the_fitted_line() -> None:
+    assert line_scatter_px(1.0, np.arange(5.0)) == pytest.approx(np.sqrt(5 / 3))
+    assert line_scatter_px(1.0, np.repeat(np.arange(3.0), 2)) == pytest.approx(np.sqrt(3))
+    assert line_scatter_px(0.0, np.arange(2.0)) == np.inf
+
+
+def _wall_hits(offsets: list[float]) -> np.ndarray:
+    """Three beams on a static-looking wall along x at y = 110 (50 px ahead of POSE), their
+    hits shifted along it by ``offsets[t]`` in sample t."""
+    rows = [
+        [200.0 + s + off, 110.0, float(t), float(5 + k)]
+        for t, off in enumerate(offsets) for k, s in enumerate((-10.0, 0.0, 10.0))
+    ]
+    return np.array(rows)
+
+
+def test_pemd_on_ends_that_jump_once_is_overruled_by_the_unsteady_centroid() -> None:
+    # Fig. 25's slanted wall 3: for two samples every beam's hit lands a beam spacing along
+    # the wall and stays there. Both ends pass what PEMD needs in one step, but the echoes as
+    # a whole did not travel: the centroid jumps once instead of moving steadily.
+    jump = _wall_hits([0.0, 0.0, 0.0, 12.0, 12.0])
+    st = cluster_stats(jump[:, :2], np.arange(len(jump)))
+    assert st.std_ratio < 0.3
+    assert pemd_time(jump[:, :2], jump[:, 2], st, POSE) is not None
+    report = _classify_whole(jump)
+    assert report.label == "static" and report.rule == "unsteady"
+    # The same edge carried steadily at 4 px/sample along itself: PEMD stands.
+    steady = _classify_whole(_wall_hits([0.0, 4.0, 8.0, 12.0, 16.0]))
+    assert steady.label == "dynamic" and steady.rule == "pemd"
+    # And with the requirement off, the jump is called dynamic, as PEMD alone would.
+    off = _classify_whole(jump, ClassifyConfig(pemd_min_speed_px_per_sample=0.0,
+                                               pemd_max_scatter_ratio=1e9))
+    assert off.label == "dynamic" and off.rule == "pemd"

@@ -31,7 +31,14 @@ import numpy as np
 from services.classifiers.base import Classifier, Input
 from services.types import Detection, Observation, PoseEstimate
 
-from .classify import ClassifyConfig, ClusterReport, classify_cluster, decouple, drop_noise
+from .classify import (
+    ClassifyConfig,
+    ClusterReport,
+    classify_cluster,
+    decouple,
+    drop_noise,
+    sensor_origin,
+)
 from .clus import ClusConfig, cba1_clus
 from .gk import GkConfig, gustafson_kessel
 from .merging import CcmConfig, merge_compatible
@@ -107,6 +114,7 @@ def _shared_tail(
     ccm: CcmConfig, classify: ClassifyConfig,
 ) -> Stages:
     xy = points[:, :2]
+    origin = sensor_origin(pose, classify)
     clusters = [
         c for c in clusters_from_labels(xy, labels) if c.n >= classify.min_points
     ]
@@ -116,7 +124,10 @@ def _shared_tail(
         classify.min_points,
     )
     decoupled = drop_noise(
-        [d for g in groups for d in decouple(xy, points[:, 2], g, classify, points[:, 3])],
+        [
+            d for g in groups
+            for d in decouple(xy, points[:, 2], g, classify, points[:, 3], origin)
+        ],
         classify.min_points,
     )
     # Most clusters pass merging and decoupling unchanged: their statistics are known.

@@ -5,10 +5,15 @@
   seen by at least one beam in most samples; an isolated echo, or a pair, is not an object.
 - **Dynamic decoupling** (§3.1, Fig. 24): the vectors of a cluster are split by timestamp, and
   each sample's vectors into components. *Choice*: two vectors of one sample are linked when
-  they are within ``decouple_link_px`` *and* come from the same or neighbouring beams (the
+  they are within the link distance *and* come from the same or neighbouring beams (the
   window's beam column). On the sonar ring two walkers 12-19 px apart are as close as two
   echoes of one object on neighbouring sonars; what tells them apart within one scan is a
-  sensor between them that sees neither (as a scan segmenter would). Beam indices are
+  sensor between them that sees neither (as a scan segmenter would). The link distance is
+  ``decouple_link_px`` near the robot and grows with range beyond 43 px
+  (``decouple_link_rad``): neighbouring sonars' echoes on a far wall lie a beam spacing,
+  r tan 15 deg, apart, and a fixed 15 px split every wall beyond 56 px into single beams,
+  which made it "subdivide" and skip the standing-cluster test (on 40 random scenes that
+  cost CBA-I 0.05 and CBA-II 0.06 of F1). Beam indices are
   compared without wrap-around, so an object straddling the last and first beam splits at
   that sample. If the cluster subdivides in more than two samples, the components of the
   first two successive subdivided samples seed the new clusters — each component of the
@@ -45,6 +50,19 @@
   cone jitter r tan(cone/2): that jitter is not independent per sample (an echo keeps its
   ray while the geometry changes slowly), and on the random suite widening the threshold by
   it cost far more dynamic detections than static ones it removed (see the report).
+- **PEMD needs a steady centroid** (our addition): a PEMD verdict stands only if the
+  per-sample centroids also travel, at least ``pemd_min_speed_px_per_sample`` along their
+  least-squares line and scattering about it (RMS, corrected for the two fitted degrees of
+  freedom) by at most ``pemd_max_scatter_ratio`` times that speed; otherwise the cluster is
+  static with rule "unsteady". On the ring most PEMD false alarms are beams entering and
+  leaving a static surface, or every beam's hit landing a beam spacing along a slanted wall
+  for a sample or two: the ends pass, but the echoes as a whole jump once and stay. A moving
+  edge carries its centroid with it in every sample, also one sliding along itself (its ends
+  go, the middle follows). On 30 random scenes (seed 1, clusters attributed to their
+  majority owner as in ``bench.cba_figures``), CBA-I's PEMD said dynamic 350 times rightly
+  and 871 times wrongly; the requirement keeps 308 of the former and 198 of the latter. A
+  cluster that subdivides (two objects at one instant) is exempt, as from the
+  standing-cluster test.
 - **Time-based PEMD** (§2.3.3 with MBA-PEMD of §2.2.2): a line-like cluster is dynamic if one
   of its ends passes the place its other end held ``eps < n_th`` samples earlier. Per sample
   t the cluster's vectors are projected on its principal axis phi_1, giving a rear
@@ -85,7 +103,7 @@ from services.types import Label, PoseEstimate
 
 from .stats import ClusterStats, cluster_stats, regularised_covariance
 
-Rule = Literal["eigen", "still", "pemd"]
+Rule = Literal["eigen", "still", "unsteady", "pemd"]
 
 
 @dataclass(frozen=True)
@@ -101,6 +119,13 @@ class ClassifyConfig:
     decouple_link_px: float = 15.0
     """Single-linkage distance inside one sample's vectors of a cluster (§3.1 decoupling);
     above the ring's beam spacing on a near object, below the gap between two objects."""
+    decouple_link_rad: float = 0.35
+    """With a pose, the link distance grows with range to ``decouple_link_rad`` x range (the
+    pair's mean range from the robot) where that exceeds ``decouple_link_px``: neighbouring
+    sonars' echoes on one surface facing the robot lie r tan 15 deg = 0.27 r apart on the
+    ring, so a fixed distance splits every far wall into single beams. 0.35 leaves a margin
+    for slanted surfaces and stays below ``decouple_link_px`` out to 43 px, where the walkers
+    of Fig. 24 are. 0 disables the scaling."""
     decouple_min_split_samples: int = 3
     """Decouple when the cluster subdivides in at least this many samples ("more than
     two", §3.1)."""
@@ -134,6 +159,12 @@ class ClassifyConfig:
     """The standing-cluster test applies only when the per-sample centroids lie within this
     RMS distance of their fitted line (module doc); chosen on the random suite, where the
     centroids of static objects scatter by ~2.7 px (median), mixtures of two walkers more."""
+    pemd_min_speed_px_per_sample: float = 2.0
+    """A PEMD verdict needs the per-sample centroids to move at least this fast along their
+    fitted line (module doc, "PEMD needs a steady centroid"). 0 disables the requirement."""
+    pemd_max_scatter_ratio: float = 0.75
+    """... and to scatter about that line (RMS, px) by at most this fraction of that speed
+    (px/sample)."""
     prior_std_px: float = 2.0
     """Regularisation of the decoupling Mahalanobis distance (as ClusConfig.prior_std_px)."""
     prior_weight: float = 2.0
@@ -170,6 +201,17 @@ class ClassifyConfig:
             raise ValueError(
                 f"min_speed_px_per_sample must be >= 0, got {self.min_speed_px_per_sample}"
             )
+        if not self.decouple_link_rad >= 0:
+            raise ValueError(f"decouple_link_rad must be >= 0, got {self.decouple_link_rad}")
+        if not self.pemd_min_speed_px_per_sample >= 0:
+            raise ValueError(
+                "pemd_min_speed_px_per_sample must be >= 0, "
+                f"got {self.pemd_min_speed_px_per_sample}"
+            )
+        if not self.pemd_max_scatter_ratio > 0:
+            raise ValueError(
+                f"pemd_max_scatter_ratio must be > 0, got {self.pemd_max_scatter_ratio}"
+            )
         if not self.still_max_scatter_px > 0:
             raise ValueError(f"still_max_scatter_px must be > 0, got {self.still_max_scatter_px}")
         if not self.prior_std_px > 0:
@@ -187,7 +229,8 @@ class ClusterReport:
     confidence: float
     rule: Rule
     """Which test decided: the eigenvalue ratio (also for noise-sized blobs), the standing
-    centroid ("still"), or PEMD on a line-like cluster."""
+    centroid ("still"), PEMD on a line-like cluster, or PEMD overruled by an unsteady
+    centroid ("unsteady", static)."""
     endpoints: tuple[tuple[float, float], tuple[float, float]]
     """Extreme projections on phi_1, lowest first."""
     beams: tuple[int, ...]
@@ -199,17 +242,23 @@ def drop_noise(groups: Sequence[np.ndarray], min_points: int) -> list[np.ndarray
 
 
 def sample_components(
-    xy: np.ndarray, t: np.ndarray, beams: np.ndarray, link_px: float
+    xy: np.ndarray, t: np.ndarray, beams: np.ndarray, link_px: float,
+    origin: np.ndarray | None = None, link_rad: float = 0.0,
 ) -> np.ndarray:
     """Component label of each vector, components formed within each sample separately: two
-    vectors of one sample are linked when they are within ``link_px`` *and* come from the
-    same or neighbouring beams (see module doc). Labels are 0..C-1."""
+    vectors of one sample are linked when they come from the same or neighbouring beams *and*
+    are within ``link_px`` of each other or, given the sensor ``origin``, their ranges from it
+    differ by at most ``link_px`` (see module doc). Labels are 0..C-1."""
     n = len(xy)
     if n < 2:
         return np.zeros(n, dtype=np.intp)
+    rng = np.hypot(xy[:, 0] - origin[0], xy[:, 1] - origin[1]) if origin is not None else None
     if n <= 64:
         d = xy[:, None, :] - xy[None, :, :]
         close = np.einsum("ijk,ijk->ij", d, d) <= link_px * link_px
+        if rng is not None:
+            reach = np.maximum(link_px, link_rad * 0.5 * (rng[:, None] + rng[None, :]))
+            close |= np.einsum("ijk,ijk->ij", d, d) <= reach * reach
         close &= t[:, None] == t[None, :]
         close &= np.abs(beams[:, None] - beams[None, :]) <= 1
         # Union-find over the few dozen links in plain Python, each set rooted at its smallest
@@ -233,9 +282,18 @@ def sample_components(
             small[v] = comp_of.setdefault(r, len(comp_of))
         return small
     else:
-        pairs = cKDTree(xy).query_pairs(link_px, output_type="ndarray")
-        i, j = pairs[:, 0], pairs[:, 1]
-        keep = (t[i] == t[j]) & (np.abs(beams[i] - beams[j]) <= 1)
+        if rng is None:
+            pairs = cKDTree(xy).query_pairs(link_px, output_type="ndarray")
+            i, j = pairs[:, 0], pairs[:, 1]
+            keep = np.ones(len(i), dtype=bool)
+        else:
+            # Neighbouring beams of one sample: candidates are consecutive in (t, beam) order.
+            order = np.lexsort((beams, t))
+            i, j = order[:-1], order[1:]
+            gap = xy[i] - xy[j]
+            reach = np.maximum(link_px, link_rad * 0.5 * (rng[i] + rng[j]))
+            keep = np.einsum("ij,ij->i", gap, gap) <= reach * reach
+        keep &= (t[i] == t[j]) & (np.abs(beams[i] - beams[j]) <= 1)
         graph = csr_matrix((np.ones(int(keep.sum())), (i[keep], j[keep])), shape=(n, n))
         _, labels = connected_components(graph, directed=False)
         out: np.ndarray = labels.astype(np.intp)
@@ -244,7 +302,7 @@ def sample_components(
 
 def decouple(
     xy: np.ndarray, t: np.ndarray, indices: np.ndarray, config: ClassifyConfig = ClassifyConfig(),
-    beams: np.ndarray | None = None,
+    beams: np.ndarray | None = None, origin: np.ndarray | None = None,
 ) -> list[np.ndarray]:
     """Split a cluster that holds several dynamic objects (§3.1, Fig. 24); see module doc.
 
@@ -259,7 +317,9 @@ def decouple(
         return [indices]
     pts = xy[indices]
     bb = beams[indices] if beams is not None else np.zeros(len(indices))
-    comp = sample_components(pts, tt, bb, config.decouple_link_px)
+    comp = sample_components(
+        pts, tt, bb, config.decouple_link_px, origin, config.decouple_link_rad
+    )
     n_t = int(t_idx.max()) + 1
     pair_keys = np.unique(comp * n_t + t_idx)
     parts_per_t = np.bincount(pair_keys % n_t, minlength=n_t)
@@ -296,6 +356,14 @@ def decouple(
     rest = owner < 0
     owner[rest] = np.argmin(d2[:, rest], axis=0)
     return [indices[owner == k] for k in range(len(seeds)) if np.any(owner == k)]
+
+
+def sensor_origin(pose: PoseEstimate | None, config: ClassifyConfig) -> np.ndarray | None:
+    """Where the per-sample components measure range from (the robot's current position; the
+    window spans five samples, a few px of travel). None without a pose or without scaling."""
+    if pose is None or config.decouple_link_rad == 0.0:
+        return None
+    return np.array([pose.x, pose.y])
 
 
 def squash(margin: float, scale: float) -> float:
@@ -354,13 +422,24 @@ def centroid_motion(xy: np.ndarray, t: np.ndarray) -> tuple[float, float]:
     return math.hypot(vx, vy), math.sqrt(float(rx @ rx + ry @ ry) / ts.size)
 
 
-def subdivides(xy: np.ndarray, t: np.ndarray, beams: np.ndarray, link_px: float) -> bool:
+def line_scatter_px(rms_px: float, t: np.ndarray) -> float:
+    """The scatter of per-sample centroids about their fitted line, corrected for the two
+    degrees of freedom the fit used (sqrt(SSR / (m - 2)) over m samples): three centroids fit
+    a line nearly as well as two, so few samples must not look steady. inf below three."""
+    m = int(np.unique(t).size)
+    return math.inf if m < 3 else rms_px * math.sqrt(m / (m - 2))
+
+
+def subdivides(
+    xy: np.ndarray, t: np.ndarray, beams: np.ndarray, link_px: float,
+    origin: np.ndarray | None = None, link_rad: float = 0.0,
+) -> bool:
     """Whether some sample's vectors of a cluster fall into two or more per-sample components
     (:func:`sample_components`): the cluster then holds several objects at that instant."""
     t_idx = (t - t.min()).astype(np.intp)
     if not np.any(np.bincount(t_idx) >= 2):
         return False
-    comp = sample_components(xy, t, beams, link_px)
+    comp = sample_components(xy, t, beams, link_px, origin, link_rad)
     n_t = int(t_idx.max()) + 1
     pairs = np.unique(comp * n_t + t_idx)
     return bool(np.any(np.bincount(pairs % n_t, minlength=n_t) >= 2))
@@ -445,6 +524,8 @@ def classify_cluster(
     label: Label
     rule: Rule = "eigen"
     major_std_px = float(np.sqrt(st.eigvals_px2[0]))
+    origin = sensor_origin(pose, config)
+    link_rad = config.decouple_link_rad
     speed_px, scatter_px = centroid_motion(pts, tt)
     if major_std_px < config.min_shape_std_px:
         # Five samples' echoes within the noise: the object did not move, and the ratio of
@@ -454,7 +535,7 @@ def classify_cluster(
     elif (
         speed_px < config.min_speed_px_per_sample
         and scatter_px <= config.still_max_scatter_px
-        and not subdivides(pts, tt, beams[indices], config.decouple_link_px)
+        and not subdivides(pts, tt, beams[indices], config.decouple_link_px, origin, link_rad)
     ):
         # The echoes stayed where they were in every sample: a static object's own shape
         # (a box corner, a post's arc) or beams entering and leaving a static edge
@@ -466,9 +547,17 @@ def classify_cluster(
         conf = squash(ratio - config.kappa, config.ratio_scale)
     else:
         pemd = pemd_time(pts, tt, st, pose, config)
+        label = "static"
+        conf = squash(config.kappa - ratio, config.ratio_scale)
         if pemd is not None:
-            label, conf, rule = "dynamic", pemd, "pemd"
-        else:
-            label = "static"
-            conf = squash(config.kappa - ratio, config.ratio_scale)
+            steady = (
+                speed_px >= config.pemd_min_speed_px_per_sample
+                and line_scatter_px(scatter_px, tt) <= config.pemd_max_scatter_ratio * speed_px
+            ) or subdivides(pts, tt, beams[indices], config.decouple_link_px, origin, link_rad)
+            if steady:
+                label, conf, rule = "dynamic", pemd, "pemd"
+            else:
+                # The ends passed, but the echoes as a whole did not travel: beams entering
+                # and leaving a static surface. Half confidence: the two cues disagree.
+                rule, conf = "unsteady", 0.5
     return ClusterReport(st, label, conf, rule, endpoints, beam_ids)
