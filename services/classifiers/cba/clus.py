@@ -17,8 +17,8 @@ chosen on the paper's own scale (sonar ring, walls scanned over five samples, se
 ~0.5 px) and are checked by the tests in ``tests/classifiers/test_cba_clus.py``.
 
 The nearest-unconsidered search (:class:`KdTreeSearch`) answers from a precomputed k-nearest
-list of every vector and only falls back to a tree over the still-unconsidered vectors when the
-whole list is used up (at a cluster's end), so the pass costs ~N log N. :class:`NaiveSearch` is
+list of every vector and only falls back to a scan of the still-unconsidered vectors (a tree
+over them for large N) when the whole list is used up (at a cluster's end). :class:`NaiveSearch` is
 the O(N^2) reference it must agree with exactly: ties in distance go to the lowest index.
 """
 
@@ -51,8 +51,10 @@ class ClusConfig:
     a few times the sensor noise, so a one-vector cluster is a disc of ~s0 * c_th."""
     prior_weight: float = 2.0
     """Pseudo-vector count w of that prior; its pull fades as 1/n."""
-    neighbours: int = 12
-    """Length of the precomputed nearest-neighbour list per vector (search speed only)."""
+    neighbours: int = 8
+    """Length of the precomputed nearest-neighbour list per vector (search speed only: a
+    longer list costs more to build, a shorter one falls back more often; 6-8 was fastest
+    on the ring and the 90/360-beam fans)."""
 
     def __post_init__(self) -> None:
         if not self.v_th_init_px > 0:
@@ -114,14 +116,20 @@ class NaiveSearch:
         return int(np.argmin(dist))
 
 
+_BRUTE_FALLBACK_MAX = 4096
+"""Up to this many vectors a fallback query scans every unconsidered vector instead of a tree."""
+
+
 class KdTreeSearch:
     """Nearest-unconsidered search over a k-d tree, exact and ~log N per query on average.
 
     Each vector's ``k`` nearest neighbours are found once in one batched query. A query walks
     that sorted list to its first unconsidered entry; only if every entry is considered (or a
-    distance tie may continue past the list) does it ask a second tree that holds just the
-    vectors unconsidered when it was built. That tree is rebuilt once more than half of its
-    vectors have been considered since, so the rebuilds cost O(N log N) in total.
+    distance tie may continue past the list) does it fall back. Up to
+    ``_BRUTE_FALLBACK_MAX`` vectors the fallback computes the distance to every unconsidered
+    vector (one numpy pass, cheaper there than a tree query); beyond, it asks a second tree
+    that holds just the vectors unconsidered when it was built, rebuilt once more than half
+    of its vectors have been considered since, so the rebuilds cost O(N log N) in total.
     """
 
     def __init__(self, xy: np.ndarray, k: int = 12) -> None:
@@ -141,6 +149,8 @@ class KdTreeSearch:
         self._full = kk == n
         self._sub_tree = tree
         self._sub_idx = np.arange(n)
+        self._x = np.ascontiguousarray(xy[:, 0])
+        self._y = np.ascontiguousarray(xy[:, 1])
 
     def mark(self, i: int) -> None:
         if not self._flag[i]:
@@ -174,6 +184,14 @@ class KdTreeSearch:
         return self._fallback(i)
 
     def _fallback(self, i: int) -> int:
+        if self._n <= _BRUTE_FALLBACK_MAX:
+            # One pass over the unconsidered vectors costs less than a tree query here. The
+            # distance is the tree's own sqrt(dx^2 + dy^2) (same operations, same rounding),
+            # and argmin's first minimum over ascending indices is the lowest index on ties.
+            free = np.flatnonzero(~self._considered)
+            dx = self._x[free] - self._x[i]
+            dy = self._y[free] - self._y[i]
+            return int(free[int(np.argmin(np.sqrt(dx * dx + dy * dy)))])
         m = self._sub_idx.size
         if m - self._remaining > m // 2:
             self._sub_idx = np.flatnonzero(~self._considered)
@@ -195,6 +213,10 @@ class KdTreeSearch:
             k *= 4
 
 
+_PLAIN_SCAN_MAX = 48
+"""Most clusters for which step 4a scans the centres in plain floats rather than numpy."""
+
+
 def cba1_clus(
     xy: np.ndarray,
     config: ClusConfig = ClusConfig(),
@@ -214,109 +236,148 @@ def cba1_clus(
     searcher: NearestUnconsidered = (
         KdTreeSearch(xy, config.neighbours) if search == "kdtree" else NaiveSearch(xy)
     )
+    nearest = searcher.nearest
+    mark = searcher.mark
     px: list[float] = xy[:, 0].tolist()
     py: list[float] = xy[:, 1].tolist()
     beta = config.beta
+    keep = 1.0 - beta
     eta = config.eta
     w = config.prior_weight
     prior = w * config.prior_std_px**2
+    v_th0 = config.v_th_init_px
+    c_th0 = config.c_th_init
+    # Step 4a's scan over the centres runs as plain floats, which equals np.argmin over the
+    # same expression only while no distance is NaN (argmin would pick the first NaN). With
+    # finite coordinates and prior below 1e50 every term is finite, so none can be; otherwise
+    # (and for many clusters, where numpy's fixed cost pays off) the vectorised scan runs.
+    plain_ok = bool(np.isfinite(xy).all()) and float(np.abs(xy).max()) < 1e50 and prior < 1e50
 
-    # Per-cluster state; Python lists for the scalar arithmetic of the walk, mirrored into
-    # numpy arrays so step 4a can scan every centre in one vectorised expression.
-    cnt: list[int] = []
-    mx: list[float] = []
-    my: list[float] = []
-    sxx: list[float] = []
-    sxy: list[float] = []
-    syy: list[float] = []
-    vth: list[float] = []
-    cth: list[float] = []
-    a_mx = np.zeros(n)
-    a_my = np.zeros(n)
-    a_cnt = np.zeros(n)
-    a_sxx = np.zeros(n)
-    a_sxy = np.zeros(n)
-    a_syy = np.zeros(n)
-    labels = np.full(n, -1, dtype=np.intp)
+    # Per-cluster state as Python lists (numpy's per-call overhead dominates scalar updates):
+    # count, centre, Welford sums, thresholds, and the regularised covariance
+    # [[ra, rb], [rb, rc]] of stats.regularised_covariance with rb2 = 2 rb and its
+    # determinant, recomputed only when the cluster changes.
+    cnt: list[int] = [1]
+    mx: list[float] = [px[0]]
+    my: list[float] = [py[0]]
+    sxx: list[float] = [0.0]
+    sxy: list[float] = [0.0]
+    syy: list[float] = [0.0]
+    vth: list[float] = [v_th0]
+    cth: list[float] = [c_th0]
+    a0 = (0.0 + prior) / (1 + w)
+    b0 = 0.0 / (1 + w)
+    c0 = (0.0 + prior) / (1 + w)
+    rb20 = 2.0 * b0
+    det0 = a0 * c0 - b0 * b0
+    ra: list[float] = [a0]
+    rb2: list[float] = [rb20]
+    rc: list[float] = [c0]
+    rdet: list[float] = [det0]
     lab: list[int] = [-1] * n
-
-    def new_cluster(j: int) -> int:
-        k = len(cnt)
-        cnt.append(1)
-        mx.append(px[j])
-        my.append(py[j])
-        sxx.append(0.0)
-        sxy.append(0.0)
-        syy.append(0.0)
-        vth.append(config.v_th_init_px)
-        cth.append(config.c_th_init)
-        a_cnt[k] = 1
-        a_mx[k] = px[j]
-        a_my[k] = py[j]
-        lab[j] = k
-        return k
-
-    def add(k: int, j: int) -> None:
-        x, y = px[j], py[j]
-        c = cnt[k] + 1
-        dx = x - mx[k]
-        dy = y - my[k]
-        nmx = mx[k] + dx / c
-        nmy = my[k] + dy / c
-        sxx[k] += dx * (x - nmx)
-        sxy[k] += dx * (y - nmy)
-        syy[k] += dy * (y - nmy)
-        cnt[k] = c
-        mx[k] = nmx
-        my[k] = nmy
-        a_cnt[k] = c
-        a_mx[k] = nmx
-        a_my[k] = nmy
-        a_sxx[k] = sxx[k]
-        a_sxy[k] = sxy[k]
-        a_syy[k] = syy[k]
-        lab[j] = k
-
-    def maha(k: int, x: float, y: float) -> float:
-        den = cnt[k] + w
-        a = (sxx[k] + prior) / den
-        b = sxy[k] / den
-        c = (syy[k] + prior) / den
-        dx = x - mx[k]
-        dy = y - my[k]
-        d2 = (c * dx * dx - 2.0 * b * dx * dy + a * dy * dy) / (a * c - b * b)
-        return math.sqrt(max(d2, 0.0))
+    lab[0] = 0
 
     i = 0
-    new_cluster(i)
-    searcher.mark(i)
+    mark(0)
+    # The walk is inlined (no helper calls per step) and keeps the operation order of
+    # Welford's update and of the regularised Mahalanobis distance exactly: thresholds and
+    # labels are compared bit for bit against earlier versions.
     for _ in range(n - 1):
-        j = searcher.nearest(i)
-        xj, yj = px[j], py[j]
+        j = nearest(i)
+        xj = px[j]
+        yj = py[j]
         vvd = math.hypot(px[i] - xj, py[i] - yj)
         cur = lab[i]
-        if vvd <= vth[cur]:
-            add(cur, j)
-            vth[cur] = (1.0 - beta) * vth[cur] + beta * vvd
-            cvd = maha(cur, xj, yj)
-            if cvd > cth[cur] - eta:
-                cth[cur] = cvd + eta
+        short = vvd <= vth[cur]
+        if short:
+            k = cur
         else:
+            # Step 4a: the Mahalanobis-nearest centre.
             kn = len(cnt)
-            den = a_cnt[:kn] + w
-            a = (a_sxx[:kn] + prior) / den
-            b = a_sxy[:kn] / den
-            c = (a_syy[:kn] + prior) / den
-            dx = xj - a_mx[:kn]
-            dy = yj - a_my[:kn]
-            d2 = (c * dx * dx - 2.0 * b * dx * dy + a * dy * dy) / (a * c - b * b)
-            k = int(np.argmin(d2))
-            cvd = math.sqrt(max(float(d2[k]), 0.0))
-            if cvd <= cth[k]:
-                add(k, j)
-            else:
-                new_cluster(j)
-        searcher.mark(j)
+            k = -1
+            if plain_ok and kn <= _PLAIN_SCAN_MAX:
+                try:
+                    dx = xj - mx[0]
+                    dy = yj - my[0]
+                    best = (rc[0] * dx * dx - rb2[0] * dx * dy + ra[0] * dy * dy) / rdet[0]
+                    k = 0
+                    for q in range(1, kn):
+                        dx = xj - mx[q]
+                        dy = yj - my[q]
+                        d2 = (rc[q] * dx * dx - rb2[q] * dx * dy + ra[q] * dy * dy) / rdet[q]
+                        if d2 < best:
+                            best = d2
+                            k = q
+                except ZeroDivisionError:
+                    k = -1
+            if k < 0:
+                dxa = xj - np.array(mx)
+                dya = yj - np.array(my)
+                d2a = (
+                    np.array(rc) * dxa * dxa - np.array(rb2) * dxa * dya
+                    + np.array(ra) * dya * dya
+                ) / np.array(rdet)
+                k = int(np.argmin(d2a))
+                best = float(d2a[k])
+            cvd = math.sqrt(max(best, 0.0))
+            if not cvd <= cth[k]:
+                # Step 4d: a new cluster with reset thresholds.
+                cnt.append(1)
+                mx.append(xj)
+                my.append(yj)
+                sxx.append(0.0)
+                sxy.append(0.0)
+                syy.append(0.0)
+                vth.append(v_th0)
+                cth.append(c_th0)
+                ra.append(a0)
+                rb2.append(rb20)
+                rc.append(c0)
+                rdet.append(det0)
+                lab[j] = len(cnt) - 1
+                mark(j)
+                i = j
+                continue
+        # Steps 3c / 4c(iii): vector j joins cluster k (Welford update).
+        c1 = cnt[k] + 1
+        mxk = mx[k]
+        myk = my[k]
+        dx = xj - mxk
+        dy = yj - myk
+        nmx = mxk + dx / c1
+        nmy = myk + dy / c1
+        s_xx = sxx[k] + dx * (xj - nmx)
+        s_xy = sxy[k] + dx * (yj - nmy)
+        s_yy = syy[k] + dy * (yj - nmy)
+        cnt[k] = c1
+        mx[k] = nmx
+        my[k] = nmy
+        sxx[k] = s_xx
+        sxy[k] = s_xy
+        syy[k] = s_yy
+        den = c1 + w
+        a = (s_xx + prior) / den
+        b = s_xy / den
+        c = (s_yy + prior) / den
+        b2 = 2.0 * b
+        det = a * c - b * b
+        ra[k] = a
+        rb2[k] = b2
+        rc[k] = c
+        rdet[k] = det
+        lab[j] = k
+        if short:
+            # Step 3: adapt v_th (forgetting factor) and c_th (boundary parameter eta).
+            vth[k] = keep * vth[k] + beta * vvd
+            ddx = xj - nmx
+            ddy = yj - nmy
+            d2 = (c * ddx * ddx - b2 * ddx * ddy + a * ddy * ddy) / det
+            # = math.sqrt(max(d2, 0.0)) without the call (max keeps d2 unless d2 < 0.0).
+            cvd = 0.0 if d2 < 0.0 else math.sqrt(d2)
+            if cvd > cth[k] - eta:
+                cth[k] = cvd + eta
+        mark(j)
         i = j
-    labels[:] = lab
-    return ClusResult(labels, np.asarray(vth, dtype=float), np.asarray(cth, dtype=float))
+    return ClusResult(
+        np.array(lab, dtype=np.intp), np.array(vth, dtype=float), np.array(cth, dtype=float)
+    )
