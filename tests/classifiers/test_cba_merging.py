@@ -7,7 +7,14 @@ from typing import Any
 import numpy as np
 import pytest
 
-from services.classifiers.cba.merging import CcmConfig, UnionFind, merge_compatible
+from services.classifiers.cba.merging import (
+    CcmConfig,
+    UnionFind,
+    _by_time,
+    _sync_whole,
+    merge_compatible,
+    sync_adjacent,
+)
 from services.classifiers.cba.stats import cluster_stats
 
 from .cba_scenes import edge, scanned
@@ -132,3 +139,28 @@ def test_split_wall_of_sonar_tracks_merges_across_a_beam_gap() -> None:
     groups = merge_compatible(arr[:, :2], arr[:, 2], _stats(arr, [lower, upper]), [1.0, 1.0],
                               beams=arr[:, 3] * 3)
     assert len(groups) == 1
+
+
+def test_the_whole_matrix_adjacency_test_agrees_with_the_per_sample_one() -> None:
+    # merge_compatible answers form (ii)'s adjacency for small cluster pairs with one
+    # distance matrix (_sync_whole) and for large ones sample by sample (sync_adjacent); both
+    # must decide alike. Random pairs near the link distance, shared and unshared samples,
+    # neighbouring and distant beams.
+    rng = np.random.default_rng(5)
+    cfg = CcmConfig()
+    decided = set()
+    for _ in range(400):
+        parts = []
+        for _side in range(2):
+            n = int(rng.integers(1, 12))
+            xy = rng.normal(0.0, 12.0, size=(n, 2))
+            t = rng.integers(0, 5, size=n).astype(float)
+            beams = rng.integers(0, 6, size=n).astype(float)
+            parts.append((xy, t, beams))
+        (xa, ta, ba), (xb, tb, bb) = parts
+        n_shared = len(set(ta.tolist()) & set(tb.tolist()))
+        whole = _sync_whole(parts[0], parts[1], n_shared, cfg)
+        per_sample = sync_adjacent(_by_time(xa, ta, ba), _by_time(xb, tb, bb), cfg)
+        assert whole == per_sample
+        decided.add(whole)
+    assert decided == {True, False}

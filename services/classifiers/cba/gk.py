@@ -10,7 +10,8 @@ iteration computes
     u_ik = 1 / sum_j (D_ik / D_jk)^(2/(m-1))
 
 until max |U_new - U| < tol or the iteration cap. The 2x2 algebra (eigenvalues, inverse,
-determinant) is written out in closed form over all K clusters at once.
+determinant) is written out in closed form, in plain floats per cluster (K is a handful); the
+(K, N) arithmetic runs vectorised.
 
 Near-singular covariances (a cluster that has shrunk onto a few collinear vectors, which line
 data produces often) are conditioned as Babuska, van der Veen and Kaymak (2002, "Improved
@@ -28,6 +29,7 @@ Euclidean norm.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -121,33 +123,67 @@ def _memberships(d2: np.ndarray, m: float) -> np.ndarray:
 
 
 def _condition(
-    a: np.ndarray, b: np.ndarray, c: np.ndarray, config: GkConfig, f0_scale: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Babuska's safeguards on the 2x2 covariances [[a, b], [b, c]], all clusters at once.
+    a: list[float], b: list[float], c: list[float], config: GkConfig, f0_scale: float,
+    sqrt_rho: float,
+) -> np.ndarray:
+    """Babuska's safeguards on the 2x2 covariances [[a, b], [b, c]] of every cluster.
 
-    Returns the conditioned entries and their determinant.
+    Returns (6, K): the rows c, 2 b, a of the conditioned covariances (the coefficients of the
+    norm, in the order the distance uses them), their determinant, b, and the norm's scale
+    sqrt(rho / det). Plain float arithmetic: for K ~ 8 clusters a loop costs half of two
+    dozen numpy calls. Every operation is the elementwise one of the vectorised formula
+    (numpy's ``x ** 2`` is ``x * x``; np.maximum propagates NaN, and ``bound if bound > x else
+    x`` keeps a NaN x too, the bounds being NaN only when x is), so the numbers are the same.
     """
-    if config.gamma > 0.0:
-        g = config.gamma
-        a = (1.0 - g) * a + g * f0_scale
-        b = (1.0 - g) * b
-        c = (1.0 - g) * c + g * f0_scale
-    half_tr = 0.5 * (a + c)
-    rad = np.sqrt(0.25 * (a - c) ** 2 + b * b)
-    lmax = np.maximum(half_tr + rad, config.min_var_px2)
-    lmin = half_tr - rad
-    lmin_new = np.maximum(lmin, lmax / config.max_condition)
-    # Raise lambda_min along its eigenvector: F + delta v v^T with v v^T = (F - lmax I) /
-    # (lmin - lmax). Equal eigenvalues (or the lmax floor) make F isotropic: add delta I.
-    delta = lmin_new - lmin
-    gap = lmin - lmax
-    distinct = np.abs(gap) > 1e-12 * np.maximum(lmax, 1.0)
-    w = np.where(distinct, delta / np.where(distinct, gap, -1.0), 0.0)
-    iso = np.where(distinct, 0.0, delta)
-    a2 = a + w * (a - lmax) + iso
-    b2 = b + w * b
-    c2 = c + w * (c - lmax) + iso
-    return a2, b2, c2, lmin_new * lmax
+    g = config.gamma
+    blend = g > 0.0
+    keep = 1.0 - g
+    g_f0 = g * f0_scale
+    min_var = config.min_var_px2
+    max_cond = config.max_condition
+    c_row: list[float] = []
+    b2_row: list[float] = []
+    a_row: list[float] = []
+    det_row: list[float] = []
+    b_row: list[float] = []
+    scale_row: list[float] = []
+    for aq, bq, cq in zip(a, b, c, strict=True):
+        if blend:
+            aq = keep * aq + g_f0
+            bq = keep * bq
+            cq = keep * cq + g_f0
+        half_tr = 0.5 * (aq + cq)
+        diff = aq - cq
+        rad = math.sqrt(0.25 * (diff * diff) + bq * bq)
+        top = half_tr + rad
+        lmax = min_var if min_var > top else top
+        lmin = half_tr - rad
+        floor = lmax / max_cond
+        lmin_new = floor if floor > lmin else lmin
+        # Raise lambda_min along its eigenvector: F + delta v v^T with v v^T = (F - lmax I) /
+        # (lmin - lmax). Equal eigenvalues (or the lmax floor) make F isotropic: add delta I.
+        delta = lmin_new - lmin
+        gap = lmin - lmax
+        if abs(gap) > 1e-12 * (1.0 if lmax < 1.0 else lmax):
+            w = delta / gap
+            iso = 0.0
+        else:
+            w = 0.0
+            iso = delta
+        b2 = bq + w * bq
+        det = lmin_new * lmax
+        # np.sqrt and a division by zero give inf or NaN where math raises.
+        scale = (
+            sqrt_rho / math.sqrt(det) if det > 0.0
+            else float(np.divide(sqrt_rho, np.sqrt(np.float64(det))))
+        )
+        c_row.append(cq + w * (cq - lmax) + iso)
+        b2_row.append(2.0 * b2)
+        a_row.append(aq + w * (aq - lmax) + iso)
+        det_row.append(det)
+        b_row.append(b2)
+        scale_row.append(scale)
+    return np.array([c_row, b2_row, a_row, det_row, b_row, scale_row])
 
 
 def gustafson_kessel(xy: np.ndarray, config: GkConfig = GkConfig()) -> GkResult:
@@ -165,28 +201,52 @@ def gustafson_kessel(xy: np.ndarray, config: GkConfig = GkConfig()) -> GkResult:
     u = _memberships(np.sum((xy[None, :, :] - centers[:, None, :]) ** 2, axis=2), m)
     d0 = xy - xy.mean(axis=0)
     f0_scale = float(np.sqrt(max(np.linalg.det(d0.T @ d0 / n), 0.0)))
-    x = xy[:, 0]
-    y = xy[:, 1]
+    # Rows x and y contiguous: the same values, faster to broadcast against the centres.
+    xy_rows = np.ascontiguousarray(xy.T)
     sqrt_rho = float(np.sqrt(config.rho))
+    exponent = -1.0 / (m - 1.0)
     a = b = c = np.zeros(k)
+    prod = np.empty((3, k, n))
+    term = np.empty((k, n))
     converged = False
     iterations = 0
+    # Each step below is an elementwise operation or reduction of the textbook form
+    #   dx = x - v_x, dy = y - v_y; a = einsum(u^m, dx dx) / w, likewise b and c;
+    #   d2 = scale * (c dx dx - 2 b dx dy + a dy dy), products left to right,
+    # on the same operands in the same order, stacked so that one numpy call serves several
+    # (the per-call overhead, not the arithmetic, dominates at K x N ~ 8 x 70). The stacked
+    # einsum sums each (s, k) row over n as the einsum of that row alone does.
     for it in range(1, config.max_iter + 1):
         iterations = it
         um = u**m
         w = um.sum(axis=1)
         centers = (um @ xy) / w[:, None]
-        dx = x[None, :] - centers[:, 0:1]
-        dy = y[None, :] - centers[:, 1:2]
-        a = np.einsum("kn,kn->k", um, dx * dx) / w
-        b = np.einsum("kn,kn->k", um, dx * dy) / w
-        c = np.einsum("kn,kn->k", um, dy * dy) / w
-        a, b, c, det = _condition(a, b, c, config, f0_scale)
+        d = xy_rows[:, None, :] - centers.T[:, :, None]  # [dx, dy], (2, K, N)
+        dx, dy = d[0], d[1]
+        np.multiply(dx, d, out=prod[:2])  # dx dx, dx dy
+        np.multiply(dy, dy, out=prod[2])
+        abc = np.einsum("kn,skn->sk", um, prod)
+        abc /= w
+        al, bl, cl = abc.tolist()
+        rows = _condition(al, bl, cl, config, f0_scale, sqrt_rho)
+        a, b, c = rows[2], rows[4], rows[0]
         # A_i = (rho det F_i)^(1/2) F_i^-1 with F^-1 = [[c, -b], [-b, a]] / det.
-        scale = (sqrt_rho / np.sqrt(det))[:, None]
-        d2 = scale * (c[:, None] * dx * dx - 2.0 * b[:, None] * dx * dy + a[:, None] * dy * dy)
-        u_new = _memberships(d2, m)
-        delta = float(np.max(np.abs(u_new - u)))
+        d2 = rows[0][:, None] * dx
+        d2 *= dx
+        np.multiply(rows[1][:, None], dx, out=term)
+        term *= dy
+        d2 -= term
+        np.multiply(rows[2][:, None], dy, out=term)
+        term *= dy
+        d2 += term
+        d2 *= rows[5][:, None]
+        # = _memberships(d2, m), on d2 in place.
+        np.maximum(d2, 1e-12, out=d2)
+        inv = d2**exponent
+        u_new = inv / inv.sum(axis=0, keepdims=True)
+        diff = u_new - u
+        np.abs(diff, out=diff)
+        delta = float(diff.max())
         u = u_new
         if delta < config.tol:
             converged = True

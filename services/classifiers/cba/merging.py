@@ -50,6 +50,7 @@ order in which pairs are examined.
 from __future__ import annotations
 
 import math
+from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -152,10 +153,15 @@ class UnionFind:
 
 def axis_gap_px(xy: np.ndarray, stats: ClusterStats) -> float:
     """Widest gap between successive vectors of a cluster along its principal axis phi_1."""
+    return _axis_gap_px(xy[stats.indices], stats)
+
+
+def _axis_gap_px(pts: np.ndarray, stats: ClusterStats) -> float:
+    """:func:`axis_gap_px` on the cluster's gathered rows ``pts`` = ``xy[stats.indices]``."""
     if stats.n < 2:
         return 0.0
-    s = np.sort((xy[stats.indices] - stats.center) @ stats.major_axis)
-    return float(np.max(np.diff(s)))
+    s = np.sort((pts - stats.center) @ stats.major_axis)
+    return float((s[1:] - s[:-1]).max())
 
 
 def split_compatible(
@@ -189,8 +195,10 @@ def shared_time_fraction(t_i: np.ndarray, t_j: np.ndarray) -> float:
 
 
 def _time_counts(t: np.ndarray) -> dict[float, int]:
-    u, c = np.unique(t, return_counts=True)
-    return dict(zip(u.tolist(), c.tolist(), strict=True))
+    # Equal floats are one key, as np.unique groups them (each NaN stays apart, but a NaN key
+    # matches nothing either way); a cluster holds a few distinct times, so a Counter over
+    # Python floats beats unique's sort.
+    return dict(Counter(t.tolist()))
 
 
 def _shared_fraction(a: dict[float, int], b: dict[float, int]) -> float:
@@ -241,6 +249,35 @@ def sync_adjacent(a: TimeSlices, b: TimeSlices, config: CcmConfig) -> bool:
     return False
 
 
+_SYNC_WHOLE_MAX = 2048
+"""Up to this many vector pairs :func:`_sync_whole` tests two clusters in one matrix; larger
+pairs go sample by sample (:func:`sync_adjacent`), where the blocks are smaller."""
+
+
+def _sync_whole(
+    a: tuple[np.ndarray, np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray, np.ndarray],
+    n_shared: int, config: CcmConfig,
+) -> bool:
+    """:func:`sync_adjacent`'s decision for two clusters given as (xy, t, beams), NaN-free.
+
+    A shared sample counts there when the least squared distance over its beam-compatible
+    same-sample pairs is within the link; here, when some such pair is within it: the same
+    for NaN-free distances. Its early exits only stop a count whose outcome (hits >= need)
+    is settled. The squared distances are the same einsum over the same differences (entries
+    of the whole matrix equal those of its per-sample blocks).
+    """
+    if n_shared < 2:
+        return False
+    (pa, ta, ba), (pb, tb, bb) = a, b
+    d = pa[:, None, :] - pb[None, :, :]
+    d2 = np.einsum("ijk,ijk->ij", d, d)
+    link = ta[:, None] == tb[None, :]
+    link &= ~(np.abs(ba[:, None] - bb[None, :]) > 1)
+    link &= d2 <= config.sync_link_px**2
+    hits = len(set(ta[link.any(axis=1)].tolist()))
+    return hits >= config.sync_min_fraction * n_shared
+
+
 def merge_compatible(
     xy: np.ndarray,
     t: np.ndarray,
@@ -263,32 +300,63 @@ def merge_compatible(
     live = [a for a, c in enumerate(clusters) if c.n >= config.min_points]
     # Per-cluster scalars as Python floats: the pair loop is O(K^2) tiny tests, where numpy's
     # per-call overhead would dominate.
-    pts = {a: xy[clusters[a].indices] for a in live}
-    minor = {a: (float(clusters[a].minor_axis[0]), float(clusters[a].minor_axis[1])) for a in live}
-    centre = {a: (float(clusters[a].center[0]), float(clusters[a].center[1])) for a in live}
-    major_std = {a: math.sqrt(float(clusters[a].eigvals_px2[0])) for a in live}
-    box = {a: (*pts[a].min(axis=0).tolist(), *pts[a].max(axis=0).tolist()) for a in live}
+    pts: dict[int, np.ndarray] = {}
+    box: dict[int, tuple[float, float, float, float]] = {}
+    if live:
+        # One gather for every live cluster's rows (each cluster a contiguous block, in its
+        # own order) and one reduction per bound; min and max do not depend on the order.
+        sizes = [clusters[a].n for a in live]
+        offsets = [0, *np.cumsum(sizes).tolist()]
+        gathered = xy[np.concatenate([clusters[a].indices for a in live])]
+        lows = np.minimum.reduceat(gathered, offsets[:-1], axis=0).tolist()
+        highs = np.maximum.reduceat(gathered, offsets[:-1], axis=0).tolist()
+        for q, a in enumerate(live):
+            pts[a] = gathered[offsets[q]:offsets[q + 1]]
+            box[a] = (lows[q][0], lows[q][1], highs[q][0], highs[q][1])
+    minor: dict[int, tuple[float, float]] = {}
+    centre: dict[int, tuple[float, float]] = {}
+    major_std: dict[int, float] = {}
+    for a in live:
+        c = clusters[a]
+        (_, m0), (_, m1) = c.eigvecs.tolist()
+        minor[a] = (m0, m1)
+        cx, cy = c.center.tolist()
+        centre[a] = (cx, cy)
+        major_std[a] = math.sqrt(c.eigvals_px2.tolist()[0])
     line_like = {a: clusters[a].std_ratio <= config.kappa for a in live}
     spacing: dict[int, float] = {}
     time_counts: dict[int, dict[float, int]] = {}
+    rows: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
     by_time: dict[int, TimeSlices] = {}
     trees: dict[int, cKDTree] = {}
+    # Finite rows give no NaN distance and group times by equality, as _sync_whole needs.
+    nan_free = bool(np.isfinite(xy).all()) and bool(np.isfinite(t).all())
 
-    def slices(a: int) -> TimeSlices:
-        if a not in by_time:
+    def own_rows(a: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if a not in rows:
             c = clusters[a]
-            by_time[a] = _by_time(pts[a], t[c.indices], beams[c.indices])
-        return by_time[a]
+            rows[a] = (pts[a], t[c.indices], beams[c.indices])
+        return rows[a]
 
     def counts(a: int) -> dict[float, int]:
         if a not in time_counts:
-            time_counts[a] = _time_counts(t[clusters[a].indices])
+            time_counts[a] = _time_counts(own_rows(a)[1])
         return time_counts[a]
+
+    def sync(a: int, b: int) -> bool:
+        if nan_free and clusters[a].n * clusters[b].n <= _SYNC_WHOLE_MAX:
+            cb = counts(b)
+            n_shared = sum(1 for u in counts(a) if u in cb)
+            return _sync_whole(own_rows(a), own_rows(b), n_shared, config)
+        for m in (a, b):
+            if m not in by_time:
+                by_time[m] = _by_time(*own_rows(m))
+        return sync_adjacent(by_time[a], by_time[b], config)
 
     def space(a: int) -> float:
         if a not in spacing:
             spacing[a] = max(
-                float(v_th_px[a]), axis_gap_px(xy, clusters[a]), config.v_th_floor_px
+                float(v_th_px[a]), _axis_gap_px(pts[a], clusters[a]), config.v_th_floor_px
             )
         return spacing[a]
 
@@ -302,7 +370,7 @@ def merge_compatible(
             if (
                 (parallel >= config.k1 or not both_lines)
                 and gap <= config.sync_link_px
-                and sync_adjacent(slices(a), slices(b), config)
+                and sync(a, b)
             ):
                 uf.union(a, b)
                 continue
@@ -330,5 +398,7 @@ def merge_compatible(
                                 config):
                 uf.union(a, b)
     return [
-        np.sort(np.concatenate([clusters[m].indices for m in group])) for group in uf.groups()
+        np.sort(clusters[group[0]].indices) if len(group) == 1
+        else np.sort(np.concatenate([clusters[m].indices for m in group]))
+        for group in uf.groups()
     ]

@@ -46,21 +46,34 @@ class ReassignConfig:
 def _inverse_covariances(
     xy: np.ndarray, labels: np.ndarray, k: int, config: ReassignConfig
 ) -> tuple[np.ndarray, np.ndarray]:
-    centers = np.zeros((k, 2))
-    inv = np.zeros((k, 2, 2))
-    for c in range(k):
-        pts = xy[labels == c]
-        if len(pts) == 0:
-            # An emptied cluster can attract nothing: an infinitely far centre.
-            centers[c] = np.inf
-            inv[c] = np.eye(2)
-            continue
-        centers[c] = pts.mean(axis=0)
-        d = pts - centers[c]
-        cov = regularised_covariance(
-            len(pts), d.T @ d / len(pts), config.prior_std_px, config.prior_weight
-        )
-        inv[c] = np.linalg.inv(cov)
+    """Centre and inverse regularised covariance (stats.regularised_covariance) per cluster.
+
+    Each cluster's centre is the sum of its rows over their count and its scatter its own
+    ``d.T @ d`` (the summation orders of those reductions depend on the operands, so each
+    runs on the cluster's rows alone, as ``xy[labels == c]`` gave them); the differences,
+    the regularisation and the 2x2 inverses run once over all clusters (the same LAPACK
+    solve per matrix as one call each, so the same numbers).
+    """
+    sizes = np.bincount(labels, minlength=k)[:k]
+    # Rows grouped by cluster, ascending within each: the rows of xy[labels == c], in order.
+    grouped = xy[np.argsort(labels, kind="stable")]
+    bounds = [0, *np.cumsum(sizes).tolist()]
+    filled = [c for c in range(k) if bounds[c + 1] > bounds[c]]
+    centers = np.full((k, 2), np.inf)
+    for c in filled:
+        # = mean(axis=0): numpy's mean is this sum divided by the count.
+        centers[c] = grouped[bounds[c]:bounds[c + 1]].sum(axis=0) / (bounds[c + 1] - bounds[c])
+    diff = grouped - np.repeat(centers, sizes, axis=0)
+    scatter = np.empty((len(filled), 2, 2))
+    for q, c in enumerate(filled):
+        d = diff[bounds[c]:bounds[c + 1]]
+        scatter[q] = d.T @ d
+    n = sizes[filled][:, None, None]
+    scatter /= n
+    reg = regularised_covariance(n, scatter, config.prior_std_px, config.prior_weight)
+    # An emptied cluster can attract nothing: an infinitely far centre (identity metric).
+    inv = np.broadcast_to(np.eye(2), (k, 2, 2)).copy()
+    inv[filled] = np.linalg.inv(reg)
     return centers, inv
 
 

@@ -14,7 +14,7 @@ import numpy as np
 
 
 def regularised_covariance(
-    n: int, cov_px2: np.ndarray, prior_std_px: float, prior_weight: float
+    n: int | np.ndarray, cov_px2: np.ndarray, prior_std_px: float, prior_weight: float
 ) -> np.ndarray:
     """Covariance shrunk towards an isotropic prior, for the Mahalanobis distance of §2.3.1.
 
@@ -27,6 +27,8 @@ def regularised_covariance(
     A fresh cluster then behaves like a disc of radius ~s0, and a grown one converges to its
     own covariance S while keeping a floor ~ s0^2 * w / n across a line, so a noise-free line
     never makes the distance infinite.
+
+    Several clusters at once: ``n`` of shape (K, 1, 1) and ``cov_px2`` of shape (K, 2, 2).
     """
     prior = prior_weight * prior_std_px**2
     out: np.ndarray = (n * cov_px2 + prior * np.eye(2)) / (n + prior_weight)
@@ -58,7 +60,9 @@ class ClusterStats:
         l1, l2 = float(self.eigvals_px2[0]), float(self.eigvals_px2[1])
         if l1 <= 0.0:
             return 0.0
-        return float(np.sqrt(max(l2, 0.0) / l1))
+        # math.sqrt and np.sqrt are both the correctly rounded square root; the argument is
+        # >= 0 or NaN, where both agree too.
+        return math.sqrt(max(l2, 0.0) / l1)
 
     @property
     def major_axis(self) -> np.ndarray:
@@ -80,7 +84,12 @@ def cluster_stats(xy: np.ndarray, indices: np.ndarray) -> ClusterStats:
     every sample; a LAPACK call per cluster costs more than the whole arithmetic).
     """
     idx = np.asarray(indices, dtype=np.intp)
-    pts = xy[idx]
+    return _stats_of_rows(idx, xy[idx])
+
+
+def _stats_of_rows(idx: np.ndarray, pts: np.ndarray) -> ClusterStats:
+    """:func:`cluster_stats` given the gathered rows ``pts`` = ``xy[idx]``, C-contiguous (as
+    a gather makes them) so that the sums below run as they do on ``xy[idx]``."""
     n = max(len(pts), 1)
     center = pts.sum(axis=0) / n
     d = pts - center
@@ -95,23 +104,36 @@ def cluster_stats(xy: np.ndarray, indices: np.ndarray) -> ClusterStats:
     # x axis for an isotropic cluster).
     phi = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
     c, s_ = math.cos(phi), math.sin(phi)
+    # One allocation for the three small arrays (each a contiguous view of it).
+    buf = np.array([sxx, sxy, sxy, syy, max(l1, 0.0), l2, c, -s_, s_, c])
     return ClusterStats(
         indices=idx,
         center=center,
-        cov_px2=np.array([[sxx, sxy], [sxy, syy]]),
-        eigvals_px2=np.array([max(l1, 0.0), l2]),
-        eigvecs=np.array([[c, -s_], [s_, c]]),
+        cov_px2=buf[0:4].reshape(2, 2),
+        eigvals_px2=buf[4:6],
+        eigvecs=buf[6:10].reshape(2, 2),
     )
 
 
 def clusters_from_labels(xy: np.ndarray, labels: np.ndarray) -> list[ClusterStats]:
     """One :class:`ClusterStats` per distinct non-negative label, in label order."""
-    out = []
-    for lab in np.unique(labels):
-        if lab < 0:
-            continue
-        out.append(cluster_stats(xy, np.flatnonzero(labels == lab)))
-    return out
+    labels = np.asarray(labels)
+    if labels.size == 0:
+        return []
+    # One stable sort groups the rows of every label, ascending within each: the same
+    # indices as np.flatnonzero(labels == lab), with one gather for all clusters.
+    order = np.argsort(labels, kind="stable")
+    grouped = xy[order]
+    sorted_labels = labels[order]
+    cuts = np.flatnonzero(sorted_labels[1:] != sorted_labels[:-1]) + 1
+    starts = [0, *cuts.tolist()]
+    ends = [*starts[1:], int(labels.size)]
+    first = sorted_labels[starts].tolist()
+    return [
+        _stats_of_rows(order[a:b].copy(), grouped[a:b])
+        for a, b, lab in zip(starts, ends, first, strict=True)
+        if lab >= 0
+    ]
 
 
 def mahalanobis_sq(xy: np.ndarray, center: np.ndarray, cov_px2: np.ndarray) -> np.ndarray:
@@ -135,8 +157,13 @@ def mean_nn_distance_px(xy: np.ndarray) -> float:
     if n <= 64:
         # A cluster of a few dozen vectors: the full distance matrix costs less than building
         # a tree, and gives the same numbers (sqrt(dx^2 + dy^2), as the tree computes them).
-        d = xy[:, None, :] - xy[None, :, :]
-        d2 = d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1]
+        x = np.ascontiguousarray(xy[:, 0])
+        y = np.ascontiguousarray(xy[:, 1])
+        dx = x[:, None] - x
+        dy = y[:, None] - y
+        dx *= dx
+        dy *= dy
+        d2 = dx + dy
         np.fill_diagonal(d2, np.inf)
         return float(np.mean(np.sqrt(d2.min(axis=1))))
     from scipy.spatial import cKDTree
