@@ -210,6 +210,9 @@ class SeqJoiner(Generic[T]):
     samples in order, so when `seq` completes every older incomplete sample is dropped (it
     can never be used any more) and counted in :attr:`dropped`. At most `max_pending` samples
     wait; beyond that the oldest is dropped, so a key that went silent cannot grow memory.
+
+    A part with seq 0 after a completed sample starts a new run (the simulator restarted):
+    what was pending is discarded, not counted as dropped, and :attr:`restarts` goes up.
     """
 
     def __init__(self, needed: Collection[str], max_pending: int = 64) -> None:
@@ -220,12 +223,21 @@ class SeqJoiner(Generic[T]):
         self.needed = frozenset(needed)
         self.max_pending = max_pending
         self.dropped = 0
+        self.restarts = 0
         self.last_seq: int | None = None
         self._pending: dict[int, dict[str, T]] = {}
+
+    def starts_new_run(self, seq: int) -> bool:
+        """Whether a part with `seq` would start a new run (see the class doc)."""
+        return seq == 0 and self.last_seq is not None
 
     def add(self, part: str, seq: int, value: T) -> tuple[int, dict[str, T]] | None:
         if part not in self.needed:
             raise ValueError(f"part {part!r} is not one of {sorted(self.needed)}")
+        if self.starts_new_run(seq):
+            self._pending.clear()
+            self.last_seq = None
+            self.restarts += 1
         if self.last_seq is not None and seq <= self.last_seq:
             # Older than what the core already processed: too late to be used.
             self.dropped += 1

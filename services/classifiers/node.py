@@ -291,8 +291,6 @@ class _Attachment:
     def feed(self, part: str, msg: Message) -> None:
         """One decoded input; classifies and publishes when it completes a sample."""
         node = self.node
-        if msg.seq == 0 and self.joiner.last_seq is not None:
-            self.joiner = SeqJoiner(self.needed)
         done = self.joiner.add(part, msg.seq, msg)
         if done is None:
             return

@@ -44,8 +44,6 @@ def run(config: FeatureConfig, conf: NodeConfig) -> int:
             if got is None:
                 continue
             msg = got.msg
-            if msg.seq == 0 and joiner.last_seq is not None:
-                joiner = SeqJoiner({"points", "scan"})
             done = joiner.add("scan" if isinstance(msg, Scan) else "points", msg.seq, msg)
             node.set_status(unpaired=joiner.dropped)
             if done is None:

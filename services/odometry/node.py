@@ -59,10 +59,9 @@ def run(config: MapBuilderConfig, conf: NodeConfig) -> int:
             if got is None:
                 continue
             msg = got.msg
-            if msg.seq == 0 and joiner.last_seq is not None:
+            if joiner.starts_new_run(msg.seq):
                 log.info("seq 0 again: a new run, back to the start pose")
                 builder.reset()
-                joiner = SeqJoiner({"odom", "scan"})
             part = "odom" if isinstance(msg, Odometry) else "scan"
             done = joiner.add(part, msg.seq, msg)
             node.set_status(unpaired=joiner.dropped)

@@ -29,16 +29,31 @@ def _scan(seq: int) -> Scan:
 
 def test_seq_joiner_completes_in_order_and_drops_what_can_no_longer_be_used() -> None:
     j: SeqJoiner[str] = SeqJoiner({"a", "b"}, max_pending=3)
-    assert j.add("a", 0, "a0") is None
     assert j.add("a", 1, "a1") is None
-    assert j.add("b", 1, "b1") == (1, {"a": "a1", "b": "b1"})
-    assert j.dropped == 1  # seq 0 never got its "b" and is older than 1
-    assert j.add("b", 0, "late") is None and j.dropped == 2
-    for s in range(2, 7):
+    assert j.add("a", 2, "a2") is None
+    assert j.add("b", 2, "b2") == (2, {"a": "a2", "b": "b2"})
+    assert j.dropped == 1  # seq 1 never got its "b" and is older than 2
+    assert j.add("b", 1, "late") is None and j.dropped == 2
+    for s in range(3, 8):
         j.add("a", s, "x")
     assert j.pending == 3 and j.dropped == 4
     with pytest.raises(ValueError, match="part 'c'"):
         j.add("c", 9, "x")
+
+
+def test_seq_joiner_starts_over_when_seq_0_comes_again() -> None:
+    j: SeqJoiner[str] = SeqJoiner({"a", "b"})
+    assert not j.starts_new_run(0)  # nothing completed yet: the first run's own seq 0
+    j.add("a", 0, "a0")
+    assert j.add("b", 0, "b0") == (0, {"a": "a0", "b": "b0"})
+    j.add("a", 1, "a1")
+    j.add("a", 2, "a2")
+    assert j.starts_new_run(0)
+    # The simulator restarted: the new run's seq 0 completes, the old run's leftovers are
+    # gone without being counted as dropped.
+    assert j.add("a", 0, "new a0") is None and j.restarts == 1 and j.pending == 1
+    assert j.add("b", 0, "new b0") == (0, {"a": "new a0", "b": "new b0"})
+    assert j.dropped == 0 and j.pending == 0
 
 
 def test_rate_limited_log_suppresses_and_then_reports_the_count(
