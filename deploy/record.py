@@ -1,0 +1,417 @@
+"""``dynobs record``: every message of a robot, byte for byte, into an MCAP file (DESIGN §8).
+
+The recorder is a Zenoh client beside the services (DESIGN §2): it subscribes to
+``dynobs/{robot}/**`` (or ``--key``), then declares the liveliness token ``alive/record``, so a
+launcher that waits for the token before starting the simulator knows nothing is missed (as
+:mod:`deploy.recorder` does for scoring). Zenoh's callbacks only put ``(key, payload, times)``
+on an unbounded queue; the main loop drains it into the file. On SIGINT or SIGTERM (or after
+``--duration-s`` / ``--count``) the subscriber is undeclared, what is queued is written, the
+MCAP summary and footer are written and the process exits 0: nothing received is lost.
+
+File format (shared with :mod:`deploy.replay` and :mod:`deploy.render`; docs/protocol.md,
+"Recordings (MCAP)"):
+
+- The ``mcap`` package's writer, chunk compression NONE (zstd or lz4 would add a dependency),
+  profile ``""``, library ``"dynobs <version>"``.
+- One MCAP channel per Zenoh key seen, topic = the key (e.g. ``dynobs/r1/sim/scan``),
+  message_encoding ``"msgpack"``, schema_id 0: no schema, the schema lives in ``protocol/``
+  and each payload's header names its type and version (DESIGN §4). Channel metadata
+  ``{"robot": ROBOT}``.
+- Each message: data = the Zenoh payload exactly as received (so a replay is byte-exact),
+  log_time = receive time (``time.time_ns()``), publish_time = the Zenoh sample timestamp in
+  ns when the sample has one, else log_time, sequence = a per-channel counter from 0.
+- One metadata record ``"dynobs"`` written at the start: ``{"robot": ROBOT, "keyexpr": the
+  subscribed key expression, "started_utc": ISO 8601}``.
+- Admin and liveliness traffic (``dynobs/{robot}/admin/**``, ``dynobs/{robot}/alive/**``) is
+  not recorded: it is the services' control plane, not the run.
+
+Choices of this module (DESIGN is silent on them):
+
+- The queue is unbounded, like :mod:`deploy.recorder`'s: a recording that silently drops
+  samples would not be the run; a run is at most a few thousand samples a minute.
+- A file that cannot be created is a bad command line (exit 2, the path named), found before
+  any Zenoh session opens.
+- :func:`read_recording` refuses a file without its footer (a recorder killed with SIGKILL)
+  instead of guessing what is missing: the chunk being built at that moment is lost anyway.
+
+Exit status: 0 after a clean stop, 1 when the Zenoh network cannot be reached, 2 for a bad
+command line or an unwritable file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import datetime as dt
+import io
+import queue
+import signal
+import struct
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from types import FrameType, TracebackType
+from typing import IO, Any
+
+from deploy.zenoh_config import DEFAULT_ROUTER_ENDPOINT
+from protocol import keys
+
+SERVICE = "record"
+"""The liveliness token is ``alive/record`` of the recorded robot."""
+MESSAGE_ENCODING = "msgpack"
+METADATA_NAME = "dynobs"
+_MAGIC = b"\x89MCAP0\r\n"
+_CONTROL_PLANE = ("admin", "alive")
+"""Third key segment (after ``dynobs/{robot}``) of traffic that is not recorded."""
+
+
+class RecordingError(ValueError):
+    """A recording that cannot be read; the message names the file."""
+
+
+@dataclass(frozen=True)
+class RecordedMessage:
+    """One recorded Zenoh sample."""
+
+    key: str
+    """The Zenoh key it was published on, e.g. ``dynobs/r1/sim/scan``."""
+    payload: bytes
+    """The payload exactly as received."""
+    log_ns: int
+    """When the recorder received it, ns since the Unix epoch."""
+    publish_ns: int
+    """The Zenoh sample timestamp, ns since the Unix epoch (log_ns if it had none)."""
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("dynobs")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def robot_of_key(key: str) -> str | None:
+    """The robot id of a ``dynobs/{robot}/...`` key, else None."""
+    parts = key.split("/")
+    if len(parts) >= 3 and parts[0] == keys.ROOT:
+        return parts[1]
+    return None
+
+
+def is_control_plane(key: str) -> bool:
+    """True for ``dynobs/{robot}/admin/**`` and ``dynobs/{robot}/alive/**`` (not recorded)."""
+    parts = key.split("/")
+    return len(parts) >= 3 and parts[0] == keys.ROOT and parts[2] in _CONTROL_PLANE
+
+
+class McapLog:
+    """An MCAP file being written in the dynobs format (module docstring); no Zenoh here.
+
+    Opening creates the file (``OSError`` if it cannot be) and writes the header and the
+    ``dynobs`` metadata record; :meth:`close` writes the last chunk, the summary and the
+    footer. A context manager.
+    """
+
+    def __init__(self, path: Path, robot: str = keys.DEFAULT_ROBOT,
+                 keyexpr: str | None = None) -> None:
+        from mcap.writer import CompressionType, Writer
+
+        self.path = Path(path)
+        self.robot = robot
+        self.keyexpr = keyexpr if keyexpr is not None else f"{keys.robot_prefix(robot)}/**"
+        self.counts: dict[str, int] = {}
+        """Messages written per key."""
+        self._channels: dict[str, int] = {}
+        self._stream: IO[bytes] | None = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        try:
+            self._writer = Writer(self._stream, compression=CompressionType.NONE)
+            self._writer.start(profile="", library=f"dynobs {_version()}")
+            self._writer.add_metadata(METADATA_NAME, {
+                "robot": robot,
+                "keyexpr": self.keyexpr,
+                "started_utc": dt.datetime.now(dt.UTC).isoformat(),
+            })
+        except BaseException:
+            self._stream.close()
+            self._stream = None
+            raise
+
+    def __enter__(self) -> McapLog:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+    @property
+    def closed(self) -> bool:
+        return self._stream is None
+
+    def write(self, key: str, payload: bytes, log_ns: int, publish_ns: int) -> None:
+        """Append one message on `key`'s channel (registered on first use)."""
+        if self._stream is None:
+            raise ValueError(f"{self.path}: recording already closed")
+        channel = self._channels.get(key)
+        if channel is None:
+            channel = self._writer.register_channel(
+                topic=key, message_encoding=MESSAGE_ENCODING, schema_id=0,
+                metadata={"robot": robot_of_key(key) or self.robot},
+            )
+            self._channels[key] = channel
+            self.counts[key] = 0
+        self._writer.add_message(channel_id=channel, log_time=int(log_ns), data=bytes(payload),
+                                 publish_time=int(publish_ns), sequence=self.counts[key])
+        self.counts[key] += 1
+
+    def close(self) -> None:
+        """Finish the file (last chunk, summary, footer) and close it; idempotent."""
+        if self._stream is None:
+            return
+        stream, self._stream = self._stream, None
+        try:
+            self._writer.finish()
+            stream.flush()
+        finally:
+            stream.close()
+
+
+def _check_complete(path: Path, stream: IO[bytes]) -> None:
+    stream.seek(0, io.SEEK_END)
+    size = stream.tell()
+    stream.seek(0)
+    head = stream.read(len(_MAGIC))
+    if head != _MAGIC:
+        raise RecordingError(f"{path}: not an MCAP file")
+    stream.seek(max(0, size - len(_MAGIC)))
+    if size < 2 * len(_MAGIC) or stream.read(len(_MAGIC)) != _MAGIC:
+        raise RecordingError(f"{path}: truncated MCAP file (no footer: was the recorder "
+                             "killed before it could finish?)")
+    stream.seek(0)
+
+
+def read_recording(path: Path) -> Iterator[RecordedMessage]:
+    """Every message of the recording at `path`, in log_time order.
+
+    Raises :class:`RecordingError` (naming the file) for a missing, unreadable, non-MCAP or
+    truncated file; the checks run at the first ``next()``, before any message is yielded.
+    """
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+
+    path = Path(path)
+    try:
+        stream = open(path, "rb")  # noqa: SIM115 - closed when the generator ends
+    except OSError as exc:
+        raise RecordingError(f"{path}: cannot open: {exc.strerror or exc}") from exc
+    with stream:
+        try:
+            _check_complete(path, stream)
+            reader = make_reader(stream)
+            if reader.get_summary() is None:
+                raise RecordingError(f"{path}: MCAP file without a summary")
+            for _schema, channel, message in reader.iter_messages(log_time_order=True):
+                yield RecordedMessage(channel.topic, bytes(message.data), int(message.log_time),
+                                      int(message.publish_time))
+        except RecordingError:
+            raise
+        except (McapError, struct.error, EOFError, ValueError, KeyError, OSError) as exc:
+            raise RecordingError(f"{path}: corrupt MCAP file: {type(exc).__name__}: "
+                                 f"{exc}") from exc
+
+
+# --- the command -----------------------------------------------------------------------------
+
+def sample_times_ns(sample: Any) -> tuple[int, int]:
+    """(log_ns, publish_ns) of a Zenoh sample received now."""
+    log_ns = time.time_ns()
+    stamp = getattr(sample, "timestamp", None)
+    if stamp is None:
+        return log_ns, log_ns
+    try:
+        # Zenoh's NTP64 counts from the Unix epoch (not NTP's 1900), as time.time_ns() does.
+        return log_ns, int(stamp.get_time_as_ntp64().as_nanos())
+    except Exception:  # an unexpected stamp must not lose the sample
+        return log_ns, log_ns
+
+
+class _Stop:
+    """Set by SIGINT/SIGTERM; the previous handlers come back on exit."""
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+        self._old: dict[int, Any] = {}
+
+    def __enter__(self) -> _Stop:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old[sig] = signal.signal(sig, self._on_signal)
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+    def _on_signal(self, _signum: int, _frame: FrameType | None) -> None:
+        self.event.set()
+
+
+def record(path: Path, connect: str, robot: str, keyexpr: str | None = None,
+           duration_s: float | None = None, count: int | None = None,
+           stop: threading.Event | None = None) -> dict[str, int]:
+    """Record into `path` until `stop` is set, `duration_s` passed or `count` messages were
+    written; returns the messages written per key. ``OSError`` if `path` cannot be created."""
+    import zenoh
+
+    from deploy.zenoh_config import profile, to_zenoh
+
+    stop = stop if stop is not None else threading.Event()
+    expr = keyexpr if keyexpr is not None else f"{keys.robot_prefix(robot)}/**"
+    inbox: queue.SimpleQueue[tuple[str, bytes, int, int]] = queue.SimpleQueue()
+
+    def on_sample(sample: Any) -> None:
+        key = str(sample.key_expr)
+        if is_control_plane(key):
+            return
+        log_ns, publish_ns = sample_times_ns(sample)
+        inbox.put((key, sample.payload.to_bytes(), log_ns, publish_ns))
+
+    # The session first: a router that cannot be reached must not truncate an existing file.
+    session = zenoh.open(to_zenoh(profile("client", connect=[connect])))
+    try:
+        with McapLog(path, robot, expr) as log:
+            declared: list[Any] = []
+            written = 0
+            try:
+                declared.append(session.declare_subscriber(expr, on_sample))
+                declared.append(session.liveliness().declare_token(keys.alive(SERVICE, robot)))
+                deadline = None if duration_s is None else time.monotonic() + duration_s
+                while not stop.is_set() and (count is None or written < count):
+                    timeout = 0.1
+                    if deadline is not None:
+                        timeout = min(timeout, deadline - time.monotonic())
+                        if timeout <= 0:
+                            break
+                    try:
+                        item = inbox.get(timeout=timeout)
+                    except queue.Empty:
+                        continue
+                    log.write(*item)
+                    written += 1
+            finally:
+                # Undeclare first: after this nothing more is queued, so the drain is whole.
+                for handle in reversed(declared):
+                    with contextlib.suppress(Exception):
+                        handle.undeclare()
+                while count is None or written < count:
+                    try:
+                        item = inbox.get_nowait()
+                    except queue.Empty:
+                        break
+                    log.write(*item)
+                    written += 1
+            return dict(log.counts)
+    finally:
+        session.close()
+
+
+def summary_lines(path: Path, counts: dict[str, int]) -> list[str]:
+    total = sum(counts.values())
+    lines = [f"dynobs record: {total} messages on {len(counts)} channels written to {path}"]
+    lines += [f"  {key}: {n}" for key, n in sorted(counts.items())]
+    return lines
+
+
+def _check_writable(path: Path) -> str | None:
+    """Why `path` cannot be recorded to, or None (nothing is created here)."""
+    if path.is_dir():
+        return f"{path} is a directory"
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        return f"{path}: directory {parent} does not exist"
+    return None
+
+
+def run_record(args: argparse.Namespace) -> int:
+    path = Path(args.file)
+    problem = _check_writable(path)
+    if problem is None and args.duration_s is not None and not args.duration_s > 0:
+        problem = f"--duration-s must be > 0, got {args.duration_s}"
+    if problem is None and args.count is not None and args.count < 1:
+        problem = f"--count must be >= 1, got {args.count}"
+    if problem is None:
+        try:
+            keys.robot_prefix(args.robot)
+        except ValueError as exc:
+            problem = f"--robot: {exc}"
+    if problem is not None:
+        print(f"dynobs record: {problem}", file=sys.stderr)
+        return 2
+    keyexpr = None
+    if args.key is not None:
+        from deploy.cli import _full_key
+
+        keyexpr = _full_key(args.key, args.robot)
+    with _Stop() as stop:
+        try:
+            counts = record(path, args.connect, args.robot, keyexpr, args.duration_s,
+                            args.count, stop.event)
+        except OSError as exc:
+            print(f"dynobs record: cannot write {path}: {exc.strerror or exc}", file=sys.stderr)
+            return 2
+    for line in summary_lines(path, counts):
+        print(line, file=sys.stderr)
+    return 0
+
+
+def default_file() -> Path:
+    return Path(dt.datetime.now().strftime("dynobs-%Y%m%d-%H%M%S.mcap"))
+
+
+def _add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("file", nargs="?", type=Path, default=None, metavar="FILE.mcap",
+                   help="where to write (default: dynobs-YYYYmmdd-HHMMSS.mcap here)")
+    p.add_argument("--robot", default=keys.DEFAULT_ROBOT)
+    p.add_argument("--connect", default=DEFAULT_ROUTER_ENDPOINT, metavar="ENDPOINT")
+    p.add_argument("--key", default=None, metavar="KEYEXPR",
+                   help="record this key expression (absolute or relative to dynobs/{robot}/) "
+                        "instead of dynobs/{robot}/**")
+    p.add_argument("--duration-s", type=float, default=None, help="stop after S seconds")
+    p.add_argument("--count", type=int, default=None, help="stop after N messages")
+    p.set_defaults(func=_run_with_default_file)
+
+
+def _run_with_default_file(args: argparse.Namespace) -> int:
+    if args.file is None:
+        args.file = default_file()
+    return run_record(args)
+
+
+def add_parser(subparsers: Any) -> None:
+    p = subparsers.add_parser("record", help="record a robot's messages into an MCAP file",
+                              description=__doc__,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+    _add_arguments(p)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m deploy.record``, as ``dynobs run --record`` starts it."""
+    parser = argparse.ArgumentParser(prog="dynobs record", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    _add_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except Exception as exc:
+        if type(exc).__name__ != "ZError":
+            raise
+        print(f"dynobs record: cannot reach the Zenoh network: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
