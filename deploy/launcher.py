@@ -14,6 +14,11 @@ process) is attached before the simulator starts; at the end its recording is sc
 (precision, recall, F1, time to detect, missed, with the run's collisions and minimum
 clearance) after the counts table.
 
+``--record FILE.mcap`` and ``--viz`` add two more processes outside the graph,
+``deploy.record`` (every message into an MCAP file) and ``deploy.viz`` (a Foxglove WebSocket
+server on 127.0.0.1); the simulator waits for their tokens too, and at the end they get
+SIGINT before the services stop, so the file is finished and the last sample shown.
+
 Choices of the launcher:
 
 - A scripted scenario (``[robot] script``, no goal) drives itself: the avoidance controller
@@ -129,13 +134,14 @@ def spawn(name: str, argv: Sequence[str], width: int) -> Child:
     return Child(name, proc, reader)
 
 
-def stop_children(children: Sequence[Child], grace_s: float = 5.0) -> None:
-    """SIGTERM each live child, wait up to `grace_s` in all, SIGKILL what is left."""
+def stop_children(children: Sequence[Child], grace_s: float = 5.0,
+                  sig: signal.Signals = signal.SIGTERM) -> None:
+    """`sig` to each live child, wait up to `grace_s` in all, SIGKILL what is left."""
     for c in children:
         if c.proc.poll() is None:
             c.stopped_by_us = True
             with contextlib.suppress(ProcessLookupError):
-                c.proc.send_signal(signal.SIGTERM)
+                c.proc.send_signal(sig)
     deadline = time.monotonic() + grace_s
     for c in children:
         try:
@@ -209,8 +215,18 @@ class RunOptions:
     node's own default in real time."""
     record_timeout_s: float = 5.0
     """After the last sample, how long the recorder may wait for the last messages."""
+    record: Path | None = None
+    """Also run ``deploy.record`` into this MCAP file (DESIGN §8), waited for like `wait_for`
+    and stopped with SIGINT after the run so it finishes the file."""
+    viz: bool = False
+    """Also run the live viewer ``deploy.viz`` (a Foxglove WebSocket server on 127.0.0.1),
+    waited for like `wait_for` so it shows sample 0, and stopped with SIGINT after the run."""
+    viz_port: int = 8765
+    """The viewer's WebSocket port (0 = any free one; the viewer logs which)."""
 
     def __post_init__(self) -> None:
+        if not 0 <= self.viz_port <= 65535:
+            raise ValueError(f"viz_port: must be 0..65535, got {self.viz_port}")
         for name in ("start_timeout_s", "await_timeout_s", "status_interval_s",
                      "record_timeout_s"):
             if not getattr(self, name) > 0:
@@ -433,6 +449,8 @@ def execute(opts: RunOptions) -> RunOutcome:
     final: dict[str, Any] = {}
     started = time.monotonic()
     recorder: Recorder | None = None
+    mcap: Child | None = None
+    viewer: Child | None = None
     recorded: RunResult | None = None
     missing: dict[str, list[int]] = {}
 
@@ -450,6 +468,22 @@ def execute(opts: RunOptions) -> RunOutcome:
 
     try:
         want = set(opts.wait_for)
+        if opts.record is not None:
+            from deploy.record import SERVICE as RECORD
+
+            mcap = spawn(RECORD, [sys.executable, "-m", "deploy.record", str(opts.record),
+                                  "--connect", connect_endpoint(opts.listen),
+                                  "--robot", opts.robot], width)
+            children.append(mcap)
+            want.add(RECORD)
+        if opts.viz:
+            from deploy.viz import SERVICE as VIZ
+
+            viewer = spawn(VIZ, [sys.executable, "-m", "deploy.viz",
+                                 "--connect", connect_endpoint(opts.listen),
+                                 "--robot", opts.robot, "--port", str(opts.viz_port)], width)
+            children.append(viewer)
+            want.add(VIZ)
         if opts.score:
             accumulator = RunAccumulator(scenario.name, scenario.samples,
                                          tuple(scored_methods(g)), float(scenario.robot.radius))
@@ -510,6 +544,10 @@ def execute(opts: RunOptions) -> RunOutcome:
         if not final and not interrupted:
             with contextlib.suppress(Exception):
                 final = query_json(session, keys.admin("*", "status", opts.robot), 1.0)
+        if mcap is not None:
+            stop_children([mcap], 30.0, signal.SIGINT)
+        if viewer is not None:
+            stop_children([viewer], 10.0, signal.SIGINT)
         stop_children(children)
         if recorder is not None:
             recorder.drain()
@@ -557,6 +595,13 @@ def add_parser(subparsers: Any) -> None:
                    help="fusion's vote rule (default: the fusion node's, majority)")
     p.add_argument("--treat-all-static", action="store_true",
                    help="the controller ignores the tracks' velocities (what classification buys)")
+    p.add_argument("--record", type=Path, default=None, metavar="FILE.mcap",
+                   help="also record every message of the run into FILE.mcap (dynobs record)")
+    p.add_argument("--viz", action="store_true",
+                   help="also run the live viewer: a Foxglove WebSocket server on 127.0.0.1 "
+                        "(python -m deploy.viz)")
+    p.add_argument("--viz-port", type=int, default=8765, metavar="PORT",
+                   help="the viewer's WebSocket port (default 8765; 0 = any free port)")
     p.add_argument("--no-score", dest="score", action="store_false",
                    help="no recorder, no score table at the end")
     p.set_defaults(func=run_from_args)
@@ -584,6 +629,9 @@ def run_from_args(args: argparse.Namespace) -> int:
             fusion_deadline_s=args.fusion_deadline_s,
             treat_all_static=args.treat_all_static,
             fusion_rule=args.fusion_rule,
+            record=args.record,
+            viz=args.viz,
+            viz_port=args.viz_port,
         )
     except ValueError as exc:
         say(f"error: {exc}", sys.stderr)
