@@ -24,7 +24,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.odometry.core import cone_edge_sides, is_full_ring, range_jump_threshold_px
+from services.odometry.core import (
+    cone_edge_sides,
+    is_full_ring,
+    range_jump_threshold_px,
+    rotated_order,
+    step_spacing_rad,
+)
 from services.types import ScanData, Segment
 
 __all__ = ["FeatureConfig", "demarcate_objects", "extract_features", "rls_fit_edges"]
@@ -152,10 +158,10 @@ def demarcate_objects(
     if ring:
         free = np.flatnonzero(~e_all)
         if free.size:
-            order = np.roll(order, -(int(free[0]) + 1))
+            order = rotated_order(n, int(free[0]) + 1)
         else:
             closing = np.abs(np.diff(np.append(r_all, r_all[0])))
-            order = np.roll(order, -((int(np.argmax(closing)) + 1) % n))
+            order = rotated_order(n, int(np.argmax(closing)) + 1)
     r = r_all[order]
     e = e_all[order]
     if n == 1:
@@ -163,7 +169,7 @@ def demarcate_objects(
 
     rn = np.where(e, r, 0.0)
     dr = rn[1:] - rn[:-1]
-    spacing = np.abs(np.angle(np.exp(1j * (b_all[order][1:] - b_all[order][:-1]))))
+    spacing = step_spacing_rad(b_all, order)
     cut = ~(e[1:] & e[:-1])
     cut |= np.abs(dr) > range_jump_threshold_px(
         np.minimum(rn[1:], rn[:-1]), spacing, config.jump_px, config.jump_incidence_deg
@@ -294,6 +300,7 @@ def extract_features(
     points_xy: np.ndarray,
     config: FeatureConfig = _DEFAULT,
     beams: Collection[int] | None = None,
+    sides: np.ndarray | None = None,
 ) -> list[Segment]:
     """The visible edges of one scan as world-frame segments (paper §2.1.1, §2.2.1).
 
@@ -307,6 +314,10 @@ def extract_features(
     ``beams`` restricts the output to the edges that contain at least one of those sensors (STA
     extracts only its dynamic objects, §2.1.1); the demarcation still looks at the whole scan, so
     the edges are the same as without the filter.
+
+    ``sides``, when given, must be :func:`~services.odometry.core.cone_edge_sides` of this scan
+    with ``config``'s jump parameters (the ones the points were projected with): STA computes
+    them once for the projection and the extraction of the same scan.
     """
     pts = np.asarray(points_xy, dtype=np.float64)
     ranges = np.asarray(scan.ranges_px, dtype=np.float64)
@@ -316,12 +327,13 @@ def extract_features(
     wanted = None if beams is None else {int(k) for k in beams}
     slack_all = None
     if config.cone_slack and scan.cone_rad > 0.0:
-        sides = cone_edge_sides(
-            ranges,
-            np.asarray(scan.bearings_rad, dtype=np.float64),
-            jump_px=config.jump_px,
-            jump_incidence_deg=config.jump_incidence_deg,
-        )
+        if sides is None:
+            sides = cone_edge_sides(
+                ranges,
+                np.asarray(scan.bearings_rad, dtype=np.float64),
+                jump_px=config.jump_px,
+                jump_incidence_deg=config.jump_incidence_deg,
+            )
         centre = sides == 0
         slack_all = np.where(centre & echo, ranges * math.sin(0.5 * scan.cone_rad), 0.0)
     segments: list[Segment] = []

@@ -107,6 +107,34 @@ def range_jump_threshold_px(
     return np.asarray(np.maximum(jump_px, near_px * (math.cos(alpha) / np.cos(far) - 1.0)))
 
 
+def rotated_order(n: int, shift: int) -> np.ndarray:
+    """``np.roll(np.arange(n), -shift)``: beam indices starting at ``shift % n``.
+
+    The modular form gives the same indices without np.roll's generic-axis machinery, a
+    noticeable part of a 24-beam scan's cost when called on every sample."""
+    return (np.arange(n) + shift) % n
+
+
+def step_spacing_rad(bearings_rad: np.ndarray, order: np.ndarray) -> np.ndarray:
+    """|wrapped angle| from beam ``order[i]`` to beam ``order[i + 1]``, for an ``order`` that is
+    a rotation of ``arange(n)`` (so every step goes from beam k to beam k + 1 mod n).
+
+    Equal, element for element, to ``np.abs(np.angle(np.exp(1j * np.diff(bearings[order]))))``:
+    the same expression evaluated once per sensor on the same differences, looked up per scan,
+    since the bearings of a sensor never change (cached on their bytes, so it cannot go stale).
+    """
+    raw = np.ascontiguousarray(bearings_rad, dtype=np.float64).tobytes()
+    return _cyclic_spacing_rad(raw)[order[:-1]]
+
+
+@functools.lru_cache(maxsize=32)
+def _cyclic_spacing_rad(raw: bytes) -> np.ndarray:
+    b = np.frombuffer(raw, dtype=np.float64)
+    spacing = np.abs(np.angle(np.exp(1j * (np.roll(b, -1) - b))))
+    spacing.setflags(write=False)
+    return spacing
+
+
 def _scan_order(echo: np.ndarray, ring: bool) -> tuple[np.ndarray, bool]:
     """Beam indices in counter-clockwise scan order, and whether that order is cyclic.
 
@@ -120,7 +148,7 @@ def _scan_order(echo: np.ndarray, ring: bool) -> tuple[np.ndarray, bool]:
     free = np.flatnonzero(~echo)
     if free.size == 0:
         return order, True
-    return np.roll(order, -(int(free[0]) + 1)), False
+    return rotated_order(n, int(free[0]) + 1), False
 
 
 def cone_edge_sides(
@@ -165,7 +193,7 @@ def cone_edge_sides(
     if cyclic:
         # Every beam echoes: the farthest reading is a peak of the closed loop; start there so
         # the loop becomes one open run, and give that reading its centre ray below.
-        order = np.roll(order, -int(np.argmax(ranges_px)))
+        order = rotated_order(n, int(np.argmax(ranges_px)))
     r = ranges_px[order]
     e = echo[order]
     pos = np.arange(n)
@@ -174,7 +202,7 @@ def cone_edge_sides(
     both = e[1:] & e[:-1]
     rn = np.where(e, r, 0.0)
     dr = rn[1:] - rn[:-1]
-    spacing = np.abs(np.angle(np.exp(1j * np.diff(bearings_rad[order]))))
+    spacing = step_spacing_rad(bearings_rad, order)
     jump = both & (
         np.abs(dr)
         > range_jump_threshold_px(np.minimum(rn[1:], rn[:-1]), spacing, jump_px, jump_incidence_deg)
@@ -226,6 +254,7 @@ def project_scan(
     *,
     jump_px: float = 6.0,
     jump_incidence_deg: float = 50.0,
+    sides: np.ndarray | None = None,
 ) -> np.ndarray:
     """(B, 2) world points of one scan, NaN rows where there is no echo (``inf`` range).
 
@@ -234,16 +263,19 @@ def project_scan(
     ``correct_cone`` (paper §3.3) and 0 otherwise; on the centre ray this is
     ``robot + (R + r)·u(θ + b_k)``. ``jump_px`` and ``jump_incidence_deg`` are passed to
     :func:`cone_edge_sides`. Single-ray sensors (``cone_rad == 0``, a laser fan) are
-    unaffected by the correction.
+    unaffected by the correction. ``sides``, when given, must be what
+    :func:`cone_edge_sides` returns for this scan and these jump parameters: a caller that also
+    extracts features (STA, §2.1.1) computes them once for both.
     """
     ranges = np.asarray(scan.ranges_px, dtype=np.float64)
     bearings = np.asarray(scan.bearings_rad, dtype=np.float64)
     sensor_angle = pose.theta_rad + bearings
     ray_angle = sensor_angle
     if correct_cone and scan.cone_rad > 0.0:
-        sides = cone_edge_sides(
-            ranges, bearings, jump_px=jump_px, jump_incidence_deg=jump_incidence_deg
-        )
+        if sides is None:
+            sides = cone_edge_sides(
+                ranges, bearings, jump_px=jump_px, jump_incidence_deg=jump_incidence_deg
+            )
         ray_angle = sensor_angle + sides * (0.5 * scan.cone_rad)
     rim = scan.sensor_radius_px
     r = np.where(np.isfinite(ranges), ranges, np.nan)

@@ -48,7 +48,7 @@ import numpy as np
 
 from services.classifiers.base import Classifier, Input
 from services.features.core import extract_features
-from services.odometry.core import project_scan
+from services.odometry.core import cone_edge_sides, project_scan
 from services.types import Detection, Observation, PoseEstimate, ScanData
 
 from .carry import CarryConfig, DynamicCarrier
@@ -405,11 +405,17 @@ class StaClassifier(Classifier):
                     sensors: np.ndarray) -> list[Detection]:
         if sensors.size == 0:
             return []
-        points = project_scan(scan, pose)
+        # The projection and the extractor's cone slack read the same §3.3 cone sides of this
+        # scan (both at their default jump parameters); computing them once halves that cost.
+        sides = None
+        if scan.cone_rad > 0.0:
+            sides = cone_edge_sides(np.asarray(scan.ranges_px, dtype=np.float64),
+                                    np.asarray(scan.bearings_rad, dtype=np.float64))
+        points = project_scan(scan, pose, sides=sides)
         wanted = {int(n) for n in sensors}
         out: list[Detection] = []
         covered: set[int] = set()
-        for seg in extract_features(scan, points, beams=wanted):
+        for seg in extract_features(scan, points, beams=wanted, sides=sides):
             mine = [b for b in seg.beams if b in wanted]
             if not mine:
                 continue
