@@ -8,6 +8,13 @@ start as subprocesses connected to it, exactly as ``dynobs run`` starts them. Wi
 ``--host`` the file must name exactly one host. ``--connect`` (repeatable) adds endpoints of
 other routers to connect to, e.g. when a host's address differs from the file's.
 
+A launch file with a ``[tls]`` table (``docs/deploy.md``, "Secure links (TLS)") links the
+hosts' routers over ``tls/`` endpoints only, with mutual authentication (profile
+``host-router-tls``); each router also listens on ``tls.local``, a loopback ``tcp/``
+endpoint, for its own host's services. This host's certificate files are checked before
+anything starts. ``dynobs launch [LAUNCH.toml] --make-certs DIR [--hosts NAME[=ADDR],...]``
+makes the CA and one certificate per host (:mod:`deploy.tls`) and exits.
+
 Order of events across hosts: each host starts its services and waits for their liveliness
 tokens; the host that runs the simulator also waits for every other service of the run
 (on whichever host) and, unless scoring is off, its recorder, then starts the simulator. The
@@ -73,6 +80,7 @@ from deploy.launcher import (
     status_line,
     stop_children,
 )
+from deploy.tls import TlsError, TlsFiles, check_files, make_certs, parse_hosts
 from deploy.zenoh_config import DEFAULT_ROUTER_ENDPOINT, host_router, profile, to_zenoh
 from protocol import keys
 
@@ -245,12 +253,38 @@ _IP_ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws)/(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-
                           r":(\d{1,5})([?#].*)?$")
 _WILDCARDS = ("0.0.0.0", "[::]")
 _TOP_KEYS = {"name", "description", "scenario", "robot", "pace", "await_timeout_s", "score",
-             "host"}
+             "host", "tls"}
 _HOST_KEYS = {"listen", "connect", "services"}
+_TLS_KEYS = {"ca", "cert", "key", "local"}
+HOST_PLACEHOLDER = "{host}"
+DEFAULT_TLS_LOCAL = "tcp/127.0.0.1:7448"
+"""With ``[tls]``: where a host's router listens for its own services (loopback only). Not
+7447, which a host's ``tls/0.0.0.0:7447`` would already hold."""
+_LOOPBACK = re.compile(r"^tcp/(127\.\d{1,3}\.\d{1,3}\.\d{1,3}|\[::1\]):\d+$")
 
 
 class LaunchError(ValueError):
     """A launch file that cannot be used: ``FILE: key: reason`` (like the scenario loader)."""
+
+
+@dataclass(frozen=True)
+class TlsSpec:
+    """A launch file's ``[tls]`` table: the hosts' routers link over ``tls/`` only, with
+    mutual authentication (profile ``host-router-tls``)."""
+
+    ca: Path
+    """The CA certificate (relative paths in the file are relative to the file)."""
+    cert: str
+    """Each host's certificate; ``{host}`` stands for the host's name."""
+    key: str
+    """Each host's private key; ``{host}`` as in `cert`."""
+    local: str
+    """The loopback ``tcp/`` endpoint on which each router also listens for its own host's
+    services (they never leave the host, so they need no certificate)."""
+
+    def files(self, host: str) -> TlsFiles:
+        return TlsFiles(self.ca, Path(self.cert.replace(HOST_PLACEHOLDER, host)),
+                        Path(self.key.replace(HOST_PLACEHOLDER, host)))
 
 
 @dataclass(frozen=True)
@@ -298,6 +332,8 @@ class LaunchFile:
     score: bool
     """The simulator's host records the run and prints the DESIGN §7 score table."""
     hosts: tuple[HostSpec, ...]
+    tls: TlsSpec | None = None
+    """``[tls]``: mutual TLS between the hosts' routers; None: plain endpoints."""
 
     @property
     def methods(self) -> tuple[str, ...]:
@@ -358,6 +394,62 @@ def is_wildcard(endpoint: str) -> bool:
 def _proto_port(endpoint: str) -> tuple[str, str]:
     proto, _, rest = endpoint.partition("/")
     return proto, re.split(r"[?#]", rest)[0].rpartition(":")[2]
+
+
+def endpoint_address(endpoint: str) -> str:
+    """The address part of ``PROTO/ADDRESS:PORT[?…]`` (``[::1]`` keeps its brackets)."""
+    _, _, rest = endpoint.partition("/")
+    return re.split(r"[?#]", rest)[0].rpartition(":")[0]
+
+
+def _tls(raw: Any, source: str, base_dir: Path | None) -> TlsSpec:
+    if not isinstance(raw, Mapping):
+        raise _fail(source, "tls", "expected a table with ca, cert and key")
+    unknown = sorted(set(raw) - _TLS_KEYS)
+    if unknown:
+        raise _fail(source, f"tls.{unknown[0]}",
+                    f"unknown key (known: {', '.join(sorted(_TLS_KEYS))})")
+    paths: dict[str, str] = {}
+    for k in ("ca", "cert", "key"):
+        value = raw.get(k)
+        if not isinstance(value, str) or not value:
+            raise _fail(source, f"tls.{k}", "required: a file path (relative to this file"
+                        + ("" if k == "ca" else f"; {HOST_PLACEHOLDER} is the host's name")
+                        + ")")
+        path = Path(value).expanduser()
+        if not path.is_absolute() and base_dir is not None:
+            path = base_dir / path
+        paths[k] = str(path)
+    if HOST_PLACEHOLDER in paths["ca"]:
+        raise _fail(source, "tls.ca", f"one CA for every host: no {HOST_PLACEHOLDER} here")
+    local = _endpoint(raw.get("local", DEFAULT_TLS_LOCAL), source, "tls.local")
+    if not _LOOPBACK.match(local):
+        raise _fail(source, "tls.local", f"{local!r} must be tcp/ on loopback (127.0.0.1 or "
+                    "[::1]): it carries the host's own traffic without TLS")
+    return TlsSpec(Path(paths["ca"]), paths["cert"], paths["key"], local)
+
+
+def _check_tls_endpoints(hosts: Sequence[HostSpec], tls: TlsSpec | None, source: str) -> None:
+    """With ``[tls]`` every link between hosts is ``tls/`` (one plain endpoint would be an
+    unauthenticated way in); without it a ``tls/`` endpoint has no certificate to use."""
+    _, local_port = _proto_port(tls.local) if tls is not None else ("", "")
+    # Listen endpoints first: a wrong one there is also in the others' default connect.
+    for kind in ("listen", "connect"):
+        for h in hosts:
+            for i, e in enumerate(h.listen if kind == "listen" else h.connect):
+                where = f"host.{h.name}.{kind}[{i}]"
+                proto, port = _proto_port(e)
+                if tls is None and proto == "tls":
+                    raise _fail(source, where, f"{e!r}: tls/ endpoints need a [tls] table "
+                                "(ca, cert, key)")
+                if tls is not None and proto != "tls":
+                    like = f"tls/{endpoint_address(e) or '192.0.2.1'}:{port or 7447}"
+                    raise _fail(source, where, f"{e!r}: with [tls] the hosts link over tls/ "
+                                f"only (e.g. {like})")
+                if (tls is not None and kind == "listen" and port == local_port
+                        and (is_wildcard(e) or _LOOPBACK.match("tcp/" + e.partition("/")[2]))):
+                    raise _fail(source, where, f"{e!r} takes port {port} of tls.local "
+                                f"({tls.local}); give tls.local another port")
 
 
 def _services(raw: Any, source: str, key: str, graph: Graph
@@ -422,6 +514,7 @@ def parse_launch(data: Mapping[str, Any], source: str = "<memory>",
     score = data.get("score", True)
     if not isinstance(score, bool):
         raise _fail(source, "score", f"must be true or false, got {score!r}")
+    tls = _tls(data["tls"], source, base_dir) if "tls" in data else None
 
     raw_hosts = data.get("host")
     if not isinstance(raw_hosts, Mapping) or not raw_hosts:
@@ -481,6 +574,7 @@ def parse_launch(data: Mapping[str, Any], source: str = "<memory>",
             connect = tuple(e for other, lst, *_ in parsed if other != host_name
                             for e in lst if not is_wildcard(e))
         hosts.append(HostSpec(host_name, listen, connect, services, methods))
+    _check_tls_endpoints(hosts, tls, source)
     if len(hosts) > 1:
         known = {e for h in hosts for e in h.listen}
         for h in hosts:
@@ -496,7 +590,7 @@ def parse_launch(data: Mapping[str, Any], source: str = "<memory>",
                             "router and no other host connects to it (a wildcard listen "
                             "endpoint needs the others to give connect = [...] explicitly)")
     return LaunchFile(source, name, description, scenario, robot, pace == "realtime",
-                      float(await_timeout_s), score, tuple(hosts))
+                      float(await_timeout_s), score, tuple(hosts), tls)
 
 
 def load_launch(path: Path | str, graph_path: Path | str = DEFAULT_GRAPH) -> LaunchFile:
@@ -554,6 +648,18 @@ def plan_host(launch: LaunchFile, host: str | None = None, scenario: Path | None
 
     spec = launch.host(host)
     extra = tuple(_endpoint(e, "--connect", "endpoint") for e in connect)
+    tls_files: TlsFiles | None = None
+    tls_warnings: list[str] = []
+    if launch.tls is not None:
+        for e in extra:
+            if _proto_port(e)[0] != "tls":
+                raise LaunchError(f"--connect: endpoint: {e!r}: {launch.source} has [tls], "
+                                  "so the hosts link over tls/ only")
+        tls_files = launch.tls.files(spec.name)
+        try:
+            tls_warnings = check_files(tls_files, f"{launch.source} (host {spec.name})")
+        except TlsError as exc:
+            raise LaunchError(str(exc)) from exc
     scenario_path = scenario if scenario is not None else launch.scenario
     if not scenario_path.is_file():
         where = "--scenario" if scenario is not None else f"{launch.source}: scenario"
@@ -573,7 +679,8 @@ def plan_host(launch: LaunchFile, host: str | None = None, scenario: Path | None
         scenario=scenario_path,
         methods=list(launch.methods),
         realtime=launch.realtime,
-        listen=connect_endpoint(spec.listen[0]),
+        listen=(launch.tls.local if launch.tls is not None
+                else connect_endpoint(spec.listen[0])),
         robot=launch.robot,
         graph=graph_path,
         await_timeout_s=launch.await_timeout_s,
@@ -585,6 +692,7 @@ def plan_host(launch: LaunchFile, host: str | None = None, scenario: Path | None
     except ValueError as exc:
         hint = (f" (on no host: {', '.join(unassigned)})" if unassigned else "")
         raise LaunchError(f"{launch.source}: host: {exc}{hint}") from exc
+    warnings.extend(tls_warnings)
     if unassigned:
         warnings.append(f"{launch.source}: on no host, not run: {', '.join(unassigned)}")
     for name in spec.service_names:
@@ -592,8 +700,9 @@ def plan_host(launch: LaunchFile, host: str | None = None, scenario: Path | None
             warnings.append(f"host.{spec.name}: {name} does not run in this scenario")
     local = tuple(s for s in g.services if s.name in spec.service_names)
     connect_to = tuple(dict.fromkeys((*spec.connect, *extra)))
-    return HostPlan(launch, spec, g, local, opts, host_router(spec.listen, connect_to),
-                    tuple(warnings))
+    listen = (*spec.listen, launch.tls.local) if launch.tls is not None else spec.listen
+    return HostPlan(launch, spec, g, local, opts,
+                    host_router(listen, connect_to, tls=tls_files), tuple(warnings))
 
 
 # ------------------------------------------------------------------------ running one host
@@ -654,7 +763,8 @@ def launch_host(plan_: HostPlan, start_timeout_s: float = 60.0, peer_timeout_s: 
     say(f"dynobs launch: {launch.name}, host {host.name} "
         f"({', '.join(s.name for s in plan_.local)}), "
         f"{'realtime' if launch.realtime else 'lockstep'}, router listening on "
-        f"{', '.join(host.listen)}, connecting to {peers}")
+        f"{', '.join(plan_.router['listen/endpoints'])}, connecting to {peers}"
+        + (" (mutual TLS)" if launch.tls is not None else ""))
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _raise_interrupted)
 
@@ -820,7 +930,46 @@ def launch_host(plan_: HostPlan, start_timeout_s: float = 60.0, peer_timeout_s: 
     return 0
 
 
+def run_make_certs(directory: Path, hosts_arg: str | None, launch_file: Path | None,
+                   graph_path: Path = DEFAULT_GRAPH) -> int:
+    """``--make-certs DIR``: a CA and each host's certificate; 0, or 2 naming what is wrong.
+
+    Hosts and their addresses come from ``--hosts`` (``NAME=ADDRESS``, comma-separated) or
+    from the launch file's hosts and their non-wildcard listen endpoints."""
+    try:
+        known: dict[str, list[str]] | None = None
+        if launch_file is not None:
+            launch = load_launch(launch_file, graph_path)
+            known = {h.name: [endpoint_address(e) for e in h.listen if not is_wildcard(e)]
+                     for h in launch.hosts}
+        items = [i for i in (hosts_arg or "").split(",") if i.strip()]
+        hosts = parse_hosts(items, known)
+        written = make_certs(directory, hosts)
+    except (LaunchError, TlsError) as exc:
+        _say(f"dynobs launch --make-certs: {exc}")
+        return 2
+    for path in written:
+        _say(f"wrote {path}")
+    for name, addresses in hosts.items():
+        _say(f"host {name}: {directory / name}.pem, {directory / name}.key "
+             f"(subjectAltName {', '.join(addresses)})")
+    _say(f"copy {directory}/ca.pem and a host's own .pem and .key to that host only; "
+         f"keep {directory}/ca.key off the hosts (it signs new certificates)")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.make_certs is not None:
+        given = [flag for flag, value in (("--add", args.add), ("--host", args.host),
+                                          ("--robot", args.robot), ("--detach", args.detach),
+                                          ("--connect", args.connect)) if value]
+        if given:
+            _say(f"dynobs launch --make-certs: {', '.join(given)} do not go with it")
+            return 2
+        return run_make_certs(args.make_certs, args.hosts, args.launch_file, args.graph)
+    if args.hosts is not None:
+        _say("dynobs launch: --hosts only goes with --make-certs")
+        return 2
     if args.launch_file is not None:
         if args.add is not None:
             _say("dynobs launch: give a launch file or --add, not both")
@@ -886,6 +1035,13 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--scenario", type=Path, default=None,
                    help="with a launch file: run this scenario instead of the file's; with "
                         "--add: for graph services whose arguments name {scenario}")
+    p.add_argument("--make-certs", type=Path, default=None, metavar="DIR",
+                   help="make a CA and a certificate per host in DIR for a launch file's "
+                        "[tls] table (with openssl), then exit; hosts from LAUNCH.toml or "
+                        "--hosts")
+    p.add_argument("--hosts", default=None, metavar="NAME[=ADDRESS],...",
+                   help="with --make-certs: the hosts and the addresses the others reach "
+                        "them at (subjectAltName); a bare NAME takes LAUNCH.toml's address")
     p.add_argument("--graph", type=Path, default=DEFAULT_GRAPH)
     p.add_argument("--start-timeout-s", type=float, default=60.0,
                    help="how long this host's services may take to come up")

@@ -7,6 +7,11 @@ The profiles (``docs/deploy.md`` says which to use where):
 - ``host-router``: the router of one host of a multi-host launch (``dynobs launch``): listens
   on that host's interface address(es) and connects to the other hosts' routers, retrying
   until they are up.
+- ``host-router-tls``: ``host-router`` for links between hosts over ``tls/`` endpoints with
+  mutual authentication (the "secure" profile; ``docs/deploy.md``, "Secure links (TLS)"):
+  each router presents its host's certificate both when it listens and when it connects, and
+  accepts only peers whose certificate chains to the launch's CA. :func:`host_router` with
+  ``tls=`` adds the certificate files (made by ``dynobs launch --make-certs``).
 - ``peer``: a peer that meets others only through explicit endpoints.
 
 A profile is a plain dict of json5 fragments keyed by Zenoh config path; :func:`to_zenoh`
@@ -23,7 +28,10 @@ from __future__ import annotations
 
 import json
 from collections.abc import Mapping, Sequence
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
+
+if TYPE_CHECKING:
+    from deploy.tls import TlsFiles
 
 DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
 """Where ``dynobs run`` listens and where nodes connect unless told otherwise."""
@@ -72,6 +80,18 @@ PROFILES: dict[str, dict[str, Any]] = {
         "connect/retry": HOST_CONNECT_RETRY,
     },
 }
+PROFILES["host-router-tls"] = {
+    **PROFILES["host-router"],
+    # Mutual TLS: a listener demands the connecting router's certificate too, so a host
+    # without one signed by the CA is refused (server-only TLS would admit anyone).
+    "transport/link/tls/enable_mtls": True,
+    # The dialling router checks that the address it dialled is in the listener's
+    # certificate (subjectAltName), so a stolen certificate of one host cannot pose as
+    # another host's address.
+    "transport/link/tls/verify_name_on_connect": True,
+    # A link whose certificate expires is closed instead of living on past the expiry.
+    "transport/link/tls/close_link_on_expiration": True,
+}
 
 
 def profile(
@@ -103,14 +123,28 @@ def host_router(
     listen: Sequence[str],
     connect: Sequence[str] = (),
     lease_ms: int = DEFAULT_HOST_LEASE_MS,
+    tls: TlsFiles | None = None,
 ) -> dict[str, Any]:
     """The ``host-router`` profile: listen on `listen` (this host's endpoints, reachable from
-    the other hosts), connect to `connect` (the other hosts' routers)."""
+    the other hosts), connect to `connect` (the other hosts' routers).
+
+    With `tls`, the ``host-router-tls`` profile: every ``tls/`` link, listening or
+    connecting, presents `tls.cert` and accepts only peers whose certificate chains to
+    `tls.ca`. Non-``tls/`` endpoints in `listen` (the loopback one this host's services use)
+    are unaffected."""
     if lease_ms <= 0:
         raise ValueError(f"lease_ms must be positive, got {lease_ms}")
     if not listen:
         raise ValueError("listen: a host router needs at least one endpoint")
-    frag = dict(PROFILES["host-router"])
+    frag = dict(PROFILES["host-router" if tls is None else "host-router-tls"])
+    if tls is not None:
+        # Absolute: zenoh opens them relative to the process's cwd, not the launch file.
+        ca, cert, key = (str(p.resolve()) for p in (tls.ca, tls.cert, tls.key))
+        frag["transport/link/tls/root_ca_certificate"] = ca
+        frag["transport/link/tls/listen_certificate"] = cert
+        frag["transport/link/tls/listen_private_key"] = key
+        frag["transport/link/tls/connect_certificate"] = cert
+        frag["transport/link/tls/connect_private_key"] = key
     frag["transport/link/tx/lease"] = lease_ms
     frag["connect/retry"] = dict(HOST_CONNECT_RETRY)
     frag["listen/endpoints"] = list(listen)
