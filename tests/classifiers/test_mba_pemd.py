@@ -182,8 +182,8 @@ def test_an_edge_that_split_is_not_judged() -> None:
 
 
 def test_best_pair_on_prepared_rows_equals_pemd_over_history() -> None:
-    """The MBA calls PEMD's loop directly on rows it caches per track point; given the same
-    rows it must return exactly what the checked entry point returns."""
+    """PEMD's loop on already checked plain-float rows must return exactly what the checked
+    entry point returns (the MBA's one-pass form is held to this loop below)."""
     from services.classifiers.mba.pemd import best_pair
 
     rng = np.random.default_rng(5)
@@ -204,3 +204,41 @@ def test_best_pair_on_prepared_rows_equals_pemd_over_history() -> None:
                             np.hypot(span[:, 0], span[:, 1]).tolist(), floor.tolist(),
                             rear_ok.tolist(), front_ok.tolist(), config, latest_only)
             assert got == expected
+
+
+def test_latest_pairs_equals_best_pair_for_each_end() -> None:
+    """The MBA judges both ends in one pass over rows prepared once per track point
+    (:func:`latest_pairs`); per end that must be exactly :func:`best_pair` with only that end
+    valid, its own distance floor and ``latest_only``."""
+    from services.classifiers.mba.pemd import PemdRow, best_pair, latest_pairs
+
+    rng = np.random.default_rng(11)
+    config = PemdConfig()
+    judged = 0
+    for _ in range(400):
+        n = int(rng.integers(2, 9))
+        t = np.cumsum(rng.integers(1, 3, n)).astype(float)
+        rear = rng.normal(0.0, 10.0, (n, 2)).cumsum(axis=0)
+        front = rear + rng.normal(0.0, 12.0, (n, 2))
+        span = front - rear
+        length = np.hypot(span[:, 0], span[:, 1])
+        valid = rng.random((n, 2)) > 0.2
+        floor = rng.uniform(0.0, 8.0, (n, 2))
+        rows = [
+            PemdRow(float(t[i]), rear[i].tolist(), front[i].tolist(), span[i].tolist(),
+                    float(length[i]), (bool(valid[i, 0]), bool(valid[i, 1])),
+                    (float(floor[i, 0]), float(floor[i, 1])), config)
+            for i in range(n)
+        ]
+        got = latest_pairs(rows, config)
+        for d in (0, 1):
+            ok = valid[:, d].tolist()
+            none = [False] * n
+            expected = best_pair(
+                t.tolist(), rear.tolist(), front.tolist(), span.tolist(), length.tolist(),
+                floor[:, d].tolist(), ok if d == 0 else none, none if d == 0 else ok,
+                config, True,
+            )
+            assert got[d] == expected, (d, got[d], expected)
+            judged += expected.progress > 0.0
+    assert judged > 100

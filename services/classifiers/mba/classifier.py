@@ -53,10 +53,20 @@ from services.classifiers.base import Classifier, Input
 from services.odometry.core import is_full_ring
 from services.types import Detection, Label, Observation
 
-from .ends import NO_EVIDENCE, EndConfig, EndInfo, examine_ends
-from .pdmd import PdmdConfig, pdmd_certainty, pdmd_line_rates, pdmd_partial, pdmd_rates
-from .pemd import NOT_JUDGED, PemdConfig, PemdResult, best_pair
-from .tracker import ObjectTracker, TrackerConfig, TrackPoint
+from .ends import NO_EVIDENCE, EndConfig, EndInfo, examine_all_ends
+from .pdmd import (
+    CentreRow,
+    LineRow,
+    PdmdConfig,
+    centre_rates,
+    centre_row,
+    line_rates,
+    line_row,
+    pdmd_certainty,
+    pdmd_partial,
+)
+from .pemd import PemdConfig, PemdResult, PemdRow, latest_pairs
+from .tracker import ObjectTracker, Track, TrackerConfig, TrackPoint
 
 PdmdReference = Literal["centre", "end", "line", "none"]
 
@@ -130,6 +140,75 @@ class TrackDecision:
     """The edge's ends clipped, in the order of its ``endpoints``."""
 
 
+class _PointRows:
+    """What PEMD and PDMD read of one track point (§2.2.2), computed once: a point stays in
+    its track's PEMD window for n_th_max samples and in the PDMD window for N, and rebuilding
+    these rows from the points (numpy (2,) arithmetic, n_th, 1/n, hypot) on every sample was
+    most of the MBA's time. The values are those the schemes computed from the point before.
+    """
+
+    __slots__ = (
+        "_centre", "_line", "centre_ok", "dir_rad", "length", "line_ok", "pemd", "point",
+        "rear", "robot_x", "robot_y", "seq", "span",
+    )
+
+    def __init__(self, point: TrackPoint, cfg: MbaConfig) -> None:
+        self.point = point
+        self.seq = point.seq
+        rear, front = point.ends.tolist()
+        span = [front[0] - rear[0], front[1] - rear[1]]
+        # np.hypot, as pemd_over_history and Segment.length_px compute it: the ends are the
+        # segment's endpoints, perhaps swapped, and hypot ignores the signs.
+        length = float(np.hypot(span[0], span[1]))
+        beams = len(point.segment.beams)
+        # The edge's echo spacing, how well its ends are known (0 for one echo).
+        gap = length / (beams - 1) if beams > 1 else 0.0
+        clipped = point.end_clipped
+        quantum = point.end_quantum_px
+        factor = cfg.gap_factor
+        self.pemd = PemdRow(
+            float(point.seq), rear, front, span, length,
+            (not clipped[0], not clipped[1]),
+            (
+                0.0 if clipped[0] else factor * max(gap, quantum[0]),
+                0.0 if clipped[1] else factor * max(gap, quantum[1]),
+            ),
+            cfg.pemd,
+        )
+        self.robot_x, self.robot_y = point.robot_xy.tolist()
+        self.rear = rear
+        self.span = span
+        self.length = length
+        # PDMD's reference (module doc): the centre when no end is clipped, or for one echo
+        # when not both sides are; the line for edges of two or more echoes, long enough to
+        # have a direction.
+        self.centre_ok = not (clipped[0] or clipped[1]) or (
+            beams == 1 and not (clipped[0] and clipped[1])
+        )
+        self.line_ok = beams > 1 and length >= max(cfg.pemd.min_length_px, 1e-9)
+        self.dir_rad = math.atan2(span[1], span[0])
+        self._centre: CentreRow | None = None
+        self._line: LineRow | None = None
+
+    @property
+    def centre(self) -> CentreRow:
+        """:func:`~.pdmd.centre_row` of this point (computed on first use)."""
+        if self._centre is None:
+            cx, cy = self.point.center.tolist()
+            self._centre = centre_row(cx, cy, self.robot_x, self.robot_y)
+        return self._centre
+
+    @property
+    def line(self) -> LineRow:
+        """:func:`~.pdmd.line_row` of this point's edge line (computed on first use)."""
+        if self._line is None:
+            rear, span = self.rear, self.span
+            self._line = line_row(
+                rear[0], rear[1], span[0], span[1], self.length, self.robot_x, self.robot_y
+            )
+        return self._line
+
+
 @dataclass
 class _TrackState:
     certainty: float = 0.0
@@ -139,77 +218,69 @@ class _TrackState:
     fire_confidence: float = 0.0
     first_fired_by: tuple[str, ...] = ()
     last_label: Label = "static"
+    rows: dict[int, _PointRows] = field(default_factory=dict)
+    """:class:`_PointRows` of the track's recent points by ``id(point)``; each row holds its
+    point, so no id in here can be reused by a newer point."""
 
 
-def _pemd(points: list[TrackPoint], cfg: MbaConfig) -> PemdResult:
+def _pemd(rows: list[_PointRows], cfg: MbaConfig) -> PemdResult:
     """PEMD over the track's recent points, one end moving at a time (module doc): each end's
     distance to cross is at least ``gap_factor`` times the larger of the edge's echo spacing
-    and that end's own quantum.
-
-    Calls PEMD's loop (:func:`~.pemd.best_pair`) on rows cached per track point rather than
-    :func:`~.pemd.pemd_over_history`, which would rebuild and recheck them every sample; the
-    rows are the same values, so the verdict is too."""
-    n = len(points)
-    if n < 2:
-        return NOT_JUDGED
-    t = [float(p.seq) for p in points]
-    rows = [p.end_rows for p in points]
-    rear = [r[0] for r in rows]
-    front = [r[1] for r in rows]
-    spans = [r[2] for r in rows]
-    lengths = [r[3] for r in rows]
-    none = [False] * n
-    best = NOT_JUDGED
-    for row in (0, 1):
-        valid = [not p.end_clipped[row] for p in points]
-        if not any(valid):
-            continue
-        floor = [
-            cfg.gap_factor * max(p.beam_gap_px, p.end_quantum_px[row]) if ok else 0.0
-            for p, ok in zip(points, valid, strict=True)
-        ]
-        result = best_pair(
-            t, rear, front, spans, lengths, floor,
-            valid if row == 0 else none, valid if row == 1 else none,
-            cfg.pemd, latest_only=True,
-        )
-        if result.progress > best.progress:
-            best = result
+    and that end's own quantum. The rear end's verdict is taken first and the front end's
+    only when it got further (:func:`~.pemd.latest_pairs` judges both in one pass)."""
+    rear, front = latest_pairs([r.pemd for r in rows], cfg.pemd)
+    best = rear
+    if front.progress > best.progress:
+        best = front
     return best
 
 
-def _direction_spread_rad(window: list[TrackPoint]) -> float:
+def _direction_spread_rad(dirs_rad: list[float]) -> float:
     """Largest angle, modulo π, between the edge's direction in any sample and in the first."""
-    dirs = [p.ends[1] - p.ends[0] for p in window]
-    ref = math.atan2(dirs[0][1], dirs[0][0])
+    ref = dirs_rad[0]
     spread = 0.0
-    for d in dirs[1:]:
-        turn = abs(math.atan2(d[1], d[0]) - ref) % math.pi
+    for direction in dirs_rad[1:]:
+        turn = abs(direction - ref) % math.pi
         spread = max(spread, min(turn, math.pi - turn))
     return spread
 
 
 def _pdmd_window(
-    window: list[TrackPoint], min_length_px: float, line_angle_tol_rad: float
+    window: list[_PointRows], line_angle_tol_rad: float
 ) -> tuple[PdmdReference, tuple[float, float] | None]:
     """PDMD's rates over ``window`` on the most object-bound reference (module doc)."""
-    t = [p.seq for p in window]
-    robot = np.array([p.robot_xy for p in window])
-    single = [len(p.segment.beams) == 1 for p in window]
-    if all(not any(p.end_clipped) or (one and not all(p.end_clipped))
-           for p, one in zip(window, single, strict=True)):
-        return "centre", pdmd_rates(t, np.array([p.center for p in window]), robot)
-    if all(
-        len(p.segment.beams) > 1 and p.segment.length_px >= max(min_length_px, 1e-9)
-        for p in window
-    ) and _direction_spread_rad(window) <= line_angle_tol_rad:
-        return "line", pdmd_line_rates(
-            t,
-            np.array([p.ends[0] for p in window]),
-            np.array([p.ends[1] - p.ends[0] for p in window]),
-            robot,
-        )
+    if all(r.centre_ok for r in window):
+        elapsed = _elapsed(window)
+        return "centre", centre_rates(elapsed, [r.centre for r in window])
+    if all(r.line_ok for r in window) and (
+        _direction_spread_rad([r.dir_rad for r in window]) <= line_angle_tol_rad
+    ):
+        elapsed = _elapsed(window)
+        return "line", line_rates(elapsed, [r.line for r in window])
     return "none", None
+
+
+def _elapsed(window: list[_PointRows]) -> float:
+    """Samples from the window's first point to its last (PDMD divides its rates by it)."""
+    elapsed = float(window[-1].seq) - float(window[0].seq)
+    if elapsed <= 0:
+        raise ValueError("t_samples must be strictly increasing")
+    return elapsed
+
+
+def _track_rows(track: Track, state: _TrackState, cfg: MbaConfig, keep: int) -> list[_PointRows]:
+    """Rows of the track's last ``keep`` points, reusing those of earlier samples."""
+    history = track.history
+    points = list(history)[-keep:] if len(history) > keep else list(history)
+    cached = state.rows
+    rows = []
+    for point in points:
+        row = cached.get(id(point))
+        if row is None or row.point is not point:
+            row = _PointRows(point, cfg)
+        rows.append(row)
+    state.rows = {id(r.point): r for r in rows}
+    return rows
 
 
 class MbaClassifier(Classifier):
@@ -251,7 +322,7 @@ class MbaClassifier(Classifier):
         infos: list[EndInfo] = [NO_EVIDENCE] * len(obs.segments)
         if cfg.clip_aware and obs.segments:
             ring = self._is_ring(np.asarray(obs.scan.bearings_rad, dtype=float))
-            infos = [examine_ends(seg, obs.scan, obs.pose, cfg.ends, ring) for seg in obs.segments]
+            infos = examine_all_ends(obs.segments, obs.scan, obs.pose, cfg.ends, ring)
         tracks = self.tracker.update(
             obs.seq,
             obs.segments,
@@ -272,23 +343,28 @@ class MbaClassifier(Classifier):
 
         detections: list[Detection] = []
         decisions: list[TrackDecision] = []
+        keep = max(cfg.pemd.n_th_max, cfg.pdmd.window_samples)
+        line_tol_rad = math.radians(cfg.line_angle_tol_deg)
         for segment, track in zip(obs.segments, tracks, strict=True):
-            state = self._state.setdefault(track.id, _TrackState())
+            state = self._state.get(track.id)
+            if state is None:
+                state = self._state[track.id] = _TrackState()
             if track.last.reacquired:
                 # The Fig. 12 jump restarted the history; partial certainty built on the old
                 # centre would be measured against a different point of the object.
                 state.certainty = 0.0
                 state.partials.clear()
 
-            pemd = _pemd(track.recent(cfg.pemd.n_th_max), cfg)
+            rows = _track_rows(track, state, cfg, keep)
+            newest = rows[-1].seq
+            pemd = _pemd([r for r in rows if r.seq > newest - cfg.pemd.n_th_max], cfg)
 
             s_bar: float | None = None
             s_hat: float | None = None
             reference: PdmdReference = "none"
-            window = list(track.history)[-cfg.pdmd.window_samples :]
-            if len(window) == cfg.pdmd.window_samples:
+            if len(rows) >= cfg.pdmd.window_samples:
                 reference, rates = _pdmd_window(
-                    window, cfg.pemd.min_length_px, math.radians(cfg.line_angle_tol_deg)
+                    rows[len(rows) - cfg.pdmd.window_samples :], line_tol_rad
                 )
                 if rates is not None:
                     s_bar, s_hat = rates

@@ -28,6 +28,7 @@ it sees at grazing incidence), so both "ends" are clipped then.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -99,51 +100,124 @@ def examine_ends(
     ``ring`` is ``is_full_ring(scan.bearings_rad)``; the classifier passes it once per scan
     rather than have it recomputed for every edge (it is computed here when None).
     """
-    ranges = np.asarray(scan.ranges_px, dtype=float)
-    bearings = np.asarray(scan.bearings_rad, dtype=float)
-    n = int(ranges.shape[0])
-    beams = segment.beams
-    if n == 0 or not beams or max(beams) >= n or min(beams) < 0:
-        return NO_EVIDENCE
-    if ring is None:
-        ring = is_full_ring(bearings)
-    # Plain floats below: two ends per edge, every edge every sample, and numpy's per-call
-    # overhead on (2,) vectors dominated. Same IEEE arithmetic; hypot stays numpy's.
-    rx, ry = float(pose.x), float(pose.y)
-    (e0x, e0y), (e1x, e1y) = np.asarray(segment.endpoints, dtype=float).reshape(2, 2).tolist()
-    dx, dy = e1x - e0x, e1y - e0y
-    single = len(beams) == 1 or float(np.hypot(dx, dy)) < 1e-9
-    rim = scan.sensor_radius_px
-    max_range = scan.max_range_px
+    return examine_all_ends([segment], scan, pose, config, ring)[0]
 
-    def judge(end_beam: int, step: int, end_x: float, end_y: float) -> tuple[bool, float]:
+
+class _Sweep:
+    """One scan as plain floats, read once for all the edges of a sample."""
+
+    __slots__ = (
+        "beyond_margin", "bearings", "max_range", "n", "range_margin", "ranges", "rim", "ring",
+        "rx", "ry", "theta",
+    )
+
+    def __init__(
+        self, ranges: list[float], bearings: list[float], ring: bool, scan: ScanData,
+        pose: PoseEstimate, config: EndConfig,
+    ) -> None:
+        self.ranges = ranges
+        self.bearings = bearings
+        self.n = len(ranges)
+        self.ring = ring
+        self.rx, self.ry = float(pose.x), float(pose.y)
+        self.theta = pose.theta_rad
+        self.rim = scan.sensor_radius_px
+        self.max_range = scan.max_range_px
+        self.range_margin = config.range_margin_px
+        self.beyond_margin = config.beyond_margin_px
+
+    def judge(
+        self, end_beam: int, step: int, end_x: float, end_y: float, single: bool,
+        line: tuple[float, float, float, float],
+    ) -> tuple[bool, float, float]:
+        """(clipped, offset x, offset y) of the end at ``end_beam``, the next beam out being
+        ``end_beam + step``; the offset runs from the end to where that beam meets the edge's
+        line (``line`` = point, direction) and is 0 for a clipped end."""
+        n = self.n
         k = end_beam + step
-        if ring:
+        if self.ring:
             k %= n
         elif not 0 <= k < n:
-            return True, math.inf  # the edge runs off the fan's coverage
-        angle = pose.theta_rad + float(bearings[k])
+            return True, 0.0, 0.0  # the edge runs off the fan's coverage
+        angle = self.theta + self.bearings[k]
         ray_x, ray_y = math.cos(angle), math.sin(angle)
-        sx, sy = rx + rim * ray_x, ry + rim * ray_y
-        if single:
-            predicted = float(ranges[end_beam])
-        else:
-            predicted = _range_to_line(sx, sy, ray_x, ray_y, e0x, e0y, dx, dy)
+        sx, sy = self.rx + self.rim * ray_x, self.ry + self.rim * ray_y
+        predicted = (
+            self.ranges[end_beam] if single else _range_to_line(sx, sy, ray_x, ray_y, *line)
+        )
         if not math.isfinite(predicted):
-            return True, math.inf
-        seen = float(ranges[k])
-        if not math.isfinite(seen) or seen >= max_range:
-            clipped = predicted > max_range - config.range_margin_px
+            return True, 0.0, 0.0
+        seen = self.ranges[k]
+        if not math.isfinite(seen) or seen >= self.max_range:
+            clipped = predicted > self.max_range - self.range_margin
         else:
             # Nearer than the line: an occluder. On the line: the surface runs on into the
             # next beam and the feature extractor only cut it there (a corner it could not
             # resolve, or two fragments of one face). Either way the object does not end here.
-            clipped = seen < predicted + config.beyond_margin_px
+            clipped = seen < predicted + self.beyond_margin
         if clipped:
-            return True, math.inf
-        return False, float(np.hypot(sx + predicted * ray_x - end_x,
-                                     sy + predicted * ray_y - end_y))
+            return True, 0.0, 0.0
+        return False, sx + predicted * ray_x - end_x, sy + predicted * ray_y - end_y
 
-    first, q_first = judge(beams[0], -1, e0x, e0y)
-    last, q_last = judge(beams[-1], +1, e1x, e1y)
-    return EndInfo(clipped=(first, last), quantum_px=(q_first, q_last))
+
+def examine_all_ends(
+    segments: Sequence[Segment],
+    scan: ScanData,
+    pose: PoseEstimate,
+    config: EndConfig = EndConfig(),
+    ring: bool | None = None,
+) -> list[EndInfo]:
+    """:func:`examine_ends` of each of ``segments`` (§3.2, limitation 2), the scan read once:
+    the classifier asks for every edge of every sample."""
+    ranges = np.asarray(scan.ranges_px, dtype=float)
+    n = int(ranges.shape[0])
+    bearings = np.asarray(scan.bearings_rad, dtype=float)
+    sweep: _Sweep | None = None
+    # Per edge, (clipped, offset) of both ends; the offsets' lengths (the quanta) are taken in
+    # one np.hypot call below. Plain floats: two ends per edge, every edge every sample, and
+    # numpy's per-call overhead on (2,) vectors dominated. Same IEEE arithmetic; hypot stays
+    # numpy's (math.hypot rounds differently in the last ulp).
+    judged: list[tuple[tuple[bool, float, float], tuple[bool, float, float]] | None] = []
+    for segment in segments:
+        beams = segment.beams
+        if n == 0 or not beams or max(beams) >= n or min(beams) < 0:
+            judged.append(None)
+            continue
+        if sweep is None:
+            if ring is None:
+                ring = is_full_ring(bearings)
+            sweep = _Sweep(ranges.tolist(), bearings.tolist(), ring, scan, pose, config)
+        (e0x, e0y), (e1x, e1y) = segment.endpoints
+        e0x, e0y, e1x, e1y = float(e0x), float(e0y), float(e1x), float(e1y)
+        dx, dy = e1x - e0x, e1y - e0y
+        # hypot(dx, dy) >= max(|dx|, |dy|), so only a near-zero span needs it computed.
+        single = len(beams) == 1 or (
+            abs(dx) < 2e-9 and abs(dy) < 2e-9 and float(np.hypot(dx, dy)) < 1e-9
+        )
+        line = (e0x, e0y, dx, dy)
+        judged.append((
+            sweep.judge(beams[0], -1, e0x, e0y, single, line),
+            sweep.judge(beams[-1], +1, e1x, e1y, single, line),
+        ))
+
+    offsets = [end for pair in judged if pair is not None for end in pair if not end[0]]
+    lengths = (
+        np.hypot([o[1] for o in offsets], [o[2] for o in offsets]).tolist() if offsets else []
+    )
+    infos = []
+    taken = 0
+    for pair in judged:
+        if pair is None:
+            infos.append(NO_EVIDENCE)
+            continue
+        quantum = []
+        for clipped, _, _ in pair:
+            if clipped:
+                quantum.append(math.inf)
+            else:
+                quantum.append(lengths[taken])
+                taken += 1
+        infos.append(
+            EndInfo(clipped=(pair[0][0], pair[1][0]), quantum_px=(quantum[0], quantum[1]))
+        )
+    return infos

@@ -93,6 +93,55 @@ def _elapsed_samples(t: np.ndarray) -> float:
     return elapsed
 
 
+def _sum_like_numpy(terms: list[float]) -> float:
+    """``float(np.sum(np.array(terms)))`` without the array: numpy adds fewer than 8 terms one
+    by one onto 0.0 (its pairwise split starts at 8), so the same loop gives the same bits;
+    Eq. (3)'s N − 1 terms are 4 with the default window."""
+    if len(terms) >= 8:
+        return float(np.sum(np.array(terms)))
+    total = 0.0
+    for term in terms:
+        total += term
+    return total
+
+
+CentreRow = tuple[float, float, float, float, float]
+"""One sample's share of Eqs. (1)–(3) for :func:`centre_rates`: (d, u_x, u_y, robot x, robot y),
+d the distance from the robot's centre to the object's and u the unit vector towards the
+object."""
+
+LineRow = tuple[float, float, float, float, float]
+"""One sample's share of :func:`line_rates`: (d, n_x, n_y, robot x, robot y), d the distance
+from the robot's centre to the edge's line and n the unit normal from the robot towards it."""
+
+
+def centre_row(center_x: float, center_y: float, robot_x: float, robot_y: float) -> CentreRow:
+    """:data:`CentreRow` of one sample; u is ``np.nan_to_num`` of the quotient (0 when d = 0).
+    It depends on that sample alone, so the MBA computes it once per track point."""
+    rel_x, rel_y = center_x - robot_x, center_y - robot_y
+    d = float(np.hypot(rel_x, rel_y))
+    return d, _unit_component(rel_x, d), _unit_component(rel_y, d), robot_x, robot_y
+
+
+def centre_rates(elapsed: float, rows: Sequence[CentreRow]) -> tuple[float, float]:
+    """(s̄, ŝ) of Eqs. (1)–(3) from per-sample :func:`centre_row` values, oldest first (see
+    :func:`pdmd_rates`); ``elapsed`` is t_last − t_first in samples."""
+    s_bar = (rows[0][0] - rows[-1][0]) / elapsed
+    terms = []
+    _, _, _, prev_x, prev_y = rows[0]
+    d_prev = rows[0][0]
+    for d, ux, uy, robot_x, robot_y in rows[1:]:
+        mx, my = robot_x - prev_x, robot_y - prev_y
+        c_cos = mx * ux + my * uy
+        c_sin = mx * uy - my * ux
+        radicand = (d_prev - c_sin) * (d_prev + c_sin)
+        # An imaginary root (the path crosses the centre) falls back to the d >> c limit.
+        d_hat = -c_cos + math.sqrt(max(radicand, 0.0)) if radicand >= 0.0 else d_prev - c_cos
+        terms.append(d_prev - d_hat)
+        d_prev, prev_x, prev_y = d, robot_x, robot_y
+    return s_bar, _sum_like_numpy(terms) / elapsed
+
+
 def pdmd_rates(
     t_samples: ArrayLike, centers_xy: ArrayLike, robot_xy: ArrayLike
 ) -> tuple[float, float]:
@@ -113,28 +162,42 @@ def pdmd_rates(
             f"{len(t)}, {len(centers)}, {len(robot)}"
         )
     elapsed = _elapsed_samples(t)
-    to_object = centers - robot
-    d_arr = np.hypot(to_object[:, 0], to_object[:, 1])
-    s_bar = float(d_arr[0] - d_arr[-1]) / elapsed
-    # Plain floats for the few steps of the window (numpy's per-call cost on 4-element arrays
-    # dominated): the same IEEE operations in the same order; hypot and the final sum stay
-    # numpy so that their rounding and summation order are unchanged.
-    d = d_arr.tolist()
-    obj = to_object.tolist()
-    rob = robot.tolist()
-    terms = []
-    for i in range(1, len(d)):
-        mx, my = rob[i][0] - rob[i - 1][0], rob[i][1] - rob[i - 1][1]
-        ux, uy = _unit_component(obj[i][0], d[i]), _unit_component(obj[i][1], d[i])
-        c_cos = mx * ux + my * uy
-        c_sin = mx * uy - my * ux
-        d_prev = d[i - 1]
-        radicand = (d_prev - c_sin) * (d_prev + c_sin)
-        # An imaginary root (the path crosses the centre) falls back to the d >> c limit.
-        d_hat = -c_cos + math.sqrt(max(radicand, 0.0)) if radicand >= 0.0 else d_prev - c_cos
-        terms.append(d_prev - d_hat)
-    s_hat = float(np.sum(np.array(terms))) / elapsed
-    return s_bar, s_hat
+    # Plain floats for the few rows of a window (numpy's per-call cost on 4-element arrays
+    # dominated): the same IEEE operations in the same order; hypot stays numpy's (math.hypot
+    # rounds differently in the last ulp).
+    rows = [
+        centre_row(c[0], c[1], r[0], r[1])
+        for c, r in zip(centers.tolist(), robot.tolist(), strict=True)
+    ]
+    return centre_rates(elapsed, rows)
+
+
+def line_row(
+    point_x: float, point_y: float, dir_x: float, dir_y: float, dir_norm: float,
+    robot_x: float, robot_y: float,
+) -> LineRow:
+    """:data:`LineRow` of one sample: the line through ``point`` along ``dir`` (``dir_norm``
+    = np.hypot of it); n is 0 when the robot is on the line."""
+    if dir_norm < 1e-12:
+        raise ValueError("line_dirs_xy must be non-zero")
+    ux, uy = dir_x / dir_norm, dir_y / dir_norm
+    rel_x, rel_y = point_x - robot_x, point_y - robot_y
+    # The component of rel across the line: from the robot to its foot on the line.
+    along = rel_x * ux + rel_y * uy
+    foot_x, foot_y = rel_x - along * ux, rel_y - along * uy
+    d = float(np.hypot(foot_x, foot_y))
+    return d, _unit_component(foot_x, d), _unit_component(foot_y, d), robot_x, robot_y
+
+
+def line_rates(elapsed: float, rows: Sequence[LineRow]) -> tuple[float, float]:
+    """(s̄, ŝ) of :func:`pdmd_line_rates` from per-sample :func:`line_row` values, oldest
+    first; ``elapsed`` is t_last − t_first in samples."""
+    s_bar = (rows[0][0] - rows[-1][0]) / elapsed
+    terms = [
+        (nxt[3] - row[3]) * row[1] + (nxt[4] - row[4]) * row[2]
+        for row, nxt in zip(rows, rows[1:], strict=False)
+    ]
+    return s_bar, _sum_like_numpy(terms) / elapsed
 
 
 def pdmd_line_rates(
@@ -168,18 +231,13 @@ def pdmd_line_rates(
     norm = np.hypot(dirs[:, 0], dirs[:, 1])
     if np.any(norm < 1e-12):
         raise ValueError("line_dirs_xy must be non-zero")
-    unit = dirs / norm[:, None]
-    rel = points - robot
-    # The component of rel across the line: from the robot to its foot on the line.
-    along = rel[:, 0] * unit[:, 0] + rel[:, 1] * unit[:, 1]
-    foot = rel - along[:, None] * unit
-    d = np.hypot(foot[:, 0], foot[:, 1])
-    s_bar = float(d[0] - d[-1]) / elapsed
-    with np.errstate(invalid="ignore", divide="ignore"):
-        normal = np.nan_to_num(foot[:-1] / d[:-1, None])
-    motion = np.diff(robot, axis=0)
-    s_hat = float(np.sum(motion[:, 0] * normal[:, 0] + motion[:, 1] * normal[:, 1])) / elapsed
-    return s_bar, s_hat
+    rows = [
+        line_row(p[0], p[1], u[0], u[1], n, r[0], r[1])
+        for p, u, n, r in zip(
+            points.tolist(), dirs.tolist(), norm.tolist(), robot.tolist(), strict=True
+        )
+    ]
+    return line_rates(elapsed, rows)
 
 
 def pdmd_partial(s_bar: float, s_hat: float, config: PdmdConfig = PdmdConfig()) -> float:

@@ -18,6 +18,7 @@ though it moves; nothing here can recover that, and the tests pin the behaviour.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -237,8 +238,8 @@ def best_pair(
     latest_only: bool,
 ) -> PemdResult:
     """The loop of :func:`pemd_over_history` on already checked plain-float rows (``spans`` =
-    front − rear, ``lengths`` = np.hypot of them). The MBA calls it directly with rows it
-    keeps per track point, so nothing is converted or checked again on every sample."""
+    front − rear, ``lengths`` = np.hypot of them). :func:`latest_pairs` is the MBA's one-pass
+    form of it on rows kept per track point (a test holds the two equal)."""
     axis_floor = math.sin(math.radians(config.axis_tol_deg))
     n = len(t)
     best = NOT_JUDGED
@@ -285,3 +286,115 @@ def best_pair(
                         n_th=n_th,
                     )
     return best
+
+
+class PemdRow:
+    """One sample of an endpoint history, prepared once for :func:`latest_pairs` (§2.2.2,
+    Fig. 13): the MBA keeps a row per track point, and a point is the reference sample t of
+    up to n_th_max − 1 later pairs, so its n_th, its 1/n and the axes its edge constrains are
+    computed once instead of on every sample and for each direction.
+
+    Same values as :func:`best_pair` computes from the same plain floats: ``length`` is
+    np.hypot of front − rear, ``floor_px`` the per-direction distance to cross (row 0 the rear
+    end moving, row 1 the front end), ``valid`` whether that end is the object's corner."""
+
+    __slots__ = (
+        "axes", "base_ratio", "floor_px", "front", "judged", "length", "n_th", "rear", "t",
+        "valid",
+    )
+
+    def __init__(
+        self,
+        t: float,
+        rear: list[float],
+        front: list[float],
+        span: list[float],
+        length: float,
+        valid: tuple[bool, bool],
+        floor_px: tuple[float, float],
+        config: PemdConfig,
+    ) -> None:
+        self.t = t
+        self.rear = rear
+        self.front = front
+        self.length = length
+        self.valid = valid
+        self.floor_px = floor_px
+        self.judged = math.isfinite(length) and length >= config.min_length_px
+        self.base_ratio = crossing_ratio(length, config) if self.judged else 0.0
+        self.n_th = n_th_samples(length, config) if self.judged else 0
+        # Per direction, the constrained axes as (axis, |span|, sign of the moving end's way
+        # towards the other end): rear → front follows +span, front → rear −span.
+        axis_floor = math.sin(math.radians(config.axis_tol_deg)) * length
+        axes: tuple[list[tuple[int, float, float]], list[tuple[int, float, float]]] = ([], [])
+        if self.judged:
+            for axis in (0, 1):
+                s = span[axis]
+                if abs(s) < axis_floor:
+                    continue
+                axes[0].append((axis, abs(s), math.copysign(1.0, s)))
+                axes[1].append((axis, abs(-s), math.copysign(1.0, -s)))
+        self.axes = axes
+
+
+_DIRECTIONS: tuple[Direction, Direction] = ("rear_to_front", "front_to_rear")
+
+
+def latest_pairs(
+    rows: Sequence[PemdRow], config: PemdConfig
+) -> tuple[PemdResult, PemdResult]:
+    """PEMD (§2.2.2, Fig. 13) on the pairs (i, last) of ``rows``, one result per direction
+    (rear → front, front → rear), each exactly what :func:`best_pair` with ``latest_only``
+    returns when only that direction's ends are valid and ``floor_px`` is that direction's:
+    the MBA judges each end with its own quantum, and this is one pass for both."""
+    n = len(rows)
+    if n < 2:
+        return NOT_JUDGED, NOT_JUDGED
+    last = rows[-1]
+    l_last = last.length
+    change_max = config.length_change_max
+    best_progress = [0.0, 0.0]
+    best_row: list[PemdRow | None] = [None, None]
+    best_ratio = [0.0, 0.0]
+    for row in rows[: n - 1]:
+        if not row.judged:
+            continue
+        judge = (row.valid[0] and last.valid[0], row.valid[1] and last.valid[1])
+        if not (judge[0] or judge[1]):
+            continue
+        length = row.length
+        if abs(l_last - length) > change_max * max(l_last, length):
+            continue
+        elapsed = last.t - row.t
+        for d in (0, 1):
+            if not judge[d]:
+                continue
+            ratio = row.base_ratio
+            if length * ratio < row.floor_px[d]:
+                ratio = row.floor_px[d] / length
+            if elapsed >= row.n_th:
+                continue
+            moving_i, moving_j = (row.rear, last.rear) if d == 0 else (row.front, last.front)
+            progress = math.inf
+            for axis, abs_span, sign in row.axes[d]:
+                value = sign * (moving_j[axis] - moving_i[axis]) / (abs_span * ratio)
+                if value < progress:
+                    progress = value
+            if math.isfinite(progress) and progress > best_progress[d]:
+                best_progress[d] = progress
+                best_row[d] = row
+                best_ratio[d] = ratio
+    results = [NOT_JUDGED, NOT_JUDGED]
+    for d in (0, 1):
+        found = best_row[d]
+        if found is not None:
+            results[d] = PemdResult(
+                dynamic=best_progress[d] > 1.0,
+                progress=best_progress[d],
+                direction=_DIRECTIONS[d],
+                t_from=int(found.t),
+                t_to=int(last.t),
+                required_px=found.length * best_ratio[d],
+                n_th=found.n_th,
+            )
+    return results[0], results[1]

@@ -32,7 +32,6 @@ import math
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
-from functools import cached_property
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -102,22 +101,6 @@ class TrackPoint:
     """Other tracks, left without an edge this sample, whose last centre is also within the
     gate of this edge: the edge may be two objects merged into one (see the module doc)."""
 
-    @cached_property
-    def beam_gap_px(self) -> float:
-        """Spacing of the edge's echoes: how well its ends are known (0 for one echo). Cached:
-        PEMD asks for it for every point of a track's window on every sample."""
-        beams = len(self.segment.beams)
-        return self.segment.length_px / (beams - 1) if beams > 1 else 0.0
-
-    @cached_property
-    def end_rows(self) -> tuple[list[float], list[float], list[float], float]:
-        """``ends`` as plain floats for PEMD: row 0, row 1, their span (row 1 − row 0) and its
-        length (np.hypot, as :func:`~.pemd.pemd_over_history` computes it). Cached per point,
-        since a point stays in its track's PEMD window for n_th_max samples."""
-        first, second = self.ends.tolist()
-        span = [second[0] - first[0], second[1] - first[1]]
-        return first, second, span, float(np.hypot(span[0], span[1]))
-
 
 @dataclass(eq=False)
 class Track:
@@ -163,14 +146,14 @@ def _ordered_ends(
     segment: Segment, robot_x: float, robot_y: float
 ) -> tuple[np.ndarray, bool]:
     """The ends, clockwise-most first, and whether that reversed ``segment.endpoints``."""
-    ends = np.asarray(segment.endpoints, dtype=float).reshape(2, 2)
-    (x0, y0), (x1, y1) = ends.tolist()
+    (x0, y0), (x1, y1) = segment.endpoints
+    x0, y0, x1, y1 = float(x0), float(y0), float(x1), float(y1)
     ax, ay, bx, by = x0 - robot_x, y0 - robot_y, x1 - robot_x, y1 - robot_y
-    # a cross b > 0: b lies counter-clockwise of a, i.e. a is the clockwise end. (Plain floats:
-    # this runs for every edge every sample.)
+    # a cross b > 0: b lies counter-clockwise of a, i.e. a is the clockwise end. (Plain floats
+    # and one array: this runs for every edge every sample.)
     if ax * by - ay * bx >= 0:
-        return ends, False
-    return ends[::-1].copy(), True
+        return np.array([[x0, y0], [x1, y1]]), False
+    return np.array([[x1, y1], [x0, y0]]), True
 
 
 class ObjectTracker:
@@ -230,11 +213,24 @@ class ObjectTracker:
             cost = np.hypot(
                 last[:, None, 0] - centers[None, :, 0], last[:, None, 1] - centers[None, :, 1]
             )
-            gated = np.where(cost <= self.config.gate_px, cost, 1e9)
-            rows, cols = linear_sum_assignment(gated)
-            for r, c in zip(rows, cols, strict=True):
-                if cost[r, c] <= self.config.gate_px:
-                    assigned[int(c)] = live[int(r)]
+            gate = self.config.gate_px
+            within = [
+                (r, c)
+                for r, row in enumerate(cost.tolist())
+                for c, value in enumerate(row)
+                if value <= gate
+            ]
+            if len({r for r, _ in within}) == len(within) == len({c for _, c in within}):
+                # No edge or track has two candidates: the assignment below would take every
+                # one of these pairs (each saves the 1e9 of an unmatched one), so it is skipped.
+                for r, c in within:
+                    assigned[c] = live[r]
+            else:
+                gated = np.where(cost <= gate, cost, 1e9)
+                rows, cols = linear_sum_assignment(gated)
+                for r, c in zip(rows, cols, strict=True):
+                    if cost[r, c] <= gate:
+                        assigned[int(c)] = live[int(r)]
 
         taken = {t.id for t in assigned.values()}
         leftover_tracks = [t for t in live if t.id not in taken]
