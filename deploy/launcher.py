@@ -14,6 +14,10 @@ process) is attached before the simulator starts; at the end its recording is sc
 (precision, recall, F1, time to detect, missed, with the run's collisions and minimum
 clearance) after the counts table.
 
+Several scenarios (``dynobs run A B ...``) run one after another, each with a fresh router
+and fresh services (:func:`run_many`); the score is then also printed pooled over all, and
+``--record run.mcap`` writes ``run-A.mcap``, ``run-B.mcap``.
+
 ``--record FILE.mcap`` and ``--viz`` add two more processes outside the graph,
 ``deploy.record`` (every message into an MCAP file) and ``deploy.viz`` (a Foxglove WebSocket
 server on 127.0.0.1); the simulator waits for their tokens too, and at the end they get
@@ -39,6 +43,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import logging
 import os
 import signal
@@ -571,7 +576,8 @@ def add_parser(subparsers: Any) -> None:
     p = subparsers.add_parser("run", help="run the whole pipeline on this host",
                               description=__doc__,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("scenario", nargs="?", type=Path, default=DEFAULT_SCENARIO)
+    p.add_argument("scenario", nargs="*", type=Path, default=[DEFAULT_SCENARIO],
+                   help="one or more scenario files, run one after another (default fig18)")
     p.add_argument("--methods", default=None,
                    help="comma-separated classifiers (default: every registered one that "
                         "loads; 'none' for the spine only)")
@@ -613,9 +619,10 @@ def run_from_args(args: argparse.Namespace) -> int:
         methods = [] if args.methods.strip() in ("", "none") else [
             m.strip() for m in args.methods.split(",") if m.strip()
         ]
+    scenarios: list[Path] = list(args.scenario)
     try:
         opts = RunOptions(
-            scenario=args.scenario,
+            scenario=scenarios[0],
             methods=methods,
             realtime=args.realtime,
             listen=args.listen,
@@ -636,4 +643,39 @@ def run_from_args(args: argparse.Namespace) -> int:
     except ValueError as exc:
         say(f"error: {exc}", sys.stderr)
         return 2
-    return run(opts)
+    if len(scenarios) == 1:
+        return run(opts)
+    return run_many(opts, scenarios)
+
+
+def record_path_for(record: Path, scenario: Path) -> Path:
+    """With several scenarios, ``--record run.mcap`` writes ``run-<scenario>.mcap`` for each."""
+    return record.with_name(f"{record.stem}-{scenario.stem}{record.suffix or '.mcap'}")
+
+
+def run_many(opts: RunOptions, scenarios: Sequence[Path]) -> int:
+    """``dynobs run A B ...``: each scenario as its own run (a fresh router and fresh
+    services, so no state carries over), one after another, then the score pooled over all
+    of them. Stops at Ctrl-C; the exit status is the first non-zero one, else 0."""
+    from deploy.evaluate import eval_json, format_table
+
+    code = 0
+    results: list[RunResult] = []
+    for k, scenario in enumerate(scenarios, 1):
+        say(f"=== {k}/{len(scenarios)}: {scenario}")
+        one = dataclasses.replace(
+            opts, scenario=scenario,
+            record=None if opts.record is None else record_path_for(opts.record, scenario),
+        )
+        outcome = execute(one)
+        if outcome.result is not None:
+            results.append(outcome.result)
+        if outcome.code != 0 and code == 0:
+            code = outcome.code
+        if outcome.code == 130:
+            break
+    if len(results) > 1:
+        methods = list(results[0].methods)
+        say(f"=== pooled over {len(results)} scenarios")
+        say(format_table(eval_json(results, methods), results))
+    return code

@@ -15,6 +15,7 @@ from deploy import cli
 from deploy.evaluate import eval_json, format_table, resolve_methods, run_all
 from deploy.graph import Graph, load_graph
 from deploy.launcher import RunOptions, command_for, connect_endpoint, plan, scored_methods
+from deploy.record import read_recording
 from deploy.zenoh_config import profile, to_zenoh
 from protocol import keys
 from sim.scenario import load_scenario
@@ -190,3 +191,24 @@ def test_connect_endpoint_replaces_wildcard_listen_addresses() -> None:
     assert connect_endpoint("tcp/0.0.0.0:7447") == "tcp/127.0.0.1:7447"
     assert connect_endpoint("tcp/[::]:7447") == "tcp/[::1]:7447"
     assert connect_endpoint("tcp/127.0.0.1:7447") == "tcp/127.0.0.1:7447"
+
+
+def test_dynobs_run_of_two_scenarios_scores_each_and_pools_them(tmp_path: Path) -> None:
+    # DESIGN §8: `dynobs run [SCENARIO…]`. Each scenario is its own run; with --record each
+    # gets its own file; at the end one table pools both.
+    first = short_scenario(tmp_path, 4)
+    second = tmp_path / "second.toml"
+    second.write_text(first.read_text().replace('name = "fig18"', 'name = "fig18-again"'))
+    record = tmp_path / "both.mcap"
+    with process(["-m", "deploy", "run", str(first), str(second), "--methods", "mba",
+                  "--listen", endpoint(27412), "--record", str(record)]) as proc:
+        log = output(proc, 150.0)
+    assert proc.returncode == 0, log
+    assert "=== 1/2:" in log and "=== 2/2:" in log, log
+    assert log.count("4 samples published, 0 lockstep timeouts") == 2, log
+    pooled = log[log.index("=== pooled over 2 scenarios"):]
+    assert "mba" in pooled and "fused" in pooled and "2 scenarios" in pooled, pooled
+    for stem in ("short", "second"):
+        path = tmp_path / f"both-{stem}.mcap"
+        scans = [m for m in read_recording(path) if m.key.endswith("/sim/scan")]
+        assert len(scans) == 4, (path, len(scans))
