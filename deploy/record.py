@@ -31,8 +31,9 @@ Choices of this module (DESIGN is silent on them):
   samples would not be the run; a run is at most a few thousand samples a minute.
 - A file that cannot be created is a bad command line (exit 2, the path named), found before
   any Zenoh session opens.
-- :func:`read_recording` refuses a file without its footer (a recorder killed with SIGKILL)
-  instead of guessing what is missing: the chunk being built at that moment is lost anyway.
+- A file without its footer (a recorder killed with SIGKILL, or a crash) is read as far as
+  its complete chunks go (:data:`CHUNK_BYTES`), with a warning; the chunk being filled at that
+  moment is lost.
 
 Exit status: 0 after a clean stop, 1 when the Zenoh network cannot be reached, 2 for a bad
 command line or an unwritable file.
@@ -44,6 +45,7 @@ import argparse
 import contextlib
 import datetime as dt
 import io
+import logging
 import queue
 import signal
 import struct
@@ -59,11 +61,17 @@ from typing import IO, Any
 from deploy.zenoh_config import DEFAULT_ROUTER_ENDPOINT
 from protocol import keys
 
+logger = logging.getLogger("dynobs.record")
+
 SERVICE = "record"
 """The liveliness token is ``alive/record`` of the recorded robot."""
 MESSAGE_ENCODING = "msgpack"
 METADATA_NAME = "dynobs"
 _MAGIC = b"\x89MCAP0\r\n"
+CHUNK_BYTES = 64 * 1024
+"""MCAP chunk size. The writer hands the file only whole chunks, and the recorder flushes them
+to the OS as they come, so a recorder killed outright (SIGKILL, a crash) loses at most the chunk
+it was filling: well under a second of a 10 Hz run (about 100 kB/s on the sonar ring)."""
 _CONTROL_PLANE = ("admin", "alive")
 """Third key segment (after ``dynobs/{robot}``) of traffic that is not recorded."""
 
@@ -129,7 +137,8 @@ class McapLog:
         self._channels: dict[str, int] = {}
         self._stream: IO[bytes] | None = open(self.path, "wb")  # noqa: SIM115 - closed in close()
         try:
-            self._writer = Writer(self._stream, compression=CompressionType.NONE)
+            self._writer = Writer(self._stream, chunk_size=CHUNK_BYTES,
+                                  compression=CompressionType.NONE)
             self._writer.start(profile="", library=f"dynobs {_version()}")
             self._writer.add_metadata(METADATA_NAME, {
                 "robot": robot,
@@ -168,6 +177,11 @@ class McapLog:
                                  publish_time=int(publish_ns), sequence=self.counts[key])
         self.counts[key] += 1
 
+    def flush(self) -> None:
+        """Hand what the writer has completed (whole chunks) to the OS (see CHUNK_BYTES)."""
+        if self._stream is not None:
+            self._stream.flush()
+
     def close(self) -> None:
         """Finish the file (last chunk, summary, footer) and close it; idempotent."""
         if self._stream is None:
@@ -180,7 +194,8 @@ class McapLog:
             stream.close()
 
 
-def _check_complete(path: Path, stream: IO[bytes]) -> None:
+def _check_complete(path: Path, stream: IO[bytes]) -> bool:
+    """Whether the MCAP file ends with its footer; RecordingError if it is not MCAP at all."""
     stream.seek(0, io.SEEK_END)
     size = stream.tell()
     stream.seek(0)
@@ -188,17 +203,43 @@ def _check_complete(path: Path, stream: IO[bytes]) -> None:
     if head != _MAGIC:
         raise RecordingError(f"{path}: not an MCAP file")
     stream.seek(max(0, size - len(_MAGIC)))
-    if size < 2 * len(_MAGIC) or stream.read(len(_MAGIC)) != _MAGIC:
-        raise RecordingError(f"{path}: truncated MCAP file (no footer: was the recorder "
-                             "killed before it could finish?)")
+    complete = size >= 2 * len(_MAGIC) and stream.read(len(_MAGIC)) == _MAGIC
     stream.seek(0)
+    return complete
+
+
+def _salvage(path: Path, stream: IO[bytes]) -> list[RecordedMessage]:
+    """The messages of a file cut short, up to the first record that is incomplete or fails
+    its CRC (the chunk being filled when the recorder died), in log_time order."""
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
+
+    topics: dict[int, str] = {}
+    out: list[RecordedMessage] = []
+    try:
+        for record in StreamReader(stream, validate_crcs=True).records:
+            if isinstance(record, Channel):
+                topics[record.id] = record.topic
+            elif isinstance(record, Message) and record.channel_id in topics:
+                out.append(RecordedMessage(topics[record.channel_id], bytes(record.data),
+                                           int(record.log_time), int(record.publish_time)))
+    except Exception:  # noqa: BLE001 - wherever the cut falls, what came before it stands
+        pass
+    if not out:
+        raise RecordingError(f"{path}: truncated MCAP file (no footer, and no complete chunk "
+                             "to recover: was the recorder killed before it wrote one?)")
+    out.sort(key=lambda m: m.log_ns)
+    return out
 
 
 def read_recording(path: Path) -> Iterator[RecordedMessage]:
     """Every message of the recording at `path`, in log_time order.
 
-    Raises :class:`RecordingError` (naming the file) for a missing, unreadable, non-MCAP or
-    truncated file; the checks run at the first ``next()``, before any message is yielded.
+    A file without its footer (the recorder was killed before it could finish) is read as far
+    as its whole chunks go, with a warning on the ``dynobs.record`` logger saying how many
+    messages were recovered. Raises :class:`RecordingError` (naming the file) for a missing,
+    unreadable, non-MCAP or corrupt file, or a truncated one with nothing to recover; the
+    checks run at the first ``next()``, before any message is yielded.
     """
     from mcap.exceptions import McapError
     from mcap.reader import make_reader
@@ -210,7 +251,12 @@ def read_recording(path: Path) -> Iterator[RecordedMessage]:
         raise RecordingError(f"{path}: cannot open: {exc.strerror or exc}") from exc
     with stream:
         try:
-            _check_complete(path, stream)
+            if not _check_complete(path, stream):
+                recovered = _salvage(path, stream)
+                logger.warning("%s: no footer (the recorder was killed?): recovered %d messages "
+                            "from its complete chunks", path, len(recovered))
+                yield from recovered
+                return
             reader = make_reader(stream)
             if reader.get_summary() is None:
                 raise RecordingError(f"{path}: MCAP file without a summary")
@@ -302,6 +348,8 @@ def record(path: Path, connect: str, robot: str, keyexpr: str | None = None,
                         continue
                     log.write(*item)
                     written += 1
+                    if inbox.empty():
+                        log.flush()
             finally:
                 # Undeclare first: after this nothing more is queued, so the drain is whole.
                 for handle in reversed(declared):

@@ -17,7 +17,8 @@ Choices of this module (DESIGN is silent on them):
   under load; a replay that loses samples is not the recording).
 
 Exit status: 0 after the last message, 1 when the Zenoh network cannot be reached, 2 for a
-missing, non-MCAP or truncated file or a bad option, 130 after Ctrl-C.
+missing or non-MCAP file, one truncated before its first complete chunk, or a bad option, 130
+after Ctrl-C. A file cut later (the recorder was killed) is replayed as far as it goes.
 """
 
 from __future__ import annotations

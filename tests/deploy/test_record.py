@@ -26,6 +26,7 @@ from tests.transport.helpers import REPO, client, endpoint, output, process, rou
 RECORD_PORT = 27430
 REPLAY_PORT = 27431
 RUN_PORT = 27432
+KILL_PORT = 27433
 FIG7 = REPO / "sim/scenarios/paper/fig7.toml"
 """The shortest paper scenario (12 samples, scripted: open loop, no controller)."""
 FIG7_SAMPLES = 12
@@ -88,7 +89,7 @@ def test_read_recording_names_the_file_it_refuses(tmp_path: Path) -> None:
     cases = {
         tmp_path / "missing.mcap": None,
         tmp_path / "garbage.mcap": b"not an mcap file at all" * 4,
-        tmp_path / "truncated.mcap": whole[: len(whole) // 2],
+        tmp_path / "truncated.mcap": whole[:20],  # cut inside the header: no chunk
         tmp_path / "empty.mcap": b"",
     }
     for path, data in cases.items():
@@ -96,6 +97,10 @@ def test_read_recording_names_the_file_it_refuses(tmp_path: Path) -> None:
             path.write_bytes(data)
         with pytest.raises(RecordingError, match=re.escape(str(path))):
             list(read_recording(path))
+    # Cut after its one chunk (the summary and footer lost): the message is recovered.
+    half = tmp_path / "half.mcap"
+    half.write_bytes(whole[: len(whole) // 2])
+    assert [(m.key, m.payload) for m in read_recording(half)] == [(keys.scan(), b"abc")]
 
 
 def test_replay_schedule_keeps_order_and_spacing_divided_by_speed() -> None:
@@ -164,6 +169,28 @@ def test_record_process_keeps_every_message_when_terminated(tmp_path: Path) -> N
     assert [(k, p) for k, p, _ in back] == [(reroot(k, "r2"), p) for k, p in sent]
     recorded_span_s = (got[-1].log_ns - got[0].log_ns) / 1e9
     assert back[-1][2] - back[0][2] >= 0.8 * recorded_span_s / 20
+
+
+def test_a_killed_recorders_file_gives_back_its_complete_chunks(tmp_path: Path) -> None:
+    """SIGKILL while recording (no chance to finish the file): every chunk the recorder had
+    completed is still read back, a prefix of what was sent, byte for byte and in order; only
+    the chunk being filled is lost."""
+    path = tmp_path / "killed.mcap"
+    n = 400
+    sent = [(keys.scan(), msgpack.packb({"seq": i}) + bytes(range(256)) * 4) for i in range(n)]
+    with router(KILL_PORT) as session, process(
+        ["-m", "deploy", "record", str(path), "--connect", endpoint(KILL_PORT), "--robot", "r1"]
+    ) as proc:
+        assert wait_until(lambda: _token_up(session, "record"), 30.0, 0.1), output(proc, 1)
+        for key, payload in sent:
+            session.put(key, payload)
+        time.sleep(0.5)
+        os.killpg(proc.pid, signal.SIGKILL)
+        output(proc, 10.0)
+    got = list(read_recording(path))
+    # 400 kB sent in 64 kB chunks: all but the last, unfinished one come back.
+    assert n - 80 <= len(got) < n
+    assert [(m.key, m.payload) for m in got] == sent[: len(got)]
 
 
 def test_dynobs_run_record_writes_every_sample_of_every_stage(tmp_path: Path) -> None:
