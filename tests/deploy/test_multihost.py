@@ -11,12 +11,9 @@ any process left in them killed) whatever happens. Loopback port 7860 is this fi
 from __future__ import annotations
 
 import contextlib
-import os
 import re
-import shutil
 import signal
 import subprocess
-import sys
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -34,6 +31,7 @@ from deploy.zenoh_config import (
     to_zenoh,
 )
 from protocol import keys
+from tests.deploy.netns import counts, launch_in, stop, veth_pair
 from tests.transport.helpers import REPO, wait_until
 
 LAUNCH_DIR = REPO / "deploy/launch"
@@ -288,63 +286,11 @@ def test_host_router_profile_listens_connects_retries_and_never_scouts() -> None
 
 # ----------------------------------------------------------- two hosts, two network stacks
 
-def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(["ip", *args], capture_output=True, text=True, check=check, timeout=20)
-
-
-def _teardown(namespaces: list[str]) -> None:
-    for ns in namespaces:
-        pids = _ip("netns", "pids", ns, check=False).stdout.split()
-        for pid in pids:  # only this test's launchers and their services live in there
-            with contextlib.suppress(ProcessLookupError, ValueError):
-                os.kill(int(pid), signal.SIGKILL)
-        _ip("netns", "del", ns, check=False)
-
-
 @pytest.fixture
 def two_hosts() -> Iterator[tuple[str, str]]:
     """Namespaces (robot, base) joined by a veth pair: 192.0.2.1/24 <-> 192.0.2.2/24."""
-    if os.geteuid() != 0:
-        pytest.skip("network namespaces need root")
-    if shutil.which("ip") is None:
-        pytest.skip("iproute2 (`ip`) is not installed")
-    pid = os.getpid()
-    a, b = f"dynobs-a-{pid}", f"dynobs-b-{pid}"
-    # veth names: at most 15 characters, created inside the namespaces' own stacks only.
-    va, vb = f"dya{pid}", f"dyb{pid}"
-    made: list[str] = []
-    try:
-        for ns in (a, b):
-            probe = _ip("netns", "add", ns, check=False)
-            if probe.returncode != 0:
-                pytest.skip(f"ip netns is unavailable here: {probe.stderr.strip()}")
-            made.append(ns)
-        _ip("-n", a, "link", "add", va, "type", "veth", "peer", "name", vb, "netns", b)
-        _ip("-n", a, "addr", "add", f"{ROBOT_IP}/24", "dev", va)
-        _ip("-n", b, "addr", "add", f"{BASE_IP}/24", "dev", vb)
-        for ns, dev in ((a, va), (b, vb)):
-            _ip("-n", ns, "link", "set", "lo", "up")
-            _ip("-n", ns, "link", "set", dev, "up")
-        yield a, b
-    finally:
-        _teardown(made)
-        assert not {a, b} & set(_ip("netns", "list").stdout.split()), "namespaces left behind"
-
-
-def _launch_in(ns: str, host: str, scenario: Path, log: Path) -> subprocess.Popen[bytes]:
-    with log.open("wb") as out:
-        return subprocess.Popen(
-            ["ip", "netns", "exec", ns, sys.executable, "-m", "deploy", "launch", str(TWO_HOST),
-             "--host", host, "--scenario", str(scenario), "--peer-timeout-s", "40"],
-            cwd=REPO, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-            env=dict(os.environ, PYTHONUNBUFFERED="1"), start_new_session=True,
-        )
-
-
-def _counts(log: str, service: str, key: str) -> tuple[int, int, int, int] | None:
-    m = re.search(rf"(?m)^{re.escape(service)}\s+{re.escape(key)}\s+(\d+)\s+(\d+)\s+(\d+)\s+"
-                  r"(\d+)$", log)
-    return None if m is None else (int(m[1]), int(m[2]), int(m[3]), int(m[4]))
+    with veth_pair("", ROBOT_IP, BASE_IP) as hosts:
+        yield hosts
 
 
 def test_two_hosts_in_their_own_network_namespaces_run_the_graph_in_lockstep(
@@ -355,21 +301,18 @@ def test_two_hosts_in_their_own_network_namespaces_run_the_graph_in_lockstep(
     scenario = short_scenario(tmp_path, samples)  # Fig. 27: the base's controller steers
     robot_log, base_log = tmp_path / "robot.log", tmp_path / "base.log"
     # The robot first: its router keeps retrying the base's until that one is up.
-    robot = _launch_in(ns_robot, "robot", scenario, robot_log)
+    robot = launch_in(ns_robot, TWO_HOST, "robot", scenario, robot_log)
     procs = [robot]
     try:
         assert wait_until(lambda: "router listening" in robot_log.read_text()
                           or robot.poll() is not None, 30.0, step_s=0.1)
-        base = _launch_in(ns_base, "base", scenario, base_log)
+        base = launch_in(ns_base, TWO_HOST, "base", scenario, base_log)
         procs.append(base)
         for p in procs:
             with contextlib.suppress(subprocess.TimeoutExpired):
                 p.wait(timeout=90)
     finally:
-        for p in procs:
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait(timeout=10)
+        stop(procs)
     rlog, blog = robot_log.read_text(), base_log.read_text()
     assert robot.returncode == 0, rlog
     assert base.returncode == 0, blog
@@ -379,16 +322,16 @@ def test_two_hosts_in_their_own_network_namespaces_run_the_graph_in_lockstep(
     # also repeat between samples, hence "at least").
     for key in [*(f"perception/{m}/objects" for m in METHODS), "perception/fused/tracks",
                 "map/pose", "features/objects"]:
-        assert _counts(rlog, "simulator", key) == (samples, 0, 0, 0), (key, rlog)
-    cmd = _counts(rlog, "simulator", "control/cmd_vel")
+        assert counts(rlog, "simulator", key) == (samples, 0, 0, 0), (key, rlog)
+    cmd = counts(rlog, "simulator", "control/cmd_vel")
     assert cmd is not None and cmd[0] >= samples and cmd[1:] == (0, 0, 0), rlog
     # ... and the base's services each published one per sample, having received the
     # robot's scans, poses and features.
     for m in METHODS:
-        assert _counts(blog, m, f"perception/{m}/objects") == (0, samples, 0, 0), blog
-        assert _counts(blog, m, "map/pose") == (samples, 0, 0, 0), blog
-    assert _counts(blog, "fusion", "perception/fused/tracks") == (0, samples, 0, 0), blog
-    assert _counts(blog, "fusion", "perception/*/objects") == (len(METHODS) * samples, 0, 0, 0)
+        assert counts(blog, m, f"perception/{m}/objects") == (0, samples, 0, 0), blog
+        assert counts(blog, m, "map/pose") == (samples, 0, 0, 0), blog
+    assert counts(blog, "fusion", "perception/fused/tracks") == (0, samples, 0, 0), blog
+    assert counts(blog, "fusion", "perception/*/objects") == (len(METHODS) * samples, 0, 0, 0)
     # The robot's recorder (a client session in A) got every report and track for the score.
     assert re.search(r"(?m)^fused\s+\d+", rlog), rlog
     assert "did not receive everything" not in rlog, rlog
@@ -400,8 +343,8 @@ def test_a_host_that_leaves_mid_run_fails_the_other_host(
     ns_robot, ns_base = two_hosts
     scenario = short_scenario(tmp_path, 500)  # far longer than the test lets it run
     robot_log, base_log = tmp_path / "robot.log", tmp_path / "base.log"
-    procs = [_launch_in(ns_base, "base", scenario, base_log),
-             _launch_in(ns_robot, "robot", scenario, robot_log)]
+    procs = [launch_in(ns_base, TWO_HOST, "base", scenario, base_log),
+             launch_in(ns_robot, TWO_HOST, "robot", scenario, robot_log)]
     base, robot = procs
     try:
         running = wait_until(lambda: re.search(r"(?m)^\[\s*\d+\.\ds\] ", robot_log.read_text())
@@ -412,10 +355,7 @@ def test_a_host_that_leaves_mid_run_fails_the_other_host(
             with contextlib.suppress(subprocess.TimeoutExpired):
                 p.wait(timeout=30)
     finally:
-        for p in procs:
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait(timeout=10)
+        stop(procs)
     rlog, blog = robot_log.read_text(), base_log.read_text()
     assert base.returncode == 130, blog
     assert "interrupted, stopping services" in blog, blog

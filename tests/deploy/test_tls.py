@@ -13,10 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
-import re
 import shutil
-import signal
 import subprocess
 import sys
 import time
@@ -37,6 +34,7 @@ from deploy.launch import (
 )
 from deploy.tls import TlsError, TlsFiles, make_certs, parse_hosts
 from deploy.zenoh_config import PROFILES, host_router, profile, to_zenoh
+from tests.deploy.netns import counts, launch_in, stop, veth_pair
 from tests.deploy.test_multihost import short_scenario
 from tests.transport.helpers import REPO, wait_until
 
@@ -347,70 +345,11 @@ def test_a_router_with_another_cas_certificate_or_none_is_refused(
 
 # ------------------------------------------------------ two hosts, two network stacks, TLS
 
-def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(["ip", *args], capture_output=True, text=True, check=check, timeout=20)
-
-
-def _teardown(namespaces: list[str]) -> None:
-    for ns in namespaces:
-        for pid in _ip("netns", "pids", ns, check=False).stdout.split():
-            with contextlib.suppress(ProcessLookupError, ValueError):
-                os.kill(int(pid), signal.SIGKILL)  # only this test's processes live in there
-        _ip("netns", "del", ns, check=False)
-
-
 @pytest.fixture
 def tls_hosts() -> Iterator[tuple[str, str]]:
     """Namespaces (robot, base) joined by a veth pair: 192.0.2.21/24 <-> 192.0.2.22/24."""
-    if os.geteuid() != 0:
-        pytest.skip("network namespaces need root")
-    if shutil.which("ip") is None:
-        pytest.skip("iproute2 (`ip`) is not installed")
-    pid = os.getpid()
-    a, b = f"dynobs-tls-a-{pid}", f"dynobs-tls-b-{pid}"
-    va, vb = f"dta{pid}", f"dtb{pid}"  # at most 15 characters; only inside the namespaces
-    made: list[str] = []
-    try:
-        for ns in (a, b):
-            probe = _ip("netns", "add", ns, check=False)
-            if probe.returncode != 0:
-                pytest.skip(f"ip netns is unavailable here: {probe.stderr.strip()}")
-            made.append(ns)
-        _ip("-n", a, "link", "add", va, "type", "veth", "peer", "name", vb, "netns", b)
-        _ip("-n", a, "addr", "add", f"{ROBOT_IP}/24", "dev", va)
-        _ip("-n", b, "addr", "add", f"{BASE_IP}/24", "dev", vb)
-        for ns, dev in ((a, va), (b, vb)):
-            _ip("-n", ns, "link", "set", "lo", "up")
-            _ip("-n", ns, "link", "set", dev, "up")
-        yield a, b
-    finally:
-        _teardown(made)
-        assert not {a, b} & set(_ip("netns", "list").stdout.split()), "namespaces left behind"
-
-
-def _launch_in(ns: str, launch_file: Path, host: str, scenario: Path,
-               log: Path) -> subprocess.Popen[bytes]:
-    with log.open("wb") as out:
-        return subprocess.Popen(
-            ["ip", "netns", "exec", ns, sys.executable, "-m", "deploy", "launch",
-             str(launch_file), "--host", host, "--scenario", str(scenario),
-             "--peer-timeout-s", "40"],
-            cwd=REPO, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-            env=dict(os.environ, PYTHONUNBUFFERED="1"), start_new_session=True,
-        )
-
-
-def _stop(procs: list[subprocess.Popen[bytes]]) -> None:
-    for p in procs:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGKILL)
-            p.wait(timeout=10)
-
-
-def _counts(log: str, service: str, key: str) -> tuple[int, ...] | None:
-    m = re.search(rf"(?m)^{re.escape(service)}\s+{re.escape(key)}\s+(\d+)\s+(\d+)\s+(\d+)\s+"
-                  r"(\d+)$", log)
-    return None if m is None else tuple(int(m[i]) for i in range(1, 5))
+    with veth_pair("tls-", ROBOT_IP, BASE_IP) as hosts:
+        yield hosts
 
 
 def test_two_hosts_run_the_graph_over_mutual_tls(
@@ -422,18 +361,18 @@ def test_two_hosts_run_the_graph_over_mutual_tls(
     samples = 6
     scenario = short_scenario(tmp_path, samples)
     robot_log, base_log = tmp_path / "robot.log", tmp_path / "base.log"
-    robot = _launch_in(ns_robot, path, "robot", scenario, robot_log)
+    robot = launch_in(ns_robot, path, "robot", scenario, robot_log)
     procs = [robot]
     try:
         assert wait_until(lambda: "router listening" in robot_log.read_text()
                           or robot.poll() is not None, 30.0, step_s=0.1)
-        base = _launch_in(ns_base, path, "base", scenario, base_log)
+        base = launch_in(ns_base, path, "base", scenario, base_log)
         procs.append(base)
         for p in procs:
             with contextlib.suppress(subprocess.TimeoutExpired):
                 p.wait(timeout=75)
     finally:
-        _stop(procs)
+        stop(procs)
     rlog, blog = robot_log.read_text(), base_log.read_text()
     assert robot.returncode == 0, rlog
     assert base.returncode == 0, blog
@@ -442,12 +381,12 @@ def test_two_hosts_run_the_graph_over_mutual_tls(
     assert f"{samples} samples published, 0 lockstep timeouts" in rlog, rlog
     # The base's reports and tracks crossed the TLS link to the robot's simulator ...
     for key in [*(f"perception/{m}/objects" for m in METHODS), "perception/fused/tracks"]:
-        assert _counts(rlog, "simulator", key) == (samples, 0, 0, 0), (key, rlog)
+        assert counts(rlog, "simulator", key) == (samples, 0, 0, 0), (key, rlog)
     # ... and the base got the robot's poses and features and tracked from them.
-    assert _counts(blog, "fusion", "perception/fused/tracks") == (0, samples, 0, 0), blog
+    assert counts(blog, "fusion", "perception/fused/tracks") == (0, samples, 0, 0), blog
     for m in METHODS:
-        assert _counts(blog, m, "map/pose") == (samples, 0, 0, 0), blog
-    assert _counts(blog, "mba", "features/objects") == (samples, 0, 0, 0), blog
+        assert counts(blog, m, "map/pose") == (samples, 0, 0, 0), blog
+    assert counts(blog, "mba", "features/objects") == (samples, 0, 0, 0), blog
     assert "did not receive everything" not in rlog, rlog
 
 
@@ -482,8 +421,8 @@ def test_a_host_with_another_cas_certificate_never_links(
         assert cli.main(["launch", str(path), "--make-certs", str(path.parent / "certs")]) == 0
     scenario = short_scenario(tmp_path, 50)
     robot_log, base_log = tmp_path / "robot.log", tmp_path / "base.log"
-    procs = [_launch_in(ns_robot, site, "robot", scenario, robot_log),
-             _launch_in(ns_base, rogue, "base", scenario, base_log)]
+    procs = [launch_in(ns_robot, site, "robot", scenario, robot_log),
+             launch_in(ns_base, rogue, "base", scenario, base_log)]
     try:
         def up() -> bool:
             return all("router listening" in log.read_text() or p.poll() is not None
@@ -497,7 +436,7 @@ def test_a_host_with_another_cas_certificate_never_links(
         assert time.monotonic() - started < 30
         assert all(p.poll() is None for p in procs)  # both still waiting for the other
     finally:
-        _stop(procs)
+        stop(procs)
     assert "launch-robot" in robot_sees and "launch-base" not in robot_sees, robot_sees
     assert not {"sta", "mba", "fusion"} & robot_sees, robot_sees
     assert "launch-base" in base_sees and "launch-robot" not in base_sees, base_sees
