@@ -525,7 +525,15 @@ def classify_cluster(
     rule: Rule = "eigen"
     major_std_px = float(np.sqrt(st.eigvals_px2[0]))
     origin = sensor_origin(pose, config)
-    link_rad = config.decouple_link_rad
+    split: list[bool] = []
+
+    def holds_several() -> bool:
+        # Asked by the standing-cluster test and again by PEMD's steadiness: computed once.
+        if not split:
+            split.append(subdivides(pts, tt, beams[indices], config.decouple_link_px, origin,
+                                    config.decouple_link_rad))
+        return split[0]
+
     speed_px, scatter_px = centroid_motion(pts, tt)
     if major_std_px < config.min_shape_std_px:
         # Five samples' echoes within the noise: the object did not move, and the ratio of
@@ -535,7 +543,7 @@ def classify_cluster(
     elif (
         speed_px < config.min_speed_px_per_sample
         and scatter_px <= config.still_max_scatter_px
-        and not subdivides(pts, tt, beams[indices], config.decouple_link_px, origin, link_rad)
+        and not holds_several()
     ):
         # The echoes stayed where they were in every sample: a static object's own shape
         # (a box corner, a post's arc) or beams entering and leaving a static edge
@@ -553,7 +561,7 @@ def classify_cluster(
             steady = (
                 speed_px >= config.pemd_min_speed_px_per_sample
                 and line_scatter_px(scatter_px, tt) <= config.pemd_max_scatter_ratio * speed_px
-            ) or subdivides(pts, tt, beams[indices], config.decouple_link_px, origin, link_rad)
+            ) or holds_several()
             if steady:
                 label, conf, rule = "dynamic", pemd, "pemd"
             else:
