@@ -15,8 +15,9 @@ from typing import Any
 
 import numpy as np
 
-from deploy.zenoh_config import profile, to_zenoh
 from protocol import Scan, encode
+from transport.config import profile
+from transport.session import open_session
 
 BENCH_KEY = "dynobs/bench/hop"
 
@@ -42,7 +43,6 @@ def hop_latency_ms(
     router_endpoint: str, *, count: int = 300, period_s: float = 0.005, beams: int = 24
 ) -> list[float]:
     """`count` one-hop latencies in ms through the router at `router_endpoint`."""
-    import zenoh
 
     payload = scan_payload(beams)
     sent: dict[int, float] = {}
@@ -59,7 +59,7 @@ def hop_latency_ms(
             done.set()
 
     conf = profile("client", connect=(router_endpoint,))
-    with zenoh.open(to_zenoh(conf)) as rx, zenoh.open(to_zenoh(conf)) as tx:
+    with open_session(conf) as rx, open_session(conf) as tx:
         sub = rx.declare_subscriber(BENCH_KEY, on_sample)
         pub = tx.declare_publisher(BENCH_KEY)
         time.sleep(0.3)  # let the subscription propagate through the router

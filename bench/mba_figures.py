@@ -23,7 +23,8 @@ from pathlib import Path
 from typing import Any
 
 from bench.compute import percentiles, with_sensor
-from deploy.inprocess import RunResult, run_scenario
+from deploy.inprocess import run_scenario
+from deploy.results import RunResult
 from services.classifiers.mba import MbaClassifier, MbaConfig
 from sim.scenario import load_scenario
 from sim.scoring import match_reports

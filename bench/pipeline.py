@@ -31,8 +31,8 @@ import numpy as np
 from bench.hop import hop_latency_ms
 from deploy.launcher import RunOptions
 from deploy.launcher import run as launch
-from deploy.zenoh_config import profile, to_zenoh
 from protocol import keys
+from transport.session import TransportError, client_session
 
 HOPS = 5
 PIPELINE_SCENE = Path(__file__).resolve().parents[1] / "sim" / "scenarios" / "paper" / "fig27.toml"
@@ -59,7 +59,6 @@ def run_graph(
     `before_start(endpoint)` runs once every service is up and before the first sample; its
     result is returned under ``"before_start"``.
     """
-    import zenoh
 
     endpoint = f"tcp/127.0.0.1:{port}"
     scan_stamp: dict[int, float] = {}
@@ -108,8 +107,8 @@ def run_graph(
         deadline = time.monotonic() + 60.0
         while session is None and time.monotonic() < deadline:
             try:
-                session = zenoh.open(to_zenoh(profile("client", connect=[endpoint])))
-            except zenoh.ZError:
+                session = client_session(endpoint)
+            except TransportError:
                 time.sleep(0.2)
         if session is None:
             runner.join()

@@ -20,8 +20,9 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
-from deploy.zenoh_config import DEFAULT_ROUTER_ENDPOINT
 from protocol import keys
+from transport.config import DEFAULT_ROUTER_ENDPOINT
+from transport.session import client_session, is_transport_error
 
 EXTENSIONS = (
     "deploy.evaluate",
@@ -36,22 +37,6 @@ EXTENSIONS = (
 """Modules that may add subcommands; missing ones are simply not offered."""
 
 BUILTIN = ("run", "echo", "status")
-
-
-def _session(connect: str) -> Any:
-    import zenoh
-
-    from deploy.zenoh_config import profile, to_zenoh
-
-    return zenoh.open(to_zenoh(profile("client", connect=[connect])))
-
-
-def _full_key(expr: str, robot: str) -> str:
-    """A key expression as given, or relative to ``dynobs/{robot}/`` when not absolute."""
-    root = keys.ROOT + "/"
-    return expr if expr.startswith(root) or expr.startswith("**") else (
-        f"{keys.robot_prefix(robot)}/{expr}"
-    )
 
 
 def _jsonish(value: Any) -> Any:
@@ -81,7 +66,7 @@ def format_message(key: str, payload: bytes) -> str:
 def echo(args: argparse.Namespace) -> int:
     import queue
 
-    expr = _full_key(args.keyexpr, args.robot)
+    expr = keys.full_key(args.keyexpr, args.robot)
     inbox: queue.Queue[tuple[str, bytes]] = queue.Queue(maxsize=10_000)
 
     def on_sample(sample: Any) -> None:
@@ -89,7 +74,7 @@ def echo(args: argparse.Namespace) -> int:
         with contextlib.suppress(queue.Full):
             inbox.put_nowait((str(sample.key_expr), sample.payload.to_bytes()))
 
-    session = _session(args.connect)
+    session = client_session(args.connect)
     try:
         session.declare_subscriber(expr, on_sample)
         shown = 0
@@ -108,9 +93,9 @@ def echo(args: argparse.Namespace) -> int:
 
 
 def status(args: argparse.Namespace) -> int:
-    from services.runtime import alive_services, query_json
+    from transport.session import alive_services, query_json
 
-    session = _session(args.connect)
+    session = client_session(args.connect)
     try:
         names = alive_services(session, args.robot, timeout_s=args.timeout_s)
         replies = query_json(session, keys.admin("*", "status", args.robot), args.timeout_s)
@@ -208,7 +193,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(func(args) or 0)
     except Exception as exc:
-        if type(exc).__name__ != "ZError":
+        if not is_transport_error(exc):
             raise
-        print(f"dynobs {args.command}: cannot reach the Zenoh network: {exc}", file=sys.stderr)
+        print(f"dynobs {args.command}: {exc}", file=sys.stderr)
         return 1

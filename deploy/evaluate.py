@@ -25,19 +25,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
-import statistics
 import sys
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from deploy.inprocess import FUSED, RunResult, avoidance_controller, run_scenario
+from deploy.inprocess import avoidance_controller, run_scenario
+from deploy.results import FUSED, RunResult, default_order, eval_json, format_table
 from services.classifiers import registry
 from services.classifiers.base import Classifier
 from sim.scenario import Scenario, ScenarioError, load_scenario
-from sim.scoring import Score, ScoringConfig, pool
 
 if TYPE_CHECKING:
     from deploy.launcher import RunOptions
@@ -48,10 +46,8 @@ FusionFactory = Callable[[], Any]
 
 SUITES = ("paper", "rotation", "random")
 """The suites of ``sim.suites`` (DESIGN §8 ``--suite NAME``)."""
-PAPER_ORDER = ("sta", "mba", "cba1", "cba2")
 FUSION_RULES = ("majority", "evidence", "weighted", "any", "unanimous")
 """The vote rules of services.fusion.core (not imported here: it is only needed to run)."""
-"""Built-ins in the paper's order (§2.1-2.4); plugins follow, sorted by name."""
 
 EXIT_USAGE = 2
 """Bad arguments, unknown or broken methods, unreadable scenarios, unavailable features."""
@@ -122,12 +118,6 @@ def resolve_methods(
     if fusion is not None and not factories:
         raise EvalError("fused: fusion needs at least one classifier to fuse")
     return MethodSet(classifiers=factories, fusion=fusion)
-
-
-def default_order() -> list[str]:
-    """Every registered classifier: the paper's four in its order, then plugins by name."""
-    known = registry.available()
-    return [m for m in PAPER_ORDER if m in known] + [m for m in known if m not in PAPER_ORDER]
 
 
 def _creator(name: str) -> ClassifierFactory:
@@ -256,72 +246,6 @@ def _file_stem(name: str) -> str:
     return "".join(c if c.isalnum() or c in "-_" else "_" for c in name) or "scenario"
 
 
-def _clean(value: Any, digits: int = 6) -> Any:
-    """JSON-safe numbers: floats rounded (stable text across platforms), non-finite -> null."""
-    if isinstance(value, float):
-        return round(value, digits) if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _clean(v, digits) for k, v in value.items()}
-    return value
-
-
-def eval_json(
-    results: Sequence[RunResult], methods: Sequence[str], config: ScoringConfig | None = None
-) -> dict[str, Any]:
-    """The DESIGN §8 document: methods, per-scenario metrics, and the pooled summary."""
-    scores = [r.score(config) for r in results]
-    return {
-        "methods": list(methods),
-        "scenarios": [
-            {
-                "name": r.scenario,
-                "collisions": r.collisions,
-                "min_clearance": _clean(r.min_clearance_px, 3),
-                "metrics": {m: _clean(s[m].as_dict()) for m in methods},
-            }
-            for r, s in zip(results, scores, strict=True)
-        ],
-        "summary": {m: _clean(pool(s[m] for s in scores).as_dict()) for m in methods},
-    }
-
-
-def pooled_scores(results: Iterable[RunResult], methods: Sequence[str]) -> dict[str, Score]:
-    """Each method's score pooled over all `results`."""
-    scores = [r.score() for r in results]
-    return {m: pool(s[m] for s in scores) for m in methods}
-
-
-def mean_compute_ms(results: Iterable[RunResult], method: str) -> float:
-    """Mean per-sample compute time of `method` over all samples of `results`."""
-    times = [t for r in results for t in r.compute_ms[method]]
-    return statistics.fmean(times) if times else math.nan
-
-
-def format_table(doc: Mapping[str, Any], results: Sequence[RunResult] = ()) -> str:
-    """The summary as a fixed-width text table (the markdown report has the same columns)."""
-    header = (
-        f"{'method':<8} {'tp':>5} {'fp':>5} {'fn':>5} {'tn':>6} {'prec':>5} {'rec':>5} "
-        f"{'f1':>5} {'f1 str':>6} {'f1 rot':>6} {'ttd':>5} {'missed':>6} {'ms/smp':>7}"
-    )
-    lines = [header, "-" * len(header)]
-    for method in doc["methods"]:
-        s = doc["summary"][method]
-        ttd = "-" if s["time_to_detect"] is None else f"{s['time_to_detect']:.1f}"
-        ms = mean_compute_ms(results, method) if results else math.nan
-        lines.append(
-            f"{method:<8} {s['tp']:>5} {s['fp']:>5} {s['fn']:>5} {s['tn']:>6} "
-            f"{s['precision']:>5.2f} {s['recall']:>5.2f} {s['f1']:>5.2f} "
-            f"{s['straight']['f1']:>6.2f} {s['rotating']['f1']:>6.2f} {ttd:>5} "
-            f"{s['missed']:>6} {ms:>7.3f}"
-        )
-    collisions = sum(sc["collisions"] for sc in doc["scenarios"])
-    clearances = [sc["min_clearance"] for sc in doc["scenarios"] if sc["min_clearance"] is not None]
-    clearance = f"{min(clearances):.1f} px" if clearances else "-"
-    lines.append(f"{len(doc['scenarios'])} scenarios, {collisions} collisions, "
-                 f"min clearance {clearance}")
-    return "\n".join(lines)
-
-
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``eval`` on the ``dynobs`` command's subparsers."""
     parser: argparse.ArgumentParser = subparsers.add_parser(
@@ -402,7 +326,7 @@ def run(args: argparse.Namespace) -> int:
     problems: list[str] = []
     if args.pipeline:
         from deploy.recorder import describe_missing
-        from deploy.zenoh_config import DEFAULT_ROUTER_ENDPOINT
+        from transport.config import DEFAULT_ROUTER_ENDPOINT
 
         runs = run_pipeline(
             scenarios,

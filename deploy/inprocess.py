@@ -27,11 +27,11 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from deploy.results import FUSED, RunResult
 from services.classifiers.base import Classifier
 from services.controller.core import ObstacleTrack, config_for_robot, plan
 from services.convert import EMPTY_SCAN, NO_POSE
@@ -40,11 +40,8 @@ from services.fusion.core import FusedTrack, Fusion
 from services.odometry.core import MapBuilder, MapBuilderConfig
 from services.types import Detection, Observation, PoseEstimate, ScanData, Segment
 from sim.scenario import Scenario
-from sim.scoring import ReportedPoint, Score, ScoringConfig, TruthFrame, TruthObject, score_run
+from sim.scoring import TruthFrame, TruthObject
 from sim.simulation import SimSample, Simulation
-
-FUSED = "fused"
-"""The method name under which fusion's tracks are recorded and scored (DESIGN §8)."""
 
 Command = tuple[float, float]
 """(v px/sample, omega rad/sample) for the next simulation step."""
@@ -73,38 +70,6 @@ def avoidance_controller(scenario: Scenario, *, treat_all_static: bool = False) 
         return (cmd.speed, cmd.omega_rad)
 
     return control
-
-
-@dataclass(frozen=True)
-class RunResult:
-    """Everything one in-process run produced, aligned by sample index."""
-
-    scenario: str
-    """The scenario's name."""
-    methods: tuple[str, ...]
-    """Classifier names in the order they ran."""
-    frames: tuple[TruthFrame, ...]
-    """Ground truth per sample, as scoring needs it."""
-    detections: Mapping[str, tuple[tuple[Detection, ...], ...]]
-    """Per method, per sample, the objects it reported."""
-    compute_ms: Mapping[str, tuple[float, ...]]
-    """Per method, per sample, wall time of ``classify`` in milliseconds."""
-    collisions: int
-    """Collisions counted by the simulator over the whole run."""
-    min_clearance_px: float
-    """Smallest robot-rim-to-obstacle distance over the run (``inf`` with no obstacles)."""
-
-    def reports(self, method: str) -> list[list[ReportedPoint]]:
-        """Method `method`'s detections reduced to what scoring reads (centre, label)."""
-        return [
-            [ReportedPoint((float(d.center[0]), float(d.center[1])), d.label) for d in sample]
-            for sample in self.detections[method]
-        ]
-
-    def score(self, config: ScoringConfig | None = None) -> dict[str, Score]:
-        """DESIGN §7 score of every method of this run (default scoring parameters)."""
-        config = config if config is not None else ScoringConfig()
-        return {m: score_run(self.frames, self.reports(m), config) for m in self.methods}
 
 
 def scan_data(sample: SimSample) -> ScanData:

@@ -81,8 +81,9 @@ from deploy.launcher import (
     stop_children,
 )
 from deploy.tls import TlsError, TlsFiles, check_files, make_certs, parse_hosts
-from deploy.zenoh_config import DEFAULT_ROUTER_ENDPOINT, host_router, profile, to_zenoh
 from protocol import keys
+from transport.config import DEFAULT_ROUTER_ENDPOINT, host_router
+from transport.session import client_session, open_session
 
 CLASSIFIER_PREFIX = "classifier:"
 
@@ -141,12 +142,6 @@ def _check_classifier(method: str) -> None:
                          f"{classifier.name!r}")
 
 
-def _open(connect: str) -> Any:
-    import zenoh
-
-    return zenoh.open(to_zenoh(profile("client", connect=[connect])))
-
-
 def _alive(session: Any, robot: str, service: str) -> bool:
     replies = session.liveliness().get(keys.alive(service, robot), timeout=1.0)
     return any(r.ok is not None for r in replies)
@@ -183,7 +178,7 @@ def launch_add(request: AddRequest, connect: str, robot: str, detach: bool = Fal
                grace_s: float = 5.0) -> int:
     """Start `request`'s service; see the module doc for the exit status."""
     name = request.spec.name
-    session = _open(connect)
+    session = client_session(connect)
     proc: subprocess.Popen[Any] | None = None
     log: IO[str] | None = None
     old_term = None
@@ -747,12 +742,11 @@ def launch_host(plan_: HostPlan, start_timeout_s: float = 60.0, peer_timeout_s: 
     the simulator to start (hosts are started by hand, in any order). `quit_timeout_s`: after
     the run, how long the simulator's host waits for the others to stop theirs first.
     """
-    import zenoh
 
     from deploy.recorder import SERVICE as RECORDER
     from deploy.recorder import Recorder, RunAccumulator
-    from services.runtime import alive_services, query_json
     from sim.scenario import load_scenario
+    from transport.session import alive_services, query_json
 
     launch, host, robot = plan_.launch, plan_.host, plan_.launch.robot
     other_hosts = {h.launcher: h.name for h in launch.hosts if h is not host}
@@ -768,7 +762,7 @@ def launch_host(plan_: HostPlan, start_timeout_s: float = 60.0, peer_timeout_s: 
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _raise_interrupted)
 
-    session = zenoh.open(to_zenoh(plan_.router))
+    session = open_session(plan_.router)
     admin_key = keys.admin(host.launcher, "status", robot)
 
     def on_query(query: Any) -> None:

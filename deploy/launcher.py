@@ -57,11 +57,12 @@ from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
 from deploy.graph import DEFAULT_GRAPH, Graph, ServiceSpec, load_graph
-from deploy.zenoh_config import DEFAULT_ROUTER_ENDPOINT
 from protocol import keys
+from transport.config import DEFAULT_ROUTER_ENDPOINT
+from transport.session import router_session
 
 if TYPE_CHECKING:
-    from deploy.inprocess import RunResult
+    from deploy.results import RunResult
     from sim.scenario import Scenario
 
 log = logging.getLogger("dynobs.launcher")
@@ -166,7 +167,7 @@ def loadable_methods(requested: Sequence[str] | None) -> list[str]:
     Returns the classes' own ``name`` (the key they publish on); a requested method that does
     not load is an error, a default one is skipped with a warning.
     """
-    from deploy.evaluate import default_order
+    from deploy.results import default_order
     from services.classifiers import registry
 
     names = list(requested) if requested is not None else default_order()
@@ -303,7 +304,7 @@ def command_for(spec: ServiceSpec, opts: RunOptions, g: Graph) -> list[str]:
 
 def scored_methods(g: Graph) -> list[str]:
     """The reports a recorder of graph `g` expects: each classifier, then ``fused``."""
-    from deploy.inprocess import FUSED
+    from deploy.results import FUSED
 
     names = [s.name for s in g.services]
     return [*g.methods, *([FUSED] if "fusion" in names else [])]
@@ -321,7 +322,7 @@ def connect_endpoint(listen: str) -> str:
 
 def score_table(result: RunResult) -> str:
     """The DESIGN §7 score of one recorded run, formatted as ``dynobs eval`` prints it."""
-    from deploy.evaluate import eval_json, format_table
+    from deploy.results import eval_json, format_table
 
     doc = eval_json([result], list(result.methods))
     return format_table(doc, [result])
@@ -419,13 +420,11 @@ def execute(opts: RunOptions) -> RunOutcome:
         # The services live in their own process groups; a SIGTERM to the launcher must still
         # stop them, so treat it like Ctrl-C.
         signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
-    import zenoh
 
     from deploy.recorder import SERVICE as RECORDER
     from deploy.recorder import Recorder, RunAccumulator
-    from deploy.zenoh_config import profile, to_zenoh
-    from services.runtime import query_json
     from sim.scenario import ScenarioError, load_scenario
+    from transport.session import query_json
 
     if not opts.scenario.is_file():
         say(f"error: scenario {opts.scenario} not found", sys.stderr)
@@ -446,7 +445,7 @@ def execute(opts: RunOptions) -> RunOutcome:
         f"{'closed' if any(s.name == 'controller' for s in g.services) else 'open'} loop, "
         f"router {opts.listen}")
 
-    session = zenoh.open(to_zenoh(profile("router", listen=[opts.listen])))
+    session = router_session(opts.listen)
     children: list[Child] = []
     interrupted = False
     finished = False
@@ -460,7 +459,7 @@ def execute(opts: RunOptions) -> RunOutcome:
     missing: dict[str, list[int]] = {}
 
     def alive() -> set[str]:
-        from services.runtime import alive_services
+        from transport.session import alive_services
 
         return alive_services(session, opts.robot, timeout_s=0.5)
 
@@ -657,7 +656,7 @@ def run_many(opts: RunOptions, scenarios: Sequence[Path]) -> int:
     """``dynobs run A B ...``: each scenario as its own run (a fresh router and fresh
     services, so no state carries over), one after another, then the score pooled over all
     of them. Stops at Ctrl-C; the exit status is the first non-zero one, else 0."""
-    from deploy.evaluate import eval_json, format_table
+    from deploy.results import eval_json, format_table
 
     code = 0
     results: list[RunResult] = []

@@ -58,8 +58,9 @@ from pathlib import Path
 from types import FrameType, TracebackType
 from typing import IO, Any
 
-from deploy.zenoh_config import DEFAULT_ROUTER_ENDPOINT
 from protocol import keys
+from transport.config import DEFAULT_ROUTER_ENDPOINT
+from transport.session import client_session, is_transport_error
 
 logger = logging.getLogger("dynobs.record")
 
@@ -311,9 +312,7 @@ def record(path: Path, connect: str, robot: str, keyexpr: str | None = None,
            stop: threading.Event | None = None) -> dict[str, int]:
     """Record into `path` until `stop` is set, `duration_s` passed or `count` messages were
     written; returns the messages written per key. ``OSError`` if `path` cannot be created."""
-    import zenoh
 
-    from deploy.zenoh_config import profile, to_zenoh
 
     stop = stop if stop is not None else threading.Event()
     expr = keyexpr if keyexpr is not None else f"{keys.robot_prefix(robot)}/**"
@@ -327,7 +326,7 @@ def record(path: Path, connect: str, robot: str, keyexpr: str | None = None,
         inbox.put((key, sample.payload.to_bytes(), log_ns, publish_ns))
 
     # The session first: a router that cannot be reached must not truncate an existing file.
-    session = zenoh.open(to_zenoh(profile("client", connect=[connect])))
+    session = client_session(connect)
     try:
         with McapLog(path, robot, expr) as log:
             declared: list[Any] = []
@@ -401,9 +400,7 @@ def run_record(args: argparse.Namespace) -> int:
         return 2
     keyexpr = None
     if args.key is not None:
-        from deploy.cli import _full_key
-
-        keyexpr = _full_key(args.key, args.robot)
+        keyexpr = keys.full_key(args.key, args.robot)
     with _Stop() as stop:
         try:
             counts = record(path, args.connect, args.robot, keyexpr, args.duration_s,
@@ -455,9 +452,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args))
     except Exception as exc:
-        if type(exc).__name__ != "ZError":
+        if not is_transport_error(exc):
             raise
-        print(f"dynobs record: cannot reach the Zenoh network: {exc}", file=sys.stderr)
+        print(f"dynobs record: {exc}", file=sys.stderr)
         return 1
 
 

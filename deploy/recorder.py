@@ -42,12 +42,13 @@ from typing import Any
 
 import numpy as np
 
-from deploy.inprocess import FUSED, RunResult
+from deploy.results import FUSED, RunResult
 from protocol import GroundTruth, ObjectReport, ProtocolError, Tracks, decode, keys
 from services.convert import reported_to_detection
 from services.types import Detection
 from sim.geometry import signed_distance_circle, signed_distance_polygon
 from sim.scoring import TruthFrame, TruthObject
+from transport.session import client_session
 
 SERVICE = "recorder"
 """The recorder's liveliness name: ``alive/recorder``; pass it to the launcher's wait_for."""
@@ -274,11 +275,9 @@ class Recorder:
         self._session: Any = None
 
     def __enter__(self) -> Recorder:
-        import zenoh
 
-        from deploy.zenoh_config import profile, to_zenoh
 
-        self._session = zenoh.open(to_zenoh(profile("client", connect=[self.endpoint])))
+        self._session = client_session(self.endpoint)
         try:
             for key in (keys.truth(self.robot), keys.perception("*", self.robot),
                         keys.tracks(self.robot)):

@@ -31,8 +31,9 @@ from pathlib import Path
 from typing import Any
 
 from deploy.record import RecordedMessage, RecordingError, read_recording
-from deploy.zenoh_config import DEFAULT_ROUTER_ENDPOINT
 from protocol import keys
+from transport.config import DEFAULT_ROUTER_ENDPOINT
+from transport.session import client_session
 
 
 def reroot(key: str, robot: str | None) -> str:
@@ -96,9 +97,8 @@ def run_replay(args: argparse.Namespace) -> int:
         return 2
     import zenoh
 
-    from deploy.zenoh_config import profile, to_zenoh
 
-    session = zenoh.open(to_zenoh(profile("client", connect=[args.connect])))
+    session = client_session(args.connect)
     publishers: dict[str, Any] = {}
 
     def publish(key: str, payload: bytes) -> None:

@@ -25,7 +25,7 @@ matplotlib.use("Agg")  # files only; never a window, whatever the user's backend
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from deploy.inprocess import RunResult  # noqa: E402
+from deploy.results import RunResult  # noqa: E402
 from sim.scoring import Score, pool  # noqa: E402
 
 SPLITS = ("straight", "rotating")

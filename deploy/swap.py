@@ -23,17 +23,12 @@ import time
 from pathlib import Path
 from typing import Any
 
-from deploy.zenoh_config import DEFAULT_ROUTER_ENDPOINT, profile, to_zenoh
 from protocol import keys
+from transport.config import DEFAULT_ROUTER_ENDPOINT
+from transport.session import client_session
 
 SWAP_TIMEOUT_S = 15.0
 """Building a classifier may import torch and read weights on a busy host."""
-
-
-def _open(connect: str) -> Any:
-    import zenoh
-
-    return zenoh.open(to_zenoh(profile("client", connect=[connect])))
 
 
 def ask(session: Any, selector: str, body: dict[str, Any] | None,
@@ -104,7 +99,7 @@ def run_swap(args: argparse.Namespace) -> int:
     if args.to is None and args.weights is None:
         print("dynobs swap: give --to METHOD and/or --weights FILE", file=sys.stderr)
         return 2
-    session = _open(args.connect)
+    session = client_session(args.connect)
     try:
         replies = request_swap(session, args.robot, args.method, args.to, args.weights,
                                args.timeout_s)
@@ -127,7 +122,7 @@ def run_swap(args: argparse.Namespace) -> int:
 
 
 def run_stop(args: argparse.Namespace) -> int:
-    session = _open(args.connect)
+    session = client_session(args.connect)
     try:
         replies = request_stop(session, args.robot, args.service, args.timeout_s)
         if not replies:

@@ -26,8 +26,9 @@ import stat
 import subprocess
 import tempfile
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from pathlib import Path
+
+from transport.config import TlsFiles
 
 OPENSSL = "openssl"
 CA_CERT = "ca.pem"
@@ -43,18 +44,6 @@ _NAME = re.compile(r"^[A-Za-z0-9_\-]+$")
 
 class TlsError(ValueError):
     """A certificate file that cannot be used, or a failed ``openssl`` run: says which."""
-
-
-@dataclass(frozen=True)
-class TlsFiles:
-    """One host's TLS material, as absolute paths (Zenoh opens them from its own cwd)."""
-
-    ca: Path
-    """The CA certificate every peer's certificate must chain to."""
-    cert: Path
-    """This host's certificate, presented when listening and when connecting."""
-    key: Path
-    """This host's private key."""
 
 
 def host_cert(directory: Path, host: str) -> Path:

@@ -53,6 +53,7 @@ from protocol import (
     Tracks,
     keys,
 )
+from transport.session import is_transport_error
 
 if TYPE_CHECKING:
     from foxglove.messages import SceneUpdate
@@ -384,9 +385,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return run(node_config_from_args(args), args.port)
     except Exception as exc:
-        if type(exc).__name__ != "ZError":
+        if not is_transport_error(exc):
             raise
-        log.error("cannot reach the Zenoh network: %s", exc)
+        log.error("%s", exc)
         return 1
 
 

@@ -89,3 +89,12 @@ def service_from_alive_key(key: str) -> str | None:
     if len(parts) >= 4 and parts[-2] == "alive":
         return parts[-1]
     return None
+
+
+def full_key(expr: str, robot: str = DEFAULT_ROBOT) -> str:
+    """A key expression as given when absolute (``dynobs/...`` or ``**...``), else relative to
+    ``dynobs/{robot}/`` (what ``dynobs echo`` and ``dynobs record --key`` accept)."""
+    root = ROOT + "/"
+    if expr.startswith(root) or expr.startswith("**"):
+        return expr
+    return f"{robot_prefix(robot)}/{expr}"

@@ -38,8 +38,9 @@ from typing import Any, Generic, TypeVar
 import numpy as np
 import zenoh
 
-from deploy.zenoh_config import DEFAULT_LEASE_MS, DEFAULT_ROUTER_ENDPOINT, Mode, profile, to_zenoh
 from protocol import Message, ProtocolError, decode, encode, keys
+from transport.config import DEFAULT_LEASE_MS, DEFAULT_ROUTER_ENDPOINT, Mode, profile
+from transport.session import open_session
 
 log = logging.getLogger("dynobs.runtime")
 
@@ -116,10 +117,6 @@ def setup_logging(level: str = "INFO") -> None:
     )
 
 
-def open_session(conf: NodeConfig) -> Any:
-    return zenoh.open(to_zenoh(conf.zenoh_fragments()))
-
-
 # ---------------------------------------------------------------------------- JSON helpers
 
 
@@ -144,37 +141,6 @@ def to_jsonable(value: Any) -> Any:
     if value is None or isinstance(value, bool | int | float | str):
         return value
     return repr(value)
-
-
-def query_json(session: Any, selector: str, timeout_s: float = 1.0) -> dict[str, Any]:
-    """Every JSON reply to `selector`, by replying key; error replies as ``{"error": ...}``."""
-    out: dict[str, Any] = {}
-    for reply in session.get(selector, timeout=timeout_s):
-        ok = reply.ok
-        if ok is not None:
-            try:
-                out[str(ok.key_expr)] = json.loads(ok.payload.to_bytes())
-            except ValueError as exc:
-                out[str(ok.key_expr)] = {"error": f"reply is not JSON: {exc}"}
-        else:
-            err = reply.err
-            replier = reply.replier_id
-            name = f"<error from {replier}>" if replier is not None else "<error>"
-            out[name] = {"error": err.payload.to_string() if err is not None else "unknown"}
-    return out
-
-
-def alive_services(
-    session: Any, robot: str = keys.DEFAULT_ROBOT, timeout_s: float = 1.0
-) -> set[str]:
-    """Names of the services whose liveliness token ``alive/{service}`` is present."""
-    names: set[str] = set()
-    for reply in session.liveliness().get(keys.alive("*", robot), timeout=timeout_s):
-        if reply.ok is not None:
-            name = keys.service_from_alive_key(str(reply.ok.key_expr))
-            if name:
-                names.add(name)
-    return names
 
 
 # ---------------------------------------------------------------------------- pieces
@@ -366,7 +332,7 @@ class Node:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 self._old_handlers[sig] = signal.signal(sig, self._on_signal)
         try:
-            self.session = open_session(self.conf)
+            self.session = open_session(self.conf.zenoh_fragments())
             self._started = time.monotonic()
             self.add_admin("status", lambda _req: self.status())
             self.add_admin("config", lambda _req: self._config_json)

@@ -19,9 +19,9 @@ import msgpack
 import numpy as np
 
 from protocol import Scan, encode, keys
-from services.runtime import alive_services, query_json
 from tests.deploy.test_run import _open_client
 from tests.transport.helpers import REPO, endpoint, output, process, wait_until
+from transport.session import alive_services, query_json
 
 FIG18 = REPO / "sim/scenarios/paper/fig18.toml"
 INPUT_KEYS = {

@@ -13,9 +13,9 @@ import pytest
 from deploy import cli
 from deploy.launch import resolve
 from protocol import keys
-from services.runtime import alive_services, query_json
 from tests.transport.helpers import endpoint, output, process, router, wait_until
 from tests.transport.test_swap import Feed
+from transport.session import alive_services, query_json
 
 
 def test_resolve_builds_the_graph_command_and_names_bad_requests() -> None:

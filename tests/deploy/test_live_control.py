@@ -23,9 +23,9 @@ from typing import Any
 import msgpack
 
 from protocol import keys
-from services.runtime import alive_services, query_json
 from tests.deploy.test_run import _open_client
 from tests.transport.helpers import REPO, endpoint, output, process, wait_until
+from transport.session import alive_services, query_json
 
 FIG27 = REPO / "sim/scenarios/paper/fig27.toml"
 

@@ -23,16 +23,16 @@ import pytest
 from deploy import cli
 from deploy.graph import load_graph
 from deploy.launch import LaunchError, is_wildcard, load_launch, parse_launch, plan_host
-from deploy.zenoh_config import (
+from protocol import keys
+from tests.deploy.netns import counts, launch_in, stop, veth_pair
+from tests.transport.helpers import REPO, wait_until
+from transport.config import (
     DEFAULT_HOST_LEASE_MS,
     HOST_CONNECT_RETRY,
     PROFILES,
     host_router,
     to_zenoh,
 )
-from protocol import keys
-from tests.deploy.netns import counts, launch_in, stop, veth_pair
-from tests.transport.helpers import REPO, wait_until
 
 LAUNCH_DIR = REPO / "deploy/launch"
 TWO_HOST = LAUNCH_DIR / "two-host.toml"

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from deploy.evaluate import eval_json, resolve_methods, run_all, run_pipeline
-from deploy.inprocess import FUSED, RunResult, truth_frame
+from deploy.evaluate import resolve_methods, run_all, run_pipeline
+from deploy.inprocess import truth_frame
 from deploy.recorder import (
     TRUTH,
     RunAccumulator,
@@ -18,6 +18,7 @@ from deploy.recorder import (
     describe_missing,
     truth_frame_of,
 )
+from deploy.results import FUSED, RunResult, eval_json
 from protocol import GroundTruth, ObjectReport, ReportedObject, Track, Tracks, decode, encode
 from services.convert import sample_to_truth
 from sim.scenario import load_scenario

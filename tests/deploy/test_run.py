@@ -12,14 +12,15 @@ import pytest
 import zenoh
 
 from deploy import cli
-from deploy.evaluate import eval_json, format_table, resolve_methods, run_all
+from deploy.evaluate import resolve_methods, run_all
 from deploy.graph import Graph, load_graph
 from deploy.launcher import RunOptions, command_for, connect_endpoint, plan, scored_methods
 from deploy.record import read_recording
-from deploy.zenoh_config import profile, to_zenoh
+from deploy.results import eval_json, format_table
 from protocol import keys
 from sim.scenario import load_scenario
 from tests.transport.helpers import REPO, endpoint, output, process, wait_until
+from transport.config import profile, to_zenoh
 
 FIG18 = REPO / "sim/scenarios/paper/fig18.toml"
 SPINE = {"Scan", "Odometry", "GroundTruth", "Pose", "PointWindow", "Features"}
@@ -116,7 +117,7 @@ def test_ctrl_c_stops_every_service_and_exits_130(tmp_path: Path) -> None:
     import os
     import signal
 
-    from services.runtime import query_json
+    from transport.session import query_json
 
     port = 27411
     scenario = short_scenario(tmp_path, 200)  # 20 s in real time: interrupted long before

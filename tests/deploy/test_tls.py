@@ -33,10 +33,10 @@ from deploy.launch import (
     plan_host,
 )
 from deploy.tls import TlsError, TlsFiles, make_certs, parse_hosts
-from deploy.zenoh_config import PROFILES, host_router, profile, to_zenoh
 from tests.deploy.netns import counts, launch_in, stop, veth_pair
 from tests.deploy.test_multihost import short_scenario
 from tests.transport.helpers import REPO, wait_until
+from transport.config import PROFILES, host_router, profile, to_zenoh
 
 TWO_HOST_TLS = REPO / "deploy/launch/two-host-tls.toml"
 FIG27 = REPO / "sim/scenarios/paper/fig27.toml"
@@ -392,7 +392,7 @@ def test_two_hosts_run_the_graph_over_mutual_tls(
 
 _PROBE = """
 import json, sys, time, zenoh
-from deploy.zenoh_config import profile, to_zenoh
+from transport.config import profile, to_zenoh
 s = zenoh.open(to_zenoh(profile("client", connect=[sys.argv[1]])))
 seen, end = set(), time.monotonic() + float(sys.argv[2])
 while time.monotonic() < end:

@@ -42,8 +42,8 @@ from protocol import (
     encode,
     keys,
 )
-from services.runtime import alive_services, query_json
 from tests.transport.helpers import endpoint, output, process, router, wait_until
+from transport.session import alive_services, query_json
 
 PORT = 27531
 """Zenoh router of the process test (27530 is test_render's recorded run)."""

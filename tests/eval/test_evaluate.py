@@ -11,8 +11,8 @@ from typing import Any
 import pytest
 
 from deploy import evaluate
-from deploy.evaluate import MethodSet, eval_json, resolve_methods, run_all
-from deploy.inprocess import RunResult
+from deploy.evaluate import MethodSet, resolve_methods, run_all
+from deploy.results import RunResult, eval_json
 from services.classifiers import registry
 from services.types import Detection
 from sim.scenario import load_scenario

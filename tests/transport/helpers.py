@@ -18,7 +18,7 @@ from typing import Any
 
 import zenoh
 
-from deploy.zenoh_config import profile, to_zenoh
+from transport.config import profile, to_zenoh
 
 REPO = Path(__file__).resolve().parents[2]
 

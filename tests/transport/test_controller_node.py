@@ -18,9 +18,9 @@ from protocol import Features, Pose, Track, Tracks, VelocityCommand, decode, enc
 from protocol.messages import Label
 from services.controller.core import ControllerConfig, plan
 from services.controller.node import ControllerNodeConfig, Watchdog, main, obstacles
-from services.runtime import query_json
 from services.types import PoseEstimate
 from tests.transport.helpers import client, endpoint, output, process, router, wait_until
+from transport.session import query_json
 
 REPO = Path(__file__).resolve().parents[2]
 

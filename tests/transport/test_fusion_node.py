@@ -21,8 +21,8 @@ from protocol.messages import Label
 from services.convert import reported_to_detection
 from services.fusion.core import Fusion
 from services.fusion.node import FusionNodeConfig, SeqGather, tracks_message
-from services.runtime import query_json
 from tests.transport.helpers import client, endpoint, output, process, router, wait_until
+from transport.session import query_json
 
 P = (100.0, 100.0)
 """An object two of three classifiers call dynamic."""
@@ -212,7 +212,7 @@ def test_fusion_node_votes_by_majority_changes_rule_by_admin_and_survives_garbag
 
 SILENT_CLASSIFIER = textwrap.dedent("""
     import sys, time, zenoh
-    from deploy.zenoh_config import profile, to_zenoh
+    from transport.config import profile, to_zenoh
     from protocol import keys
     s = zenoh.open(to_zenoh(profile("client", connect=[sys.argv[1]])))
     token = s.liveliness().declare_token(keys.alive("cba1"))

@@ -14,8 +14,9 @@ import pytest
 
 from deploy import cli
 from protocol import Odometry, Pose, Scan, decode, encode, keys
-from services.runtime import Node, NodeConfig, RateLimitedLog, SeqJoiner, query_json, to_jsonable
+from services.runtime import Node, NodeConfig, RateLimitedLog, SeqJoiner, to_jsonable
 from tests.transport.helpers import client, endpoint, output, process, router, wait_until
+from transport.session import query_json
 
 
 def _scan(seq: int) -> Scan:

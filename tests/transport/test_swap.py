@@ -24,8 +24,8 @@ from protocol import Message, decode, encode, keys
 from services.classifiers import registry
 from services.classifiers.node import SwapRequest, build_classifier, parse_swap_request
 from services.convert import data_to_scan, estimate_to_pose, segments_to_features
-from services.runtime import alive_services
 from tests.transport.helpers import REPO, endpoint, output, process, router, wait_until
+from transport.session import alive_services
 
 FIG18 = REPO / "sim/scenarios/paper/fig18.toml"
 PLUGIN_SRC = REPO / "tests/plugin_pkg/src"

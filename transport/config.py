@@ -1,4 +1,4 @@
-"""Zenoh session profiles as data (DESIGN §2 ``deploy/``: local, multi-host).
+"""Zenoh session profiles as data (design §2 ``transport/``: local, multi-host).
 
 The profiles (``docs/deploy.md`` says which to use where):
 
@@ -28,10 +28,9 @@ from __future__ import annotations
 
 import json
 from collections.abc import Mapping, Sequence
-from typing import TYPE_CHECKING, Any, Literal
-
-if TYPE_CHECKING:
-    from deploy.tls import TlsFiles
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
 
 DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
 """Where ``dynobs run`` listens and where nodes connect unless told otherwise."""
@@ -50,6 +49,20 @@ HOST_CONNECT_RETRY: dict[str, Any] = {
 after 250 ms, then doubling up to every 2 s, so a late host is linked within ~2 s."""
 
 Mode = Literal["router", "client", "peer"]
+
+
+@dataclass(frozen=True)
+class TlsFiles:
+    """One host's TLS material, as absolute paths (Zenoh opens them from its own cwd).
+
+    Made by ``dynobs launch --make-certs`` (:mod:`deploy.tls`)."""
+
+    ca: Path
+    """The CA certificate every peer's certificate must chain to."""
+    cert: Path
+    """This host's certificate, presented when listening and when connecting."""
+    key: Path
+    """This host's private key."""
 
 _COMMON: dict[str, Any] = {
     "scouting/multicast/enabled": False,

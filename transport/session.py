@@ -1,0 +1,94 @@
+"""The one way dynobs opens a Zenoh session, and the queries every tool shares.
+
+Modelled on zenoh-python's examples (``with zenoh.open(conf) as session:``): a profile from
+:mod:`transport.config` becomes a ``zenoh.Config`` here and nowhere else, and a failure to
+open (``zenoh.ZError``: an unreachable router, a port in use, refused credentials) becomes a
+:class:`TransportError` whose message says what was tried, so a command can print one line
+instead of a traceback::
+
+    with client_session("tcp/127.0.0.1:7447") as session:
+        names = alive_services(session, "r1")
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import zenoh
+
+from protocol import keys
+from transport.config import DEFAULT_LEASE_MS, profile, to_zenoh
+
+
+class TransportError(RuntimeError):
+    """A Zenoh session could not be opened; the message names the endpoints."""
+
+
+def _where(fragments: Mapping[str, Any]) -> str:
+    parts = []
+    for what in ("connect", "listen"):
+        endpoints = fragments.get(f"{what}/endpoints") or []
+        if endpoints:
+            parts.append(f"{what} {', '.join(endpoints)}")
+    return "; ".join(parts) or "no endpoints"
+
+
+def open_session(fragments: Mapping[str, Any]) -> Any:
+    """A session from profile `fragments` (:func:`transport.config.profile`, ...).
+
+    Raises :class:`TransportError` when Zenoh refuses: the router is not reachable, the
+    listen endpoint is taken, or the credentials are refused."""
+    try:
+        return zenoh.open(to_zenoh(fragments))
+    except zenoh.ZError as exc:
+        raise TransportError(f"cannot open a Zenoh session ({_where(fragments)}): {exc}") from exc
+
+
+def client_session(connect: str | Sequence[str], lease_ms: int = DEFAULT_LEASE_MS) -> Any:
+    """A client of the router(s) at `connect`: what every operator command opens."""
+    endpoints = [connect] if isinstance(connect, str) else list(connect)
+    return open_session(profile("client", connect=endpoints, lease_ms=lease_ms))
+
+
+def router_session(listen: str | Sequence[str], lease_ms: int = DEFAULT_LEASE_MS) -> Any:
+    """The embedded router of ``dynobs run`` (profile ``local-router``) on `listen`."""
+    endpoints = [listen] if isinstance(listen, str) else list(listen)
+    return open_session(profile("router", listen=endpoints, lease_ms=lease_ms))
+
+
+def is_transport_error(exc: BaseException) -> bool:
+    """Whether `exc` is Zenoh refusing a session or an operation (not a bug of ours)."""
+    return isinstance(exc, TransportError | zenoh.ZError)
+
+
+def query_json(session: Any, selector: str, timeout_s: float = 1.0) -> dict[str, Any]:
+    """Every JSON reply to `selector`, by replying key; error replies as ``{"error": ...}``."""
+    out: dict[str, Any] = {}
+    for reply in session.get(selector, timeout=timeout_s):
+        ok = reply.ok
+        if ok is not None:
+            try:
+                out[str(ok.key_expr)] = json.loads(ok.payload.to_bytes())
+            except ValueError as exc:
+                out[str(ok.key_expr)] = {"error": f"reply is not JSON: {exc}"}
+        else:
+            err = reply.err
+            replier = reply.replier_id
+            name = f"<error from {replier}>" if replier is not None else "<error>"
+            out[name] = {"error": err.payload.to_string() if err is not None else "unknown"}
+    return out
+
+
+def alive_services(
+    session: Any, robot: str = keys.DEFAULT_ROBOT, timeout_s: float = 1.0
+) -> set[str]:
+    """Names of the services whose liveliness token ``alive/{service}`` is present."""
+    names: set[str] = set()
+    for reply in session.liveliness().get(keys.alive("*", robot), timeout=timeout_s):
+        if reply.ok is not None:
+            name = keys.service_from_alive_key(str(reply.ok.key_expr))
+            if name:
+                names.add(name)
+    return names
