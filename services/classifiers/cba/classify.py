@@ -6,18 +6,15 @@
 - **Dynamic decoupling** (§3.1, Fig. 24): the vectors of a cluster are split by timestamp, and
   each sample's vectors into components. *Choice*: two vectors of one sample are linked when
   they are within the link distance *and* come from the same or neighbouring beams (the
-  window's beam column). On the sonar ring two walkers 12-19 px apart are as close as two
-  echoes of one object on neighbouring sonars; what tells them apart within one scan is a
-  sensor between them that sees neither (as a scan segmenter would). The link distance is
+  window's beam column): what tells two close walkers apart within one scan is a sensor
+  between them that sees neither (as a scan segmenter would). The link distance is
   ``decouple_link_px`` near the robot and grows with range beyond 43 px
-  (``decouple_link_rad``): neighbouring sonars' echoes on a far wall lie a beam spacing,
-  r tan 15 deg, apart, and a fixed 15 px split every wall beyond 56 px into single beams,
-  which made it "subdivide" and skip the standing-cluster test (on 40 random scenes that
-  cost CBA-I 0.05 and CBA-II 0.06 of F1). Beam indices are
-  compared without wrap-around, so an object straddling the last and first beam splits at
-  that sample. If the cluster subdivides in more than two samples, the components of the
-  first two successive subdivided samples seed the new clusters — each component of the
-  later sample joins the seed with the nearest centroid (the paper's nearest-neighbour
+  (``decouple_link_rad``), since neighbouring sonars' echoes on a far wall lie a beam
+  spacing, r tan 15 deg, apart (decision: docs/decisions/cba-decouple-link-range.md). Beam
+  indices are compared without wrap-around, so an object straddling the last and first beam
+  splits at that sample. If the cluster subdivides in more than two samples, the components
+  of the first two successive subdivided samples seed the new clusters — each component of
+  the later sample joins the seed with the nearest centroid (the paper's nearest-neighbour
   criterion) — and every other vector goes to the seed set it is Mahalanobis-closest to.
   (If no two subdivided samples are successive, the first two subdivided samples are used.)
 - **CBA-I_CLAS** (§2.3.2): sqrt(lambda_2)/sqrt(lambda_1) > kappa = 0.3 is dynamic.
@@ -40,29 +37,26 @@
   static surface is mostly below it, every object of the paper's speed range above it. A
   cluster seen in a single sample shows no motion and is static too. The test is skipped
   (the shape decides) when the cluster subdivides within some sample (the per-sample
-  components of the decoupling below): it then holds more than one object, as when one
+  components of the decoupling above): it then holds more than one object, as when one
   walker reaches where another was (Fig. 24) in too few samples for the decoupling, and the
   centroid of a mixture can stand still while both move. It is skipped too when the
   centroids scatter about their fitted line by more than ``still_max_scatter_px`` (RMS): a
   standing object's centroid wanders only by the cone jitter and a beam entering or leaving,
   whereas a cluster holding one walker's early samples and another's late ones (Fig. 24,
-  time-disjoint, so no sample subdivides) goes out and comes back. Not compensated for the
-  cone jitter r tan(cone/2): that jitter is not independent per sample (an echo keeps its
-  ray while the geometry changes slowly), and on the random suite widening the threshold by
-  it cost far more dynamic detections than static ones it removed (see the report).
+  time-disjoint, so no sample subdivides) goes out and comes back. The threshold is not
+  widened by the cone jitter r tan(cone/2): that jitter is not independent per sample (an
+  echo keeps its ray while the geometry changes slowly) (decision:
+  docs/decisions/cba-standing-cluster.md).
 - **PEMD needs a steady centroid** (our addition): a PEMD verdict stands only if the
   per-sample centroids also travel, at least ``pemd_min_speed_px_per_sample`` along their
   least-squares line and scattering about it (RMS, corrected for the two fitted degrees of
   freedom) by at most ``pemd_max_scatter_ratio`` times that speed; otherwise the cluster is
-  static with rule "unsteady". On the ring most PEMD false alarms are beams entering and
-  leaving a static surface, or every beam's hit landing a beam spacing along a slanted wall
-  for a sample or two: the ends pass, but the echoes as a whole jump once and stay. A moving
-  edge carries its centroid with it in every sample, also one sliding along itself (its ends
-  go, the middle follows). On 30 random scenes (seed 1, clusters attributed to their
-  majority owner as in ``bench.cba_figures``), CBA-I's PEMD said dynamic 350 times rightly
-  and 871 times wrongly; the requirement keeps 308 of the former and 198 of the latter. A
-  cluster that subdivides (two objects at one instant) is exempt, as from the
-  standing-cluster test.
+  static with rule "unsteady". Beams entering and leaving a static surface, or every beam's
+  hit landing a beam spacing along a slanted wall for a sample or two, pass the ends while
+  the echoes as a whole jump once and stay; a moving edge carries its centroid with it in
+  every sample, also one sliding along itself (its ends go, the middle follows). A cluster
+  that subdivides (two objects at one instant) is exempt, as from the standing-cluster test
+  (decision: docs/decisions/cba-pemd-steady-centroid.md).
 - **Time-based PEMD** (§2.3.3 with MBA-PEMD of §2.2.2): a line-like cluster is dynamic if one
   of its ends passes the place its other end held ``eps < n_th`` samples earlier. Per sample
   t the cluster's vectors are projected on its principal axis phi_1, giving a rear
@@ -125,7 +119,7 @@ class ClassifyConfig:
     sonars' echoes on one surface facing the robot lie r tan 15 deg = 0.27 r apart on the
     ring, so a fixed distance splits every far wall into single beams. 0.35 leaves a margin
     for slanted surfaces and stays below ``decouple_link_px`` out to 43 px, where the walkers
-    of Fig. 24 are. 0 disables the scaling."""
+    of Fig. 24 are. 0 disables the scaling (decision: docs/decisions/cba-decouple-link-range.md)."""
     decouple_min_split_samples: int = 3
     """Decouple when the cluster subdivides in at least this many samples ("more than
     two", §3.1)."""
@@ -157,8 +151,8 @@ class ClassifyConfig:
     px/sample). 0 disables the test (module doc, "standing clusters")."""
     still_max_scatter_px: float = 3.5
     """The standing-cluster test applies only when the per-sample centroids lie within this
-    RMS distance of their fitted line (module doc); chosen on the random suite, where the
-    centroids of static objects scatter by ~2.7 px (median), mixtures of two walkers more."""
+    RMS distance of their fitted line (module doc; decision:
+    docs/decisions/cba-standing-cluster.md)."""
     pemd_min_speed_px_per_sample: float = 2.0
     """A PEMD verdict needs the per-sample centroids to move at least this fast along their
     fitted line (module doc, "PEMD needs a steady centroid"). 0 disables the requirement."""
