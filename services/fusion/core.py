@@ -10,11 +10,11 @@ The paper stops at per-method labels; fusing them is dynobs' addition. Per sampl
 2. **Vote.** Each method that answered for this sample votes on each candidate: its own label
    when it reported the object; a *dynamic-only* method (STA reports only dynamic objects,
    paper §2.1) that did not report it votes ``static``; any other method that did not see it
-   abstains. The rule is one of ``majority`` (the default, as issue #6 asks: dynamic when
-   more than half of the votes are dynamic), ``evidence`` (below), ``weighted`` (per-method
-   weights; the weight of a rotation-sensitive method is multiplied by
-   ``rotation_weight_factor`` while |ω| exceeds ``rotation_threshold_rad`` — paper §3.2.1:
-   STA "is however susceptible to rotation"), ``any`` or ``unanimous``.
+   abstains. The rule is one of ``majority`` (the default: dynamic when more than half of
+   the votes are dynamic; decision: docs/decisions/fusion-default-majority.md), ``evidence``
+   (below), ``weighted`` (per-method weights; the weight of a rotation-sensitive method is
+   multiplied by ``rotation_weight_factor`` while |ω| exceeds ``rotation_threshold_rad`` —
+   paper §3.2.1: STA "is however susceptible to rotation"), ``any`` or ``unanimous``.
 3. **Track.** Candidates are assigned to tracks by gated Hungarian assignment on the
    Mahalanobis distance of the centre to each track's predicted position (chi-square gate,
    2 dof). Lifecycle: a new track is ``tentative``; after ``confirm_hits`` updates it is
@@ -31,22 +31,16 @@ at the cap needs two strongly dissenting samples to flip), so ``label_hysteresis
 applied on top. A rotation-sensitive method's ratios are scaled by ``rotation_weight_factor``
 while turning, as its weight is under ``weighted``. The confidence is ``sigmoid(|L|)``.
 
-Why it exists (issue #7: fusion must beat the ``kf`` baseline; ``majority`` does not).
-Measured on ``dynobs eval --suite random --count 30 --seed 1`` replayed offline, majority
-lost to kf (F1 0.54 vs 0.65) because (a) almost all of its misses were tracks *on* the moving
-object labelled static: STA's silence counted as a static vote although STA is silent on 89 %
-of the moving candidates (and 98 % of static ones: its silence carries almost no
-information), and MBA says ``static`` on half of the moving ones; (b) most false alarms came
-from CBA-I and CBA-II agreeing ``dynamic`` on static objects (each does so on 26-30 % of static
-candidates, and they err together, sharing the clustering). Per-method likelihood ratios
-measured there (and a logistic fit of truth on the votes, which accounts for the CBA
-correlation) gave the default table: kf and MBA ``dynamic`` are strong (MBA is the least
+The evidence rule exists because the majority vote does worse than the ``kf`` baseline:
+STA's silence (it reports only dynamic objects, paper §2.1) says almost nothing, and CBA-I and
+CBA-II, sharing the clustering, err together. Its default table holds per-method likelihood
+ratios measured on procedural scenes: kf and MBA ``dynamic`` are strong (MBA is the least
 *sensitive* method, paper §3.2, but rarely wrong when it claims motion), STA ``dynamic`` is
 strong and its silence is 0, CBA ``dynamic`` adds little beyond what the other CBA says while
 their ``static`` is informative (paper §3.2 finds CBA-I the most reliable under rotation; here
-that shows as its static vote). Accumulating over the track instead of deciding each sample
-added ~0.05 F1. The same table, not tuned on it, also raises the paper suite (0.67 -> 0.80).
-The other rules are unchanged and selectable at runtime. Plugins get ``default_evidence``.
+that shows as its static vote). Plugins get ``default_evidence`` (decision:
+docs/decisions/fusion-evidence-table.md). The other rules are unchanged and selectable at
+runtime.
 """
 
 from __future__ import annotations
@@ -71,7 +65,7 @@ class FusionConfig:
 
     vote_rule: VoteRule = "majority"
     """How per-method labels become one label; changeable at runtime. ``majority`` is the
-    default issue #6 asks for; ``evidence`` scores better (module docstring)."""
+    default; ``evidence`` scores better (decision: docs/decisions/fusion-default-majority.md)."""
     weights: Mapping[str, float] = field(
         default_factory=lambda: {"sta": 1.0, "mba": 0.8, "cba1": 1.2, "cba2": 1.0}
     )
@@ -94,8 +88,9 @@ class FusionConfig:
         }
     )
     """Evidence rule: per method, the log-likelihood ratio (dynamic : static) that a
-    ``dynamic`` and a ``static`` report carry; silence carries 0. Measured, see the module
-    docstring. The second entry of a dynamic-only method is what its silence carries."""
+    ``dynamic`` and a ``static`` report carry; silence carries 0 (decision:
+    docs/decisions/fusion-evidence-table.md). The second entry of a dynamic-only method is what
+    its silence carries."""
     default_evidence: tuple[float, float] = (1.0, -1.0)
     """Evidence of a method not listed in ``evidence`` (a plugin): a symmetric, moderate vote."""
     evidence_bias: float = -0.5
@@ -403,7 +398,8 @@ class Fusion:
 
     def _hysteresis(self) -> int:
         # The evidence rule's decision is already a decayed sum over samples: one dissenting
-        # sample cannot undo it, and a second count on top only delayed detections (measured).
+        # sample cannot undo it, and a second count on top only delays detections (decision:
+        # docs/decisions/fusion-evidence-table.md).
         return 1 if self.config.vote_rule == "evidence" else self.config.label_hysteresis
 
     def _apply_label(self, t: _Track, label: Label, conf: float) -> None:
