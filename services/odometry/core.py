@@ -179,8 +179,8 @@ def cone_edge_sides(
       (first) minimum; the tied others lean towards it.
     * The paper's runs are the readings of one object (Fig. 29), so a run is also broken at a
       range jump above :func:`range_jump_threshold_px` (the feature extractor's Fig. 8a
-      criterion): the two sides are different objects with their own minima. On the paper
-      scenarios (noise free) this lowers the mean projection error by a further 15–40 %.
+      criterion): the two sides are different objects with their own minima (decision:
+      docs/decisions/odometry-cone-runs-break-at-jumps.md).
     * Exact comparisons, no tolerance: a noise wiggle near a minimum can only turn an edge ray
       into a centre ray there, which keeps the paper's 5° bound.
     """

@@ -53,8 +53,8 @@ class ClusConfig:
     """Pseudo-vector count w of that prior; its pull fades as 1/n."""
     neighbours: int = 8
     """Length of the precomputed nearest-neighbour list per vector (search speed only: a
-    longer list costs more to build, a shorter one falls back more often; 6-8 was fastest
-    on the ring and the 90/360-beam fans)."""
+    longer list costs more to build, a shorter one falls back more often; decision:
+    docs/decisions/cba-clus-neighbour-list.md)."""
 
     def __post_init__(self) -> None:
         if not self.v_th_init_px > 0:

@@ -30,9 +30,8 @@ Choices where the paper is silent:
   the paper does, when every end in its window is true; else to an end that is true all
   through the window; else, for edges of two or more echoes, to the edge's line
   (:func:`~.pdmd.pdmd_line_rates`) if its direction held steady; else it does not judge
-  (partial 0). A clipped end or
-  centre slides with the robot, which is motion to both schemes: on the paper's Fig. 21 this
-  is where a static wall beside the turning robot looked dynamic.
+  (partial 0). A clipped end or centre slides with the robot, which is motion to both
+  schemes (decision: docs/decisions/mba-clipped-ends.md).
 - Merges: when an edge is contested by a track that lost its own edge this sample (two
   objects seen as one, :mod:`.tracker`) and the two tracks disagree on their label, the winner
   is restarted with no history, no evidence and no held verdict.
@@ -300,8 +299,8 @@ class MbaClassifier(Classifier):
         self._ring = False
 
     def _is_ring(self, bearings_rad: np.ndarray) -> bool:
-        """is_full_ring of the scan's bearings, recomputed only when they change (np.unwrap
-        on every sample was a tenth of the MBA's time; the bearings are fixed per sensor)."""
+        """is_full_ring of the scan's bearings, recomputed only when they change: the
+        bearings are fixed per sensor (decision: docs/decisions/same-results-less-time.md)."""
         key = bearings_rad.tobytes()
         if key != self._ring_key:
             self._ring_key = key

@@ -77,17 +77,15 @@ class DatasetConfig:
     holdout_fraction: float = 0.2
     """Share of episodes (the last ones) kept out of training for the confusion matrix."""
     static_side_px: float = 55.0
-    """Static objects are centred up to this far either side of the robot's path. Widening
-    it to the random scenes' 80 px (with walls of 30-100 px and crossings up to 50 px off the
-    path) was measured: held-out accuracy 0.826, random-suite F1 (straight) 0.379 against
-    0.389, and Fig. 19's [7, 0] and [8, 0] no longer dynamic; so the defaults stay."""
+    """Static objects are centred up to this far either side of the robot's path (paper
+    silent; decision: docs/decisions/sta-training-static-side.md)."""
     wall_length_px: tuple[float, float] = (40.0, 100.0)
     """Length range of static walls, at any orientation (up to Fig. 3c's 100 px; longer ones
     met at a grazing angle close in on a side sensor as fast as Fig. 18's walker, see the
     module doc)."""
     meet_side_px: float = 30.0
     """A dynamic object's course crosses at most this far either side of the robot's path
-    (§2.1: "at various orientations"); see ``static_side_px`` for a wider setting tried."""
+    (§2.1: "at various orientations"; decision: docs/decisions/sta-training-static-side.md)."""
 
     def __post_init__(self) -> None:
         if self.episodes < 2:

@@ -32,8 +32,8 @@ class NetworkConfig:
     """Shape and training schedule of the RPROP network (§2.1; sizes are this project's)."""
 
     hidden_units: int = 10
-    """tanh units in the single hidden layer (Fig. 2 shows a small MLP; with 8 the fit
-    smooths Fig. 18's [2, 3] at 3.2 px/sample to just under 0.5, with 10 it holds)."""
+    """tanh units in the single hidden layer (Fig. 2 shows a small MLP of unstated size;
+    decision: docs/decisions/sta-hidden-units.md)."""
     epochs: int = 3000
     """Full-batch RPROP iterations; the error curve (Fig. 6) is flat well before this."""
     seed: int = 0
