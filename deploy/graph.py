@@ -78,6 +78,9 @@ class ServiceSpec:
     """Skipped (with a warning) when `module` is not installed."""
     needs_goal: bool = False
     """Started only for a goal-driven scenario (a scripted robot has nothing to steer to)."""
+    restart: bool = False
+    """``restart = "always"``: the supervisor restarts it when it dies (design §11); otherwise
+    ("never", the default) its death is reported, and ends the run if it is on the spine."""
 
     def installed(self) -> bool:
         try:
@@ -213,8 +216,10 @@ def _port(raw: Any, where: str) -> Port:
 
 
 _SERVICE_FIELDS = {
-    "name", "module", "inputs", "outputs", "args", "doc", "per_method", "optional", "needs_goal"
+    "name", "module", "inputs", "outputs", "args", "doc", "per_method", "optional", "needs_goal",
+    "restart",
 }
+RESTART_POLICIES = ("always", "never")
 
 
 def parse_graph(data: Mapping[str, Any], source: str = "<memory>") -> Graph:
@@ -239,6 +244,10 @@ def parse_graph(data: Mapping[str, Any], source: str = "<memory>") -> Graph:
         for flag in ("per_method", "optional", "needs_goal"):
             if not isinstance(raw.get(flag, False), bool):
                 raise GraphError(f"{where}.{flag}: must be true or false")
+        restart = raw.get("restart", "never")
+        if restart not in RESTART_POLICIES:
+            raise GraphError(f"{where}.restart: must be one of {', '.join(RESTART_POLICIES)}, "
+                             f"got {restart!r}")
         services.append(
             ServiceSpec(
                 name=raw["name"],
@@ -254,6 +263,7 @@ def parse_graph(data: Mapping[str, Any], source: str = "<memory>") -> Graph:
                 per_method=raw.get("per_method", False),
                 optional=raw.get("optional", False),
                 needs_goal=raw.get("needs_goal", False),
+                restart=restart == "always",
             )
         )
     return Graph(tuple(services), source)

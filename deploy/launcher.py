@@ -45,119 +45,50 @@ import argparse
 import contextlib
 import dataclasses
 import logging
-import os
 import signal
-import subprocess
 import sys
-import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any
 
 from deploy.graph import DEFAULT_GRAPH, Graph, ServiceSpec, load_graph
+from deploy.status import counts_table, status_line
+from deploy.supervisor import (
+    ALWAYS,
+    NEVER,
+    ProcessSpec,
+    ServiceFailed,
+    Supervisor,
+    say,
+    warn,
+)
 from protocol import keys
 from transport.config import DEFAULT_ROUTER_ENDPOINT
-from transport.session import router_session
+from transport.session import alive_services, query_json, router_session
 
 if TYPE_CHECKING:
+    from deploy.recorder import Recorder
     from deploy.results import RunResult
     from sim.scenario import Scenario
 
 log = logging.getLogger("dynobs.launcher")
+SIMULATOR = "simulator"
+"""The source of every sample: started last, once everything downstream is listening."""
 
 DEFAULT_SCENARIO = Path(__file__).resolve().parent.parent / "sim/scenarios/paper/fig18.toml"
-_print_lock = threading.Lock()
 
 
-def say(line: str, stream: IO[str] | None = None) -> None:
-    with _print_lock:
-        print(line, file=stream or sys.stdout, flush=True)
+def check_classifier(method: str) -> None:
+    """Build `method` once: a typo or a missing weight file fails here, not as a dead process
+    after everything else started. ValueError if it calls itself by another name."""
+    from services.classifiers import registry
 
-
-@dataclass
-class Child:
-    """One service process and the thread that prefixes its output."""
-
-    name: str
-    proc: subprocess.Popen[str]
-    reader: threading.Thread
-    stopped_by_us: bool = False
-    killed: bool = False
-
-    @property
-    def returncode(self) -> int | None:
-        return self.proc.poll()
-
-
-def _pump(name: str, stream: IO[str], width: int) -> None:
-    for line in stream:
-        say(f"{name:>{width}} | {line.rstrip()}")
-    stream.close()
-
-
-def _load_prctl() -> Any:
-    if sys.platform != "linux":
-        return None
-    try:
-        import ctypes
-
-        return ctypes.CDLL(None, use_errno=True).prctl
-    except (OSError, AttributeError):
-        return None
-
-
-# Looked up once here: the child may run nothing but this foreign call between fork and exec
-# (the launcher has threads, so an import there could deadlock on a lock held at fork).
-_PRCTL = _load_prctl()
-_PR_SET_PDEATHSIG = 1
-
-
-def _die_with_parent() -> None:
-    """In the child, before exec: SIGTERM when the launcher dies, even by SIGKILL, so no
-    service outlives it and rejoins the next run's router on the same port (Linux only)."""
-    _PRCTL(_PR_SET_PDEATHSIG, int(signal.SIGTERM))
-
-
-def spawn(name: str, argv: Sequence[str], width: int) -> Child:
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen(
-        list(argv),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        stdin=subprocess.DEVNULL,
-        text=True,
-        env=env,
-        # Own process group: a terminal Ctrl-C reaches only the launcher, which then stops
-        # the services in order instead of all of them racing each other.
-        start_new_session=True,
-        preexec_fn=_die_with_parent if _PRCTL is not None else None,
-    )
-    assert proc.stdout is not None
-    reader = threading.Thread(target=_pump, args=(name, proc.stdout, width), daemon=True)
-    reader.start()
-    return Child(name, proc, reader)
-
-
-def stop_children(children: Sequence[Child], grace_s: float = 5.0,
-                  sig: signal.Signals = signal.SIGTERM) -> None:
-    """`sig` to each live child, wait up to `grace_s` in all, SIGKILL what is left."""
-    for c in children:
-        if c.proc.poll() is None:
-            c.stopped_by_us = True
-            with contextlib.suppress(ProcessLookupError):
-                c.proc.send_signal(sig)
-    deadline = time.monotonic() + grace_s
-    for c in children:
-        try:
-            c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            c.killed = True
-            c.proc.kill()
-            c.proc.wait()
-    for c in children:
-        c.reader.join(timeout=2.0)
+    classifier = registry.create(method)
+    if classifier.name != method:
+        raise ValueError(f"classifier registered as {method!r} calls itself "
+                         f"{classifier.name!r}")
 
 
 def loadable_methods(requested: Sequence[str] | None) -> list[str]:
@@ -328,49 +259,6 @@ def score_table(result: RunResult) -> str:
     return format_table(doc, [result])
 
 
-def status_line(statuses: dict[str, Any], elapsed_s: float) -> str:
-    parts = [f"[{elapsed_s:5.1f}s]"]
-    for _key, st in sorted(statuses.items()):
-        if "keys" not in st:
-            continue
-        pub = sum(c["published"] for c in st["keys"].values())
-        rej = sum(c["rejected"] for c in st["keys"].values())
-        parts.append(f"{st['service']} {pub}" + (f" (rej {rej})" if rej else ""))
-    return " | ".join(parts)
-
-
-def counts_table(statuses: dict[str, Any]) -> str:
-    """Per service and key: received / published / rejected / dropped."""
-    rows = [("service", "key", "received", "published", "rejected", "dropped")]
-    notes = []
-    for _, st in sorted(statuses.items(), key=lambda kv: str(kv[1].get("service", kv[0]))):
-        if "keys" not in st:
-            notes.append(f"{kv_name(st)}: {st.get('error', 'no status')}")
-            continue
-        prefix = keys.robot_prefix(st.get("robot", keys.DEFAULT_ROBOT)) + "/"
-        for k, c in sorted(st["keys"].items()):
-            rows.append((st["service"], k.removeprefix(prefix), str(c["received"]),
-                         str(c["published"]), str(c["rejected"]), str(c["dropped"])))
-        if st.get("lockstep_timeouts"):
-            notes.append(f"{st['service']}: {st['lockstep_timeouts']} lockstep timeouts, "
-                         f"missing {st.get('lockstep_missing')}")
-        if st.get("last_error"):
-            notes.append(f"{st['service']}: last error: {st['last_error']}")
-    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-    lines = ["  ".join(cell.ljust(w) if i < 2 else cell.rjust(w)
-                       for i, (cell, w) in enumerate(zip(r, widths, strict=True)))
-             for r in rows]
-    return "\n".join(lines + notes)
-
-
-def kv_name(st: dict[str, Any]) -> str:
-    return str(st.get("service", "?"))
-
-
-def _sigterm_as_interrupt(_signum: int, _frame: Any) -> None:
-    raise KeyboardInterrupt
-
-
 @dataclass(frozen=True)
 class RunOutcome:
     """What :func:`execute` returns: the exit status and, when recorded, the scored run."""
@@ -391,13 +279,12 @@ def run(opts: RunOptions) -> int:
 
 
 def report_end(
-    statuses: dict[str, Any] | None,
+    statuses: Mapping[str, Any] | None,
     recorded: RunResult | None,
     missing: Mapping[str, Sequence[int]] | None,
-    children: Sequence[Child],
-    failed: list[str],
+    supervisor: Supervisor,
 ) -> None:
-    """Print the end-of-run tables and add every child that exited badly to `failed`."""
+    """Print the end-of-run tables; every child that exited badly is added to its failed."""
     from deploy.recorder import describe_missing
 
     if statuses:
@@ -405,170 +292,165 @@ def report_end(
     if recorded is not None:
         say(score_table(recorded))
         if missing:
-            say("warning: the recorder did not receive everything, so the score is not the "
-                "whole run's:\n" + describe_missing(missing), sys.stderr)
-    for c in children:
-        if c.name not in failed and (c.killed or c.proc.returncode not in (0, None)):
-            failed.append(c.name)
-            say(f"error: {c.name} exited with status {c.proc.returncode}"
-                + (" after SIGKILL" if c.killed else ""), sys.stderr)
+            warn("warning: the recorder did not receive everything, so the score is not the "
+                 "whole run's:\n" + describe_missing(missing))
+    restarts = supervisor.restarts()
+    if restarts:
+        warn("restarted: " + ", ".join(f"{n} ×{k}" for n, k in sorted(restarts.items())))
+    supervisor.report_exits()
 
 
-def execute(opts: RunOptions) -> RunOutcome:
-    """:func:`run`, also returning the recording (for ``dynobs eval --pipeline``)."""
-    if threading.current_thread() is threading.main_thread():
-        # The services live in their own process groups; a SIGTERM to the launcher must still
-        # stop them, so treat it like Ctrl-C.
-        signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
+def process_specs(g: Graph, opts: RunOptions,
+                  only: Collection[str] | None = None) -> list[ProcessSpec]:
+    """The graph's services (or those named in `only`) as the supervisor runs them, the
+    simulator last.
 
-    from deploy.recorder import SERVICE as RECORDER
-    from deploy.recorder import Recorder, RunAccumulator
+    The spine (every service that is neither per-method nor optional) is essential: its
+    death ends the run. The rest may die without ending it (fusion stops waiting for a dead
+    classifier; the controller's watchdog stops the robot when fusion dies); each one's
+    ``restart`` policy comes from the graph (design §11)."""
+    specs = [
+        ProcessSpec(s.name, tuple(command_for(s, opts, g)),
+                    policy=ALWAYS if s.restart else NEVER,
+                    essential=not (s.per_method or s.optional))
+        for s in g.services if only is None or s.name in only
+    ]
+    return sorted(specs, key=lambda spec: spec.name == SIMULATOR)
+
+
+def observer_specs(opts: RunOptions) -> list[ProcessSpec]:
+    """``--record`` and ``--viz``: processes outside the graph, stopped first with SIGINT so
+    that the file is finished and the last sample shown."""
+    endpoint = connect_endpoint(opts.listen)
+    common = ("--connect", endpoint, "--robot", opts.robot)
+    specs = []
+    if opts.record is not None:
+        from deploy.record import SERVICE as RECORD
+
+        specs.append(ProcessSpec(RECORD, (sys.executable, "-m", "deploy.record",
+                                          str(opts.record), *common),
+                                 stop_first=True, stop_signal=signal.SIGINT, stop_grace_s=30.0))
+    if opts.viz:
+        from deploy.viz import SERVICE as VIZ
+
+        specs.append(ProcessSpec(VIZ, (sys.executable, "-m", "deploy.viz", *common,
+                                       "--port", str(opts.viz_port)),
+                                 stop_first=True, stop_signal=signal.SIGINT, stop_grace_s=10.0))
+    return specs
+
+
+def _prepare(opts: RunOptions) -> tuple[Scenario, list[str], Graph] | RunOutcome:
+    """The scenario, the methods and the graph to run, or the exit-2 outcome saying why."""
     from sim.scenario import ScenarioError, load_scenario
-    from transport.session import query_json
 
     if not opts.scenario.is_file():
-        say(f"error: scenario {opts.scenario} not found", sys.stderr)
+        warn(f"error: scenario {opts.scenario} not found")
         return RunOutcome(2)
     try:
         scenario = load_scenario(opts.scenario)
         methods = loadable_methods(opts.methods)
-        template = load_graph(opts.graph)
-        g, warnings = plan(template, opts, methods, scenario)
+        g, warnings = plan(load_graph(opts.graph), opts, methods, scenario)
     except (ScenarioError, ValueError) as exc:
-        say(f"error: {exc}", sys.stderr)
+        warn(f"error: {exc}")
         return RunOutcome(2)
     for w in warnings:
-        say(f"warning: {w}", sys.stderr)
-    width = max(len(s.name) for s in g.services)
+        warn(f"warning: {w}")
+    return scenario, methods, g
+
+
+def _scoring_recorder(opts: RunOptions, scenario: Scenario, g: Graph) -> Recorder:
+    from deploy.recorder import Recorder, RunAccumulator
+
+    accumulator = RunAccumulator(scenario.name, scenario.samples, tuple(scored_methods(g)),
+                                 float(scenario.robot.radius))
+    recorder = Recorder(accumulator, connect_endpoint(opts.listen), opts.robot)
+    recorder.__enter__()
+    return recorder
+
+
+def _until_done(sup: Supervisor, session: Any, opts: RunOptions,
+                recorder: Recorder | None) -> None:
+    """Poll the supervisor and print a status line per interval until the simulator is done."""
+    admin_all = keys.admin("*", "status", opts.robot)
+    started = time.monotonic()
+    next_line = started + opts.status_interval_s
+    while True:
+        sup.poll()
+        st = query_json(session, keys.admin(SIMULATOR, "status", opts.robot), 0.5)
+        sim_status: dict[str, Any] = next(iter(st.values()), {})
+        if sim_status.get("done"):
+            return
+        if recorder is not None:
+            recorder.drain()  # keeps the decoding spread over the run
+        if time.monotonic() >= next_line:
+            say(status_line(query_json(session, admin_all, 0.5), time.monotonic() - started))
+            next_line += opts.status_interval_s
+        time.sleep(0.2)
+
+
+def execute(opts: RunOptions) -> RunOutcome:
+    """:func:`run`, also returning the recording (for ``dynobs eval --pipeline``)."""
+    from deploy.recorder import SERVICE as RECORDER
+
+    prepared = _prepare(opts)
+    if isinstance(prepared, RunOutcome):
+        return prepared
+    scenario, methods, g = prepared
     say(f"dynobs run: {opts.scenario.name}, methods {', '.join(methods) or 'none'}, "
         f"{'realtime' if opts.realtime else 'lockstep'}, "
         f"{'closed' if any(s.name == 'controller' for s in g.services) else 'open'} loop, "
         f"router {opts.listen}")
-
     session = router_session(opts.listen)
-    children: list[Child] = []
-    interrupted = False
-    finished = False
-    failed: list[str] = []
+    sup = Supervisor(lambda: alive_services(session, opts.robot, timeout_s=0.5),
+                     width=max(len(s.name) for s in g.services))
+    interrupted = finished = False
     final: dict[str, Any] = {}
-    started = time.monotonic()
     recorder: Recorder | None = None
-    mcap: Child | None = None
-    viewer: Child | None = None
     recorded: RunResult | None = None
     missing: dict[str, list[int]] = {}
-
-    def alive() -> set[str]:
-        from transport.session import alive_services
-
-        return alive_services(session, opts.robot, timeout_s=0.5)
-
-    def check_children() -> None:
-        for c in children:
-            rc = c.proc.poll()
-            if rc is not None and not c.stopped_by_us and c.name not in failed:
-                failed.append(c.name)
-                say(f"error: {c.name} exited with status {rc}", sys.stderr)
-
-    try:
-        want = set(opts.wait_for)
-        if opts.record is not None:
-            from deploy.record import SERVICE as RECORD
-
-            mcap = spawn(RECORD, [sys.executable, "-m", "deploy.record", str(opts.record),
-                                  "--connect", connect_endpoint(opts.listen),
-                                  "--robot", opts.robot], width)
-            children.append(mcap)
-            want.add(RECORD)
-        if opts.viz:
-            from deploy.viz import SERVICE as VIZ
-
-            viewer = spawn(VIZ, [sys.executable, "-m", "deploy.viz",
-                                 "--connect", connect_endpoint(opts.listen),
-                                 "--robot", opts.robot, "--port", str(opts.viz_port)], width)
-            children.append(viewer)
-            want.add(VIZ)
-        if opts.score:
-            accumulator = RunAccumulator(scenario.name, scenario.samples,
-                                         tuple(scored_methods(g)), float(scenario.robot.radius))
-            recorder = Recorder(accumulator, connect_endpoint(opts.listen), opts.robot)
-            recorder.__enter__()
-            want.add(RECORDER)
-        others = [s for s in g.services if s.name != "simulator"]
-        for s in others:
-            children.append(spawn(s.name, command_for(s, opts, g), width))
-        deadline = time.monotonic() + opts.start_timeout_s
-        want |= {s.name for s in others}
-        while want - alive():
-            check_children()
-            if failed:
-                raise RuntimeError("a service failed to start")
-            if time.monotonic() > deadline:
-                failed.extend(sorted(want - alive()))
-                raise RuntimeError(f"services not up after {opts.start_timeout_s:g} s: "
-                                   f"{sorted(want - alive())}")
-            time.sleep(0.1)
-        sim_spec = g.service("simulator")
-        sim = spawn("simulator", command_for(sim_spec, opts, g), width)
-        children.append(sim)
-        admin_all = keys.admin("*", "status", opts.robot)
-        next_line = time.monotonic() + opts.status_interval_s
-        # Once running, a classifier, fusion or the controller may die without ending the run
-        # (fusion stops waiting for a dead classifier; the controller's watchdog stops the
-        # robot when fusion dies): it is reported and makes the exit status 1. The spine
-        # cannot do without any of its stages.
-        essential = {s.name for s in template.services if not (s.per_method or s.optional)}
-        while True:
-            check_children()
-            if essential & set(failed):
-                raise RuntimeError("a service failed")
-            st = query_json(session, keys.admin("simulator", "status", opts.robot), 0.5)
-            sim_status: dict[str, Any] = next(iter(st.values()), {})
-            if sim_status.get("done"):
-                break
+    services = process_specs(g, opts)
+    with sup:
+        try:
+            observers = observer_specs(opts)
+            sup.start_all(observers)
+            want = set(opts.wait_for) | {o.name for o in observers}
+            if opts.score:
+                recorder = _scoring_recorder(opts, scenario, g)
+                want.add(RECORDER)
+            sup.start_all(services[:-1])
+            want |= {s.name for s in services[:-1]}
+            sup.wait_alive(want, opts.start_timeout_s)
+            sup.start(services[-1])
+            _until_done(sup, session, opts, recorder)
+            finished = True
+            if opts.realtime:
+                time.sleep(0.5)  # the last sample through the pipeline before the counts
+            final = query_json(session, keys.admin("*", "status", opts.robot), 1.0)
             if recorder is not None:
-                recorder.drain()  # keeps the decoding spread over the run
-            if time.monotonic() >= next_line:
-                say(status_line(query_json(session, admin_all, 0.5), time.monotonic() - started))
-                next_line += opts.status_interval_s
-            time.sleep(0.2)
-        finished = True
-        if opts.realtime:
-            # Let the last sample through the pipeline before reading the counts.
-            time.sleep(0.5)
-        final = query_json(session, admin_all, 1.0)
-        if recorder is not None:
-            recorder.wait_complete(opts.record_timeout_s)
-    except KeyboardInterrupt:
-        interrupted = True
-        say("interrupted, stopping services", sys.stderr)
-    except RuntimeError as exc:
-        say(f"error: {exc}", sys.stderr)
-    finally:
-        if not final and not interrupted:
-            with contextlib.suppress(Exception):
-                final = query_json(session, keys.admin("*", "status", opts.robot), 1.0)
-        if mcap is not None:
-            stop_children([mcap], 30.0, signal.SIGINT)
-        if viewer is not None:
-            stop_children([viewer], 10.0, signal.SIGINT)
-        stop_children(children)
-        if recorder is not None:
-            recorder.drain()
-            if finished:
-                recorded = recorder.accumulator.result()
-                missing = recorder.accumulator.missing()
-            recorder.close()
-        session.close()
-    report_end(final, recorded, missing, children, failed)
+                recorder.wait_complete(opts.record_timeout_s)
+        except KeyboardInterrupt:
+            interrupted = True
+            warn("interrupted, stopping services")
+        except ServiceFailed as exc:
+            warn(f"error: {exc}")
+        finally:
+            if not final and not interrupted:
+                with contextlib.suppress(Exception):
+                    final = query_json(session, keys.admin("*", "status", opts.robot), 1.0)
+            sup.stop_all()
+            if recorder is not None:
+                recorder.drain()
+                if finished:
+                    recorded = recorder.accumulator.result()
+                    missing = recorder.accumulator.missing()
+                recorder.close()
+            session.close()
+    report_end(final, recorded, missing, sup)
     if interrupted:
-        code = 130
-    elif failed:
-        say(f"failed: {', '.join(failed)}", sys.stderr)
-        code = 1
-    else:
-        code = 0
-    return RunOutcome(code, recorded, missing, final)
+        return RunOutcome(130, recorded, missing, final)
+    if sup.failed:
+        warn(f"failed: {', '.join(sup.failed)}")
+    return RunOutcome(1 if sup.failed else 0, recorded, missing, final)
 
 
 def add_parser(subparsers: Any) -> None:

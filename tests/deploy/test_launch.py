@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from deploy import cli
-from deploy.launch import resolve
+from deploy.attach import resolve
 from protocol import keys
 from tests.transport.helpers import endpoint, output, process, router, wait_until
 from tests.transport.test_swap import Feed

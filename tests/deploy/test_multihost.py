@@ -22,7 +22,8 @@ import pytest
 
 from deploy import cli
 from deploy.graph import load_graph
-from deploy.launch import LaunchError, is_wildcard, load_launch, parse_launch, plan_host
+from deploy.host_plan import plan_host
+from deploy.launch_file import LaunchError, is_wildcard, load_launch, parse_launch
 from protocol import keys
 from tests.deploy.netns import counts, launch_in, stop, veth_pair
 from tests.transport.helpers import REPO, wait_until

@@ -25,13 +25,8 @@ import pytest
 import zenoh
 
 from deploy import cli
-from deploy.launch import (
-    DEFAULT_TLS_LOCAL,
-    LaunchError,
-    load_launch,
-    parse_launch,
-    plan_host,
-)
+from deploy.host_plan import plan_host
+from deploy.launch_file import DEFAULT_TLS_LOCAL, LaunchError, load_launch, parse_launch
 from deploy.tls import TlsError, TlsFiles, make_certs, parse_hosts
 from tests.deploy.netns import counts, launch_in, stop, veth_pair
 from tests.deploy.test_multihost import short_scenario
