@@ -79,6 +79,7 @@ from services.convert import (
     pose_to_estimate,
     scan_to_data,
 )
+from services.params import ParamError, add_set_argument, override
 from services.runtime import (
     Node,
     NodeConfig,
@@ -178,14 +179,19 @@ def parse_swap_request(payload: bytes | None, parameters: Mapping[str, str]) -> 
     return SwapRequest(to=to, weights=Path(weights) if weights is not None else None)
 
 
-def build_classifier(request: SwapRequest, current: str) -> Classifier:
+def build_classifier(request: SwapRequest, current: str, sets: Sequence[str] = ()) -> Classifier:
     """A fresh classifier for `request`; whatever goes wrong raises, nothing is installed.
 
     A fresh instance is built even for ``weights`` alone, so a ``load_weights`` that fails
-    half-way can never leave the running classifier in a mixed state.
+    half-way can never leave the running classifier in a mixed state. `sets` (``--set
+    FIELD=VALUE``) override fields of its ``config`` dataclass: it is then built again as
+    ``cls(config=...)`` (ParamError, a ValueError, if a field or value does not fit).
     """
     name = request.to or current
     classifier = registry.create(name)
+    if sets:
+        config = override(getattr(classifier, "config", None), sets)
+        classifier = type(classifier)(config=config)  # type: ignore[call-arg]
     if classifier.name != name:
         raise ValueError(f"classifier registered as {name!r} calls itself {classifier.name!r}")
     check_inputs(classifier)
@@ -333,11 +339,15 @@ class ClassifierService:
     Use :meth:`run` from the main thread; :meth:`stop` is safe from any thread or signal.
     """
 
-    def __init__(self, classifier: Classifier, conf: NodeConfig) -> None:
+    def __init__(self, classifier: Classifier, conf: NodeConfig,
+                 sets: Sequence[str] = ()) -> None:
         check_inputs(classifier)
         self.conf = conf
         self.process = classifier.name
         """The method the process started with (its launcher name)."""
+        self.sets = tuple(sets)
+        """``--set`` overrides of the start method's config; a swap back to that method (or
+        a weights swap) keeps them, a swap to another method builds it with its defaults."""
         self.swaps = 0
         self._first = classifier
         self._stop = threading.Event()
@@ -387,7 +397,8 @@ class ClassifierService:
             target = request.to or old_method
             if target != old_method and current.others_running(target):
                 raise ValueError(f"{target} is already running (alive/{target} is present)")
-            classifier = build_classifier(request, old_method)
+            classifier = build_classifier(request, old_method,
+                                          self.sets if target == self.process else ())
             if classifier.name == old_method:
                 # Same service name, same keys: only the object changes, between two samples.
                 current.classifier = classifier
@@ -429,9 +440,10 @@ class ClassifierService:
         return nxt
 
 
-def run(classifier: Classifier, conf: NodeConfig) -> int:
-    """Run `classifier` as a service until SIGINT/SIGTERM or ``admin/{method}/stop``."""
-    service = ClassifierService(classifier, conf)
+def run(classifier: Classifier, conf: NodeConfig, sets: Sequence[str] = ()) -> int:
+    """Run `classifier` as a service until SIGINT/SIGTERM or ``admin/{method}/stop``; `sets`
+    as :class:`ClassifierService` keeps them."""
+    service = ClassifierService(classifier, conf, sets)
     old: dict[int, Any] = {}
     if threading.current_thread() is threading.main_thread():
 
@@ -457,13 +469,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--weights", type=Path, default=None,
                         help="load these weights into the classifier before it starts")
     add_node_arguments(parser)
+    add_set_argument(parser, "the method's config dataclass (MbaConfig, StaConfig ...)")
     args = parser.parse_args(argv)
     setup_logging(args.log_level)
     try:
-        classifier = build_classifier(SwapRequest(args.method, args.weights), args.method)
+        classifier = build_classifier(SwapRequest(args.method, args.weights), args.method,
+                                      args.set)
+    except ParamError as exc:
+        parser.error(f"--set: {args.method}: {exc}")
     except Exception as exc:
         parser.error(f"{type(exc).__name__}: {exc}")
-    return run(classifier, node_config_from_args(args))
+    return run(classifier, node_config_from_args(args), args.set)
 
 
 if __name__ == "__main__":

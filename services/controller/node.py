@@ -57,6 +57,7 @@ from services.controller.core import (
     plan,
 )
 from services.convert import features_to_segments, pose_to_estimate
+from services.params import add_set_argument, apply_or_exit, override_with_node, published
 from services.runtime import (
     Node,
     NodeConfig,
@@ -170,7 +171,7 @@ def run(
     node_config: ControllerNodeConfig,
     conf: NodeConfig,
 ) -> int:
-    settings = {"goal": goal, "controller": controller_config, "node": node_config}
+    settings = published(controller_config, node_config, goal=goal)
     with Node(SERVICE, conf, config=settings) as node:
         robot = conf.robot
         node.subscribe(keys.pose(robot), Pose)
@@ -258,10 +259,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--scenario", required=True, type=Path,
                         help="scenario TOML: the goal, the robot's limits, the sample period")
     parser.add_argument("--treat-all-static", action="store_true",
-                        help="predict every track as standing still (what classification buys)")
-    parser.add_argument("--deadline-s", type=float, default=ControllerNodeConfig.deadline_s,
+                        help="predict every track as standing still (what classification "
+                             "buys; = --set treat_all_static=true)")
+    parser.add_argument("--deadline-s", type=float, default=None,
                         help="how long a pose waits for its seq's features and tracks "
-                             "(default %(default)s)")
+                             f"(default {ControllerNodeConfig.deadline_s}; "
+                             "= --set node.deadline_s=S)")
+    add_set_argument(parser, "ControllerConfig (after the scenario's robot limits), or "
+                             "node.FIELD of ControllerNodeConfig")
     args = parser.parse_args(argv)
     setup_logging(args.log_level)
     try:
@@ -273,11 +278,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error(f"--scenario {args.scenario}: scenario {scenario.name!r} is scripted "
                      "([robot] script) and has no [robot] goal to drive to")
     try:
-        controller_config = config_for_robot(robot, treat_all_static=args.treat_all_static)
-        node_config = ControllerNodeConfig(sample_period_s=scenario.sample_period_s,
-                                           deadline_s=args.deadline_s)
+        controller_config = config_for_robot(robot)
+        node_config = ControllerNodeConfig(sample_period_s=scenario.sample_period_s)
     except ValueError as exc:
         parser.error(str(exc))
+    aliases = [*(["treat_all_static=true"] if args.treat_all_static else []),
+               *([] if args.deadline_s is None else [f"node.deadline_s={args.deadline_s!r}"])]
+    controller_config, node_config = apply_or_exit(
+        parser, override_with_node, controller_config, node_config, [*aliases, *args.set])
     goal = (float(robot.goal[0]), float(robot.goal[1]))
     return run(goal, controller_config, node_config, node_config_from_args(args))
 

@@ -12,13 +12,13 @@ would only add latency and one more way to drop a sample.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import time
 from collections.abc import Sequence
 
 from protocol import PointWindow, Scan, keys
 from services.convert import scan_to_data, segments_to_features, window_points_xy
 from services.features.core import FeatureConfig, extract_features
+from services.params import add_set_argument, apply_or_exit, override, published
 from services.runtime import (
     Node,
     NodeConfig,
@@ -32,7 +32,7 @@ SERVICE = "features"
 
 
 def run(config: FeatureConfig, conf: NodeConfig) -> int:
-    with Node(SERVICE, conf, config=config) as node:
+    with Node(SERVICE, conf, config=published(config)) as node:
         robot = conf.robot
         node.subscribe(keys.points(robot), PointWindow)
         node.subscribe(keys.scan(robot), Scan)
@@ -67,24 +67,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m services.features.node", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     add_node_arguments(parser)
-    parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                        help="override a FeatureConfig field (repeatable)")
+    add_set_argument(parser, "FeatureConfig")
     args = parser.parse_args(argv)
     setup_logging(args.log_level)
-    overrides: dict[str, float | int] = {}
-    field_types = {f.name: f.type for f in dataclasses.fields(FeatureConfig)}
-    for item in args.set:
-        name, _, value = item.partition("=")
-        if name not in field_types:
-            parser.error(f"--set {item!r}: FeatureConfig has no field {name!r}")
-        try:
-            overrides[name] = int(value) if field_types[name] in (int, "int") else float(value)
-        except ValueError:
-            parser.error(f"--set {item!r}: {value!r} is not a number")
-    try:
-        config = FeatureConfig(**overrides)  # type: ignore[arg-type]
-    except (TypeError, ValueError) as exc:
-        parser.error(str(exc))
+    config = apply_or_exit(parser, override, FeatureConfig(), args.set)
     return run(config, node_config_from_args(args))
 
 

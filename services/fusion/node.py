@@ -45,6 +45,7 @@ from protocol import ObjectReport, Pose, Track, Tracks, keys
 from services.classifiers import registry
 from services.convert import reported_to_detection
 from services.fusion.core import VOTE_RULES, FusedTrack, Fusion, FusionConfig, VoteRule
+from services.params import add_set_argument, apply_or_exit, override_with_node, published
 from services.runtime import (
     AdminRequest,
     Node,
@@ -258,8 +259,7 @@ def run(fusion_config: FusionConfig, node_config: FusionNodeConfig, conf: NodeCo
     registered = set(registry.available())
     live = LiveServices()
     gather: SeqGather[ObjectReport] = SeqGather(node_config.deadline_s, node_config.max_pending)
-    settings = {"fusion": fusion_config, "node": node_config}
-    with Node(SERVICE, conf, config=settings) as node:
+    with Node(SERVICE, conf, config=published(fusion_config, node_config)) as node:
         robot = conf.robot
         reports_key = keys.perception("*", robot)
         node.subscribe(reports_key, ObjectReport)
@@ -360,18 +360,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m services.fusion.node", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     add_node_arguments(parser)
-    parser.add_argument("--deadline-s", type=float, default=FusionNodeConfig.deadline_s,
+    parser.add_argument("--deadline-s", type=float, default=None,
                         help="fuse a seq this long after its first report at the latest "
-                             "(default %(default)s)")
-    parser.add_argument("--rule", choices=VOTE_RULES, default=FusionConfig.vote_rule,
-                        help="vote rule (default %(default)s; changeable on admin/fusion/rule)")
+                             f"(default {FusionNodeConfig.deadline_s}; = --set node.deadline_s=S)")
+    parser.add_argument("--rule", choices=VOTE_RULES, default=None,
+                        help=f"vote rule (default {FusionConfig.vote_rule}; changeable on "
+                             "admin/fusion/rule; = --set vote_rule=RULE)")
+    add_set_argument(parser, "FusionConfig, or node.FIELD of FusionNodeConfig")
     args = parser.parse_args(argv)
     setup_logging(args.log_level)
-    try:
-        node_config = FusionNodeConfig(deadline_s=args.deadline_s)
-    except ValueError as exc:
-        parser.error(str(exc))
-    return run(FusionConfig(vote_rule=args.rule), node_config, node_config_from_args(args))
+    aliases = [*([] if args.rule is None else [f"vote_rule={args.rule}"]),
+               *([] if args.deadline_s is None else [f"node.deadline_s={args.deadline_s!r}"])]
+    fusion_config, node_config = apply_or_exit(parser, override_with_node, FusionConfig(),
+                                               FusionNodeConfig(), [*aliases, *args.set])
+    return run(fusion_config, node_config, node_config_from_args(args))
 
 
 if __name__ == "__main__":

@@ -22,6 +22,7 @@ from pathlib import Path
 from protocol import Odometry, PointWindow, Scan, keys
 from services.convert import estimate_to_pose, scan_to_data
 from services.odometry.core import MapBuilder, MapBuilderConfig
+from services.params import add_set_argument, apply_or_exit, override, published
 from services.runtime import (
     Node,
     NodeConfig,
@@ -45,7 +46,7 @@ def start_pose_of(scenario_path: Path) -> tuple[float, float, float]:
 
 
 def run(config: MapBuilderConfig, conf: NodeConfig) -> int:
-    with Node(SERVICE, conf, config=config) as node:
+    with Node(SERVICE, conf, config=published(config)) as node:
         robot = conf.robot
         node.subscribe(keys.odom(robot), Odometry)
         node.subscribe(keys.scan(robot), Scan)
@@ -94,8 +95,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     start = parser.add_mutually_exclusive_group(required=True)
     start.add_argument("--scenario", type=Path, help="scenario file whose start pose to use")
     start.add_argument("--start", metavar="X,Y,DEG", help="start pose: px, px, degrees")
-    parser.add_argument("--window-samples", type=int, default=MapBuilderConfig.window_samples)
+    parser.add_argument("--window-samples", type=int, default=None,
+                        help="the same as --set window_samples=N")
     add_node_arguments(parser)
+    add_set_argument(parser, "MapBuilderConfig (start_pose: x px, y px, theta rad)")
     args = parser.parse_args(argv)
     setup_logging(args.log_level)
     if args.scenario is not None:
@@ -106,10 +109,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         except ValueError:
             parser.error(f"--start: expected X,Y,DEG, got {args.start!r}")
         start_pose = (x, y, math.radians(deg))
-    try:
-        config = MapBuilderConfig(start_pose=start_pose, window_samples=args.window_samples)
-    except ValueError as exc:
-        parser.error(str(exc))
+    aliases = [] if args.window_samples is None else [f"window_samples={args.window_samples}"]
+    config = apply_or_exit(parser, override, MapBuilderConfig(start_pose=start_pose),
+                           [*aliases, *args.set])
     return run(config, node_config_from_args(args))
 
 

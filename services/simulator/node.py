@@ -23,13 +23,17 @@ final counts.
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 from protocol import VelocityCommand, keys
 from services.convert import sample_to_odometry, sample_to_scan, sample_to_truth
+from services.params import add_set_argument, apply_or_exit, override_node, published
 from services.runtime import (
     Node,
     NodeConfig,
@@ -47,30 +51,44 @@ STALE_COMMAND_PERIODS = 3
 """Real time: with no command for this many sample periods the robot stops."""
 
 
-def run(
-    scenario_path: Path,
-    conf: NodeConfig,
-    *,
-    realtime: bool = False,
-    awaits: Sequence[str] = (),
-    await_timeout_s: float = 10.0,
-    controlled: bool = False,
-    linger: bool = False,
-    match_timeout_s: float = 5.0,
-) -> int:
+@dataclass(frozen=True)
+class SimulatorNodeConfig:
+    """How the simulator runs (its world is the scenario file); ``--set node.FIELD=VALUE``,
+    the flags of :func:`main` are aliases."""
+
+    pacing: Literal["lockstep", "realtime"] = "lockstep"
+    """``lockstep``: wait for `awaits` after each sample; ``realtime``: one sample per
+    ``sample_period_s`` of the scenario (``--lockstep``/``--realtime``)."""
+    awaits: tuple[str, ...] = ()
+    """Lockstep: full keys that must publish seq t before t+1 is simulated (``--await``)."""
+    await_timeout_s: float = 10.0
+    """Lockstep: longest wait for `awaits`; then the sample counts as a timeout."""
+    controlled: bool = False
+    """Drive by ``control/cmd_vel`` instead of the scenario's own motion (``--controlled``)."""
+    linger: bool = False
+    """After the last sample keep the admin queryables until stopped (``--linger``)."""
+    match_timeout_s: float = 5.0
+    """How long to wait for a subscriber on ``sim/scan`` before sample 0."""
+
+    def __post_init__(self) -> None:
+        if self.pacing not in ("lockstep", "realtime"):
+            raise ValueError(f"pacing: must be lockstep or realtime, got {self.pacing!r}")
+        if not self.await_timeout_s > 0:
+            raise ValueError(f"await_timeout_s: must be positive, got {self.await_timeout_s}")
+        if not self.match_timeout_s >= 0:
+            raise ValueError(f"match_timeout_s: must be >= 0, got {self.match_timeout_s}")
+
+
+def run(scenario_path: Path, conf: NodeConfig,
+        config: SimulatorNodeConfig = SimulatorNodeConfig()) -> int:
+    realtime = config.pacing == "realtime"
+    awaits, await_timeout_s = config.awaits, config.await_timeout_s
+    controlled, linger, match_timeout_s = config.controlled, config.linger, config.match_timeout_s
     scenario = load_scenario(scenario_path)
     sim = Simulation(scenario)
     period_s = float(scenario.sample_period_s)
-    settings = {
-        "scenario": str(scenario_path),
-        "name": scenario.name,
-        "samples": scenario.samples,
-        "mode": "realtime" if realtime else "lockstep",
-        "sample_period_s": period_s,
-        "awaits": list(awaits),
-        "await_timeout_s": await_timeout_s,
-        "controlled": controlled,
-    }
+    settings = published(None, config, scenario=str(scenario_path), name=scenario.name,
+                         samples=scenario.samples, sample_period_s=period_s)
     with Node(SERVICE, conf, config=settings) as node:
         robot = conf.robot
         scan_out = node.publisher(keys.scan(robot))
@@ -158,33 +176,43 @@ def main(argv: Sequence[str] | None = None) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("scenario", type=Path, help="scenario TOML file (DESIGN §6)")
     pace = parser.add_mutually_exclusive_group()
-    pace.add_argument("--realtime", action="store_true", help="one sample per sample_period_s")
-    pace.add_argument("--lockstep", action="store_true", help="wait for --await keys (default)")
+    pace.add_argument("--realtime", action="store_true",
+                      help="one sample per sample_period_s (= --set node.pacing=realtime)")
+    pace.add_argument("--lockstep", action="store_true",
+                      help="wait for --await keys (default; = --set node.pacing=lockstep)")
     parser.add_argument("--await", dest="awaits", action="append", default=[], metavar="KEY",
-                        help="full key that must publish seq t before t+1 (repeatable)")
-    parser.add_argument("--await-timeout-s", type=float, default=10.0)
+                        help="full key that must publish seq t before t+1 (repeatable; all of "
+                             "them = --set node.awaits=KEY,KEY...)")
+    parser.add_argument("--await-timeout-s", type=float, default=None,
+                        help=f"(default {SimulatorNodeConfig.await_timeout_s}; "
+                             "= --set node.await_timeout_s=S)")
     parser.add_argument("--controlled", action="store_true",
-                        help="drive by control/cmd_vel instead of the scenario's own motion")
+                        help="drive by control/cmd_vel instead of the scenario's own motion "
+                             "(= --set node.controlled=true)")
     parser.add_argument("--linger", action="store_true",
-                        help="after the last sample keep the admin queryables until stopped")
-    parser.add_argument("--match-timeout-s", type=float, default=5.0,
-                        help="how long to wait for a subscriber on sim/scan before sample 0")
+                        help="after the last sample keep the admin queryables until stopped "
+                             "(= --set node.linger=true)")
+    parser.add_argument("--match-timeout-s", type=float, default=None,
+                        help="how long to wait for a subscriber on sim/scan before sample 0 "
+                             f"(default {SimulatorNodeConfig.match_timeout_s}; "
+                             "= --set node.match_timeout_s=S)")
     add_node_arguments(parser)
+    add_set_argument(parser, "the simulator's settings, node.FIELD of SimulatorNodeConfig")
     args = parser.parse_args(argv)
     setup_logging(args.log_level)
-    if args.await_timeout_s <= 0:
-        parser.error("--await-timeout-s must be positive")
-    return run(
-        args.scenario,
-        node_config_from_args(args),
-        realtime=args.realtime,
-        awaits=args.awaits,
-        await_timeout_s=args.await_timeout_s,
-        controlled=args.controlled,
-        linger=args.linger,
-        match_timeout_s=args.match_timeout_s,
-    )
-
+    aliases = [
+        *(["node.pacing=realtime"] if args.realtime else []),
+        *(["node.pacing=lockstep"] if args.lockstep else []),
+        *([f"node.awaits={json.dumps(args.awaits)}"] if args.awaits else []),
+        *([] if args.await_timeout_s is None
+          else [f"node.await_timeout_s={args.await_timeout_s!r}"]),
+        *(["node.controlled=true"] if args.controlled else []),
+        *(["node.linger=true"] if args.linger else []),
+        *([] if args.match_timeout_s is None
+          else [f"node.match_timeout_s={args.match_timeout_s!r}"]),
+    ]
+    config = apply_or_exit(parser, override_node, SimulatorNodeConfig(), [*aliases, *args.set])
+    return run(args.scenario, node_config_from_args(args), config)
 
 if __name__ == "__main__":
     raise SystemExit(main())
