@@ -13,7 +13,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from bench.compute import percentiles, with_sensor
-from deploy.inprocess import points_of_sample, scan_data, start_pose
+from services.convert import sample_to_scan_data, scenario_start_pose, window_points_xy
 from services.features.core import extract_features
 from services.odometry.core import MapBuilder, MapBuilderConfig
 from sim.scenario import Scenario
@@ -30,14 +30,14 @@ def spine_timings(
         if max_samples is not None and scene.samples > max_samples:
             scene = dataclasses.replace(scene, samples=max_samples)
         sim = Simulation(scene)
-        mapper = MapBuilder(MapBuilderConfig(start_pose=start_pose(scene)))
+        mapper = MapBuilder(MapBuilderConfig(start_pose=scenario_start_pose(scene)))
         while not sim.done:
             sample = sim.step()
-            scan = scan_data(sample)
+            scan = sample_to_scan_data(sample)
             t0 = time.perf_counter()
             _pose, window = mapper.update(sample.seq, sample.d_forward_px, sample.d_theta_rad, scan)
             t1 = time.perf_counter()
-            extract_features(scan, points_of_sample(window, sample.seq, len(scan.ranges_px)))
+            extract_features(scan, window_points_xy(window, sample.seq, len(scan.ranges_px)))
             t2 = time.perf_counter()
             out["map_builder"].append((t1 - t0) * 1000.0)
             out["features"].append((t2 - t1) * 1000.0)

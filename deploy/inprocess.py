@@ -20,6 +20,13 @@ Per sample, exactly what the nodes do over Zenoh:
    on its next step. Without a controller the scenario's own motion (script or straight
    pursuit) moves the robot: the open loop.
 
+Every conversion on the way is the nodes' own, from :mod:`services.convert`: the scan of a
+sample (``sample_to_scan_data``, what the simulator node publishes), this sample's points
+(``window_points_xy``, as the feature node), the observation (``observation``, as the
+classifier node), the truth frame (``truth_frame``) and the fused tracks as reports
+(``track_to_detection``, as the recorder); so the two paths are equal by construction, up to
+the codec's float64 round trip.
+
 :func:`avoidance_controller` builds the controller of a goal-driven scenario.
 """
 
@@ -29,19 +36,24 @@ import math
 import time
 from collections.abc import Callable, Sequence
 
-import numpy as np
-
 from deploy.results import FUSED, RunResult
 from services.classifiers.base import Classifier
 from services.controller.core import ObstacleTrack, config_for_robot, plan
-from services.convert import EMPTY_SCAN, NO_POSE
+from services.convert import (
+    observation,
+    sample_to_scan_data,
+    scenario_start_pose,
+    track_to_detection,
+    truth_frame,
+    window_points_xy,
+)
 from services.features.core import extract_features
 from services.fusion.core import FusedTrack, Fusion
 from services.odometry.core import MapBuilder, MapBuilderConfig
-from services.types import Detection, Observation, PoseEstimate, ScanData, Segment
+from services.types import Detection, PoseEstimate, Segment
 from sim.scenario import Scenario
-from sim.scoring import TruthFrame, TruthObject
-from sim.simulation import SimSample, Simulation
+from sim.scoring import TruthFrame
+from sim.simulation import Simulation
 
 Command = tuple[float, float]
 """(v px/sample, omega rad/sample) for the next simulation step."""
@@ -72,90 +84,6 @@ def avoidance_controller(scenario: Scenario, *, treat_all_static: bool = False) 
     return control
 
 
-def scan_data(sample: SimSample) -> ScanData:
-    """The scan part of a simulator sample, as the cores take it."""
-    return ScanData(
-        ranges_px=np.asarray(sample.ranges_px, dtype=float),
-        bearings_rad=np.asarray(sample.bearings_rad, dtype=float),
-        cone_rad=float(sample.cone_rad),
-        max_range_px=float(sample.max_range_px),
-        sensor_radius_px=float(sample.sensor_radius_px),
-    )
-
-
-def truth_frame(sample: SimSample) -> TruthFrame:
-    """The ground truth of a simulator sample in scoring's terms (true omega, not odometry)."""
-    objects = []
-    for state in sample.objects:
-        polygon = None
-        if state.polygon is not None:
-            polygon = tuple((float(x), float(y)) for x, y in state.polygon)
-        circle = None
-        if state.circle is not None:
-            cx, cy, r = state.circle
-            circle = (float(cx), float(cy), float(r))
-        objects.append(
-            TruthObject(id=state.id, dynamic=bool(state.dynamic), polygon=polygon, circle=circle)
-        )
-    return TruthFrame.from_beam_owner(
-        sample.seq, objects, sample.beam_owner, float(sample.robot_velocity[1])
-    )
-
-
-def points_of_sample(window: np.ndarray, seq: int, beam_count: int) -> np.ndarray:
-    """The ``(B, 2)`` world points of sample `seq` from the window rows ``[x, y, t, beam]``.
-
-    Beams without an echo this sample are NaN rows: exactly what ``project_scan`` would give,
-    rebuilt from what the map builder publishes, as the feature extractor node must do.
-    """
-    points_xy = np.full((beam_count, 2), np.nan)
-    rows = window[window[:, 2] == seq] if window.size else window.reshape(0, 4)
-    beams = rows[:, 3].astype(int)
-    if np.any((beams < 0) | (beams >= beam_count)):
-        raise ValueError(f"window: beam index outside 0..{beam_count - 1} at sample {seq}")
-    points_xy[beams] = rows[:, :2]
-    return points_xy
-
-
-def observation_for(
-    classifier: Classifier,
-    seq: int,
-    scan: ScanData,
-    pose: PoseEstimate,
-    window: np.ndarray,
-    segments: Sequence[Segment],
-) -> Observation:
-    """The observation the classifier node assembles: only the inputs the method subscribes to.
-
-    An input not in ``classifier.inputs`` is left as the node leaves it (``EMPTY_SCAN``,
-    ``NO_POSE``, no points, no segments), so a method that reads an input it did not declare
-    behaves here as it would over Zenoh instead of silently working in-process only.
-    """
-    return Observation(
-        seq=seq,
-        scan=scan if "scan" in classifier.inputs else EMPTY_SCAN,
-        pose=pose if "pose" in classifier.inputs else NO_POSE,
-        points=window if "points" in classifier.inputs else np.zeros((0, 4)),
-        segments=tuple(segments) if "features" in classifier.inputs else (),
-    )
-
-
-def track_detection(track: FusedTrack) -> Detection:
-    """A fused track as a report: its position, label, confidence and id."""
-    return Detection(
-        center=(float(track.position[0]), float(track.position[1])),
-        label=track.label,
-        confidence=float(track.confidence),
-        track=int(track.id),
-    )
-
-
-def start_pose(scenario: Scenario) -> tuple[float, float, float]:
-    """The scenario's start pose as (x px, y px, theta_rad); the map builder starts there."""
-    x, y, heading_deg = scenario.robot.start
-    return (float(x), float(y), math.radians(heading_deg))
-
-
 def run_scenario(
     scenario: Scenario,
     methods: Sequence[Classifier],
@@ -183,7 +111,7 @@ def run_scenario(
         fusion.reset()
     sim = Simulation(scenario)
     if map_config is None:
-        map_config = MapBuilderConfig(start_pose=start_pose(scenario))
+        map_config = MapBuilderConfig(start_pose=scenario_start_pose(scenario))
     mapper = MapBuilder(map_config)
 
     frames: list[TruthFrame] = []
@@ -198,14 +126,15 @@ def run_scenario(
         collisions = int(sample.collisions)
         min_clearance_px = min(min_clearance_px, float(sample.clearance_px))
 
-        scan = scan_data(sample)
+        scan = sample_to_scan_data(sample)
         pose, window = mapper.update(sample.seq, sample.d_forward_px, sample.d_theta_rad, scan)
-        points_xy = points_of_sample(window, sample.seq, scan.ranges_px.shape[0])
+        points_xy = window_points_xy(window, sample.seq, scan.ranges_px.shape[0])
         segments = extract_features(scan, points_xy)
 
+        values = {"scan": scan, "pose": pose, "points": window, "features": segments}
         this_sample: dict[str, tuple[Detection, ...]] = {}
         for method in methods:
-            obs = observation_for(method, sample.seq, scan, pose, window, segments)
+            obs = observation(sample.seq, method.inputs, values)
             started = time.perf_counter()
             found = tuple(method.classify(obs))
             compute_ms[method.name].append((time.perf_counter() - started) * 1000.0)
@@ -214,11 +143,9 @@ def run_scenario(
         tracks: list[FusedTrack] = []
         if fusion is not None:
             started = time.perf_counter()
-            tracks = fusion.update(dict(this_sample), pose.omega_rad)
+            tracks = fusion.update(this_sample, pose.omega_rad)
             compute_ms[FUSED].append((time.perf_counter() - started) * 1000.0)
-            fused = tuple(track_detection(t) for t in tracks)
-            detections[FUSED].append(fused)
-            this_sample[FUSED] = fused
+            detections[FUSED].append(tuple(track_to_detection(t) for t in tracks))
 
         command = controller(pose, segments, tracks) if controller is not None else None
         if progress is not None:

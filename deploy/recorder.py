@@ -19,8 +19,9 @@ Choices of this module (DESIGN is silent on them):
   report) and listed in :meth:`RunAccumulator.missing` under ``"truth"``. A seq with truth but
   without a method's report counts as "reported nothing" for that method and is listed in
   ``missing`` under the method: the score is then computed but is not the in-process one.
-- Fused tracks become detections exactly as :func:`deploy.inprocess.track_detection` makes
-  them (position, label, confidence, track id), every published track whatever its state.
+- Fused tracks become detections by :func:`services.convert.track_to_detection`, the function
+  the in-process runner uses (position, label, confidence, track id), every published track
+  whatever its state; truth frames by :func:`services.convert.truth_frame`, likewise.
   ``Tracks`` carries no compute time, so the fused ``compute_ms`` entries are NaN.
 - Collisions and the minimum clearance are recomputed from the truth (the ``GroundTruth``
   message has neither): the robot's disc of the scenario's radius against every object's
@@ -44,10 +45,9 @@ import numpy as np
 
 from deploy.results import FUSED, RunResult
 from protocol import GroundTruth, ObjectReport, ProtocolError, Tracks, decode, keys
-from services.convert import reported_to_detection
+from services.convert import reported_to_detection, track_to_detection, truth_frame
 from services.types import Detection
 from sim.geometry import signed_distance_circle, signed_distance_polygon
-from sim.scoring import TruthFrame, TruthObject
 from transport.session import client_session
 
 SERVICE = "recorder"
@@ -103,39 +103,6 @@ def clearance_from_truth(
         if len(distances):
             min_clearance_px = min(min_clearance_px, float(distances.min() - robot_radius_px))
     return RunClearance(collisions, min_clearance_px)
-
-
-def truth_frame_of(msg: GroundTruth) -> TruthFrame:
-    """A ``GroundTruth`` message as scoring's frame, with the true turn rate (not odometry)."""
-    objects = [
-        TruthObject(
-            id=o.id,
-            dynamic=bool(o.dynamic),
-            polygon=tuple((float(x), float(y)) for x, y in o.polygon)
-            if o.polygon is not None
-            else None,
-            circle=(float(o.circle[0]), float(o.circle[1]), float(o.circle[2]))
-            if o.circle is not None
-            else None,
-        )
-        for o in msg.objects
-    ]
-    return TruthFrame.from_beam_owner(
-        msg.seq, objects, msg.beam_owner, float(msg.robot_velocity[1])
-    )
-
-
-def tracks_detections(msg: Tracks) -> tuple[Detection, ...]:
-    """Every published track as a report (as the in-process runner records fusion)."""
-    return tuple(
-        Detection(
-            center=(float(t.position[0]), float(t.position[1])),
-            label=t.label,
-            confidence=float(t.confidence),
-            track=int(t.id),
-        )
-        for t in msg.tracks
-    )
 
 
 @dataclass
@@ -205,7 +172,8 @@ class RunAccumulator:
         self.add_detections(method, msg.seq, found, float(msg.compute_ms))
 
     def add_tracks(self, msg: Tracks) -> None:
-        self.add_detections(FUSED, msg.seq, tracks_detections(msg), msg.compute_ms)
+        found = tuple(track_to_detection(t) for t in msg.tracks)
+        self.add_detections(FUSED, msg.seq, found, msg.compute_ms)
 
     def missing(self) -> dict[str, list[int]]:
         """Seqs not received, under ``"truth"`` and each method; only non-empty entries."""
@@ -239,7 +207,7 @@ class RunAccumulator:
         return RunResult(
             scenario=self.scenario,
             methods=self.methods,
-            frames=tuple(truth_frame_of(t) for t in truths),
+            frames=tuple(truth_frame(t) for t in truths),
             detections=detections,
             compute_ms=compute_ms,
             collisions=clearance.collisions,

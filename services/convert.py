@@ -7,7 +7,7 @@ these conversions sees the same numbers as the in-process runner (architecture.m
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Collection, Iterable, Mapping
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -16,16 +16,21 @@ from protocol import (
     Feature,
     Features,
     GroundTruth,
+    Message,
     ObjectReport,
     Odometry,
     Pose,
     ReportedObject,
     Scan,
+    Track,
     TruthObject,
 )
-from services.types import Detection, PoseEstimate, ScanData, Segment
+from services.types import Detection, Observation, PoseEstimate, ScanData, Segment
+from sim import scoring
 
 if TYPE_CHECKING:
+    from services.fusion.core import FusedTrack
+    from sim.scenario import Scenario
     from sim.simulation import SimSample
 
 
@@ -198,20 +203,78 @@ def detections_to_report(
     )
 
 
+def track_to_detection(track: Track | FusedTrack) -> Detection:
+    """A fused track as a report: its position, label, confidence and id (every track, whatever
+    its state). The same for a ``protocol.Track`` off the wire and fusion's own ``FusedTrack``,
+    so the recorder and the in-process runner score fusion alike."""
+    return Detection(
+        center=_p2(track.position),
+        label=track.label,
+        confidence=float(track.confidence),
+        track=int(track.id),
+    )
+
+
+# ---------------------------------------------------------------------------- observations
+
+
+_INPUT_OF_MESSAGE: dict[str, Any] = {
+    "scan": scan_to_data,
+    "pose": pose_to_estimate,
+    "points": lambda msg: msg.points,
+    "features": features_to_segments,
+}
+"""Classifier input name -> its core value from the decoded message of its key."""
+
+
+def input_values(parts: Mapping[str, Message]) -> dict[str, Any]:
+    """The core values of a classifier's decoded input messages, by input name (``scan``,
+    ``pose``, ``points``, ``features``), as :func:`observation` takes them."""
+    return {name: _INPUT_OF_MESSAGE[name](msg) for name, msg in parts.items()}
+
+
+def observation(seq: int, inputs: Collection[str], values: Mapping[str, Any]) -> Observation:
+    """The Observation a classifier reading `inputs` gets at sample `seq`.
+
+    `values` maps input names to core values: ``scan`` a ScanData, ``pose`` a PoseEstimate,
+    ``points`` the ``(N, 4)`` window, ``features`` the segments. An input not in `inputs` is
+    left out even when `values` has it (``EMPTY_SCAN``, ``NO_POSE``, no points, no segments),
+    so a method reading what it did not declare fails the same way everywhere. The classifier
+    node and the in-process runner both build their observations here.
+    """
+    return Observation(
+        seq=seq,
+        scan=values["scan"] if "scan" in inputs else EMPTY_SCAN,
+        pose=values["pose"] if "pose" in inputs else NO_POSE,
+        points=values["points"] if "points" in inputs else np.zeros((0, 4)),
+        segments=tuple(values["features"]) if "features" in inputs else (),
+    )
+
+
 # ---------------------------------------------------------------------------- simulator
 
 
-def sample_to_scan(sample: SimSample, robot: str, stamp: float) -> Scan:
-    return Scan(
-        robot=robot,
-        seq=int(sample.seq),
-        stamp=stamp,
-        ranges=np.asarray(sample.ranges_px, dtype=np.float64),
+def sample_to_scan_data(sample: SimSample) -> ScanData:
+    """The scan part of a simulator sample, as the cores take it (and as the simulator node
+    publishes it: :func:`sample_to_scan` goes through this)."""
+    return ScanData(
+        ranges_px=np.asarray(sample.ranges_px, dtype=np.float64),
         bearings_rad=np.asarray(sample.bearings_rad, dtype=np.float64),
         cone_rad=float(sample.cone_rad),
-        max_range=float(sample.max_range_px),
-        sensor_radius=float(sample.sensor_radius_px),
+        max_range_px=float(sample.max_range_px),
+        sensor_radius_px=float(sample.sensor_radius_px),
     )
+
+
+def sample_to_scan(sample: SimSample, robot: str, stamp: float) -> Scan:
+    return data_to_scan(sample_to_scan_data(sample), robot, int(sample.seq), stamp)
+
+
+def scenario_start_pose(scenario: Scenario) -> tuple[float, float, float]:
+    """The scenario's ``[robot] start`` as (x px, y px, theta_rad): the map builder starts
+    there (degrees in the file)."""
+    x, y, heading_deg = scenario.robot.start
+    return (float(x), float(y), math.radians(float(heading_deg)))
 
 
 def sample_to_odometry(sample: SimSample, robot: str, stamp: float) -> Odometry:
@@ -248,4 +311,30 @@ def sample_to_truth(sample: SimSample, robot: str, stamp: float) -> GroundTruth:
         beam_owner=tuple(None if o is None else str(o) for o in sample.beam_owner),
         robot_pose=(float(x), float(y), float(th)),
         robot_velocity=(float(sample.robot_velocity[0]), float(sample.robot_velocity[1])),
+    )
+
+
+# ---------------------------------------------------------------------------- scoring
+
+
+def truth_frame(truth: GroundTruth | SimSample) -> scoring.TruthFrame:
+    """Ground truth in scoring's terms, with the true turn rate (not odometry).
+
+    The same for a ``GroundTruth`` message off the wire and the simulator's own sample (both
+    have ``seq``, ``objects``, ``beam_owner`` and ``robot_velocity``), so the recorder and the
+    in-process runner score against identical frames.
+    """
+    objects = [
+        scoring.TruthObject(
+            id=o.id,
+            dynamic=bool(o.dynamic),
+            polygon=tuple(_p2(p) for p in o.polygon) if o.polygon is not None else None,
+            circle=(float(o.circle[0]), float(o.circle[1]), float(o.circle[2]))
+            if o.circle is not None
+            else None,
+        )
+        for o in truth.objects
+    ]
+    return scoring.TruthFrame.from_beam_owner(
+        truth.seq, objects, truth.beam_owner, float(truth.robot_velocity[1])
     )

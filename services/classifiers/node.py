@@ -66,19 +66,10 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-import numpy as np
-
 from protocol import Features, Message, PointWindow, Pose, Scan, keys
 from services.classifiers import registry
 from services.classifiers.base import Classifier
-from services.convert import (
-    EMPTY_SCAN,
-    NO_POSE,
-    detections_to_report,
-    features_to_segments,
-    pose_to_estimate,
-    scan_to_data,
-)
+from services.convert import detections_to_report, input_values, observation
 from services.params import ParamError, add_set_argument, override
 from services.runtime import (
     Node,
@@ -89,7 +80,6 @@ from services.runtime import (
     setup_logging,
     to_jsonable,
 )
-from services.types import Observation
 
 log = logging.getLogger("dynobs.classifiers.node")
 
@@ -107,15 +97,6 @@ BARRIER_TIMEOUT_S = 2.0
 """Wait for the router to confirm the new Node's declarations before a swap completes."""
 DRAIN_QUIET_S = 0.02
 """The old inbox counts as drained after this long without a sample (loopback latency)."""
-
-
-def observation(seq: int, parts: dict[str, Any]) -> Observation:
-    """The Observation of sample `seq` from the decoded messages of the needed inputs."""
-    scan = scan_to_data(parts["scan"]) if "scan" in parts else EMPTY_SCAN
-    pose = pose_to_estimate(parts["pose"]) if "pose" in parts else NO_POSE
-    points = parts["points"].points if "points" in parts else np.zeros((0, 4))
-    segments = features_to_segments(parts["features"]) if "features" in parts else ()
-    return Observation(seq=seq, scan=scan, pose=pose, points=points, segments=segments)
 
 
 def check_inputs(classifier: Classifier) -> list[str]:
@@ -308,7 +289,7 @@ class _Attachment:
         self.last_seq = seq
         node.set_status(incomplete=self.joiner.dropped, resets=self.resets)
         try:
-            obs = observation(seq, parts)
+            obs = observation(seq, self.needed, input_values(parts))
             started = time.perf_counter()
             detections = self.classifier.classify(obs)
             compute_ms = (time.perf_counter() - started) * 1000.0

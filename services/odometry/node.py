@@ -20,7 +20,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from protocol import Odometry, PointWindow, Scan, keys
-from services.convert import estimate_to_pose, scan_to_data
+from services.convert import estimate_to_pose, scan_to_data, scenario_start_pose
 from services.odometry.core import MapBuilder, MapBuilderConfig
 from services.params import add_set_argument, apply_or_exit, override, published
 from services.runtime import (
@@ -41,8 +41,7 @@ def start_pose_of(scenario_path: Path) -> tuple[float, float, float]:
     """x px, y px, theta rad of the scenario's ``[robot] start`` (degrees in the file)."""
     from sim.scenario import load_scenario
 
-    x, y, heading_deg = load_scenario(scenario_path).robot.start
-    return (float(x), float(y), math.radians(float(heading_deg)))
+    return scenario_start_pose(load_scenario(scenario_path))
 
 
 def run(config: MapBuilderConfig, conf: NodeConfig) -> int:

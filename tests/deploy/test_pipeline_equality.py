@@ -10,17 +10,15 @@ from pathlib import Path
 import pytest
 
 from deploy.evaluate import resolve_methods, run_all, run_pipeline
-from deploy.inprocess import truth_frame
 from deploy.recorder import (
     TRUTH,
     RunAccumulator,
     clearance_from_truth,
     describe_missing,
-    truth_frame_of,
 )
 from deploy.results import FUSED, RunResult, eval_json
 from protocol import GroundTruth, ObjectReport, ReportedObject, Track, Tracks, decode, encode
-from services.convert import sample_to_truth
+from services.convert import sample_to_truth, truth_frame
 from sim.scenario import load_scenario
 from sim.simulation import SimSample, Simulation
 
@@ -44,7 +42,8 @@ def test_truth_over_the_wire_gives_the_in_process_frames_collisions_and_clearanc
     # fig27 drives straight into both walkers (2 collisions) past polygon walls: both kinds of
     # obstacle, contacts entered and left, negative clearance.
     truths, samples = wire_truth("fig27")
-    assert [truth_frame_of(t) for t in truths] == [truth_frame(s) for s in samples]
+    # One converter for both: the wire's GroundTruth gives the simulator sample's frames.
+    assert [truth_frame(t) for t in truths] == [truth_frame(s) for s in samples]
     got = clearance_from_truth((t.robot_pose for t in truths), (t.objects for t in truths),
                                load_scenario(PAPER / "fig27.toml").robot.radius)
     assert got.collisions == samples[-1].collisions == 2

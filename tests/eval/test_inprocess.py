@@ -9,8 +9,9 @@ from typing import ClassVar
 import numpy as np
 import pytest
 
-from deploy.inprocess import avoidance_controller, points_of_sample, run_scenario
+from deploy.inprocess import avoidance_controller, run_scenario
 from services.classifiers.base import Classifier, Input
+from services.convert import window_points_xy
 from services.fusion.core import FusedTrack
 from services.types import Detection, Observation, PoseEstimate, Segment
 from sim.scenario import Scenario, parse_scenario
@@ -90,17 +91,17 @@ class SegmentsAreStatic(Classifier):
         return [Detection(center=s.center, label="static", confidence=0.5) for s in obs.segments]
 
 
-def test_points_of_sample_places_rows_on_their_beams() -> None:
+def test_window_points_xy_places_rows_on_their_beams() -> None:
     window = np.array([[1.0, 2.0, 3, 0], [5.0, 6.0, 4, 2], [7.0, 8.0, 4, 0]])
-    xy = points_of_sample(window, 4, 3)
+    xy = window_points_xy(window, 4, 3)
     assert np.array_equal(xy[0], [7.0, 8.0]) and np.array_equal(xy[2], [5.0, 6.0])
     assert np.isnan(xy[1]).all()
-    assert np.isnan(points_of_sample(np.zeros((0, 4)), 0, 2)).all()
+    assert np.isnan(window_points_xy(np.zeros((0, 4)), 0, 2)).all()
 
 
-def test_points_of_sample_rejects_bad_beam() -> None:
+def test_window_points_xy_rejects_bad_beam() -> None:
     with pytest.raises(ValueError, match="beam"):
-        points_of_sample(np.array([[0.0, 0.0, 1, 5]]), 1, 3)
+        window_points_xy(np.array([[0.0, 0.0, 1, 5]]), 1, 3)
 
 
 def test_runner_exact_counts_and_rotation_split() -> None:

@@ -38,7 +38,7 @@ SAMPLE_PERIOD_S = 0.04
 
 def spine_messages(samples: int, robot: str = "r1") -> list[list[Message]]:
     """Per seq, the spine's messages of a simulated fig18 run (cores, no transport)."""
-    from deploy.inprocess import points_of_sample, scan_data, start_pose
+    from services.convert import sample_to_scan_data, scenario_start_pose, window_points_xy
     from services.features.core import extract_features
     from services.odometry.core import MapBuilder, MapBuilderConfig
     from sim.scenario import load_scenario
@@ -46,15 +46,15 @@ def spine_messages(samples: int, robot: str = "r1") -> list[list[Message]]:
 
     scenario = dataclasses.replace(load_scenario(FIG18), samples=samples)
     sim = Simulation(scenario)
-    mapper = MapBuilder(MapBuilderConfig(start_pose=start_pose(scenario)))
+    mapper = MapBuilder(MapBuilderConfig(start_pose=scenario_start_pose(scenario)))
     out: list[list[Message]] = []
     from protocol import PointWindow
 
     while not sim.done:
         s = sim.step()
-        scan = scan_data(s)
+        scan = sample_to_scan_data(s)
         pose, window = mapper.update(s.seq, s.d_forward_px, s.d_theta_rad, scan)
-        segments = extract_features(scan, points_of_sample(window, s.seq, len(scan.ranges_px)))
+        segments = extract_features(scan, window_points_xy(window, s.seq, len(scan.ranges_px)))
         stamp = float(s.seq)
         out.append([
             data_to_scan(scan, robot, s.seq, stamp),
