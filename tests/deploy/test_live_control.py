@@ -5,8 +5,11 @@
 
 1. swaps cba2 to cba1 in place: ``Tracks.methods`` follows within 2 s, no other process
    restarts (same pids) and the tracks have no gap longer than two samples;
-2. SIGKILLs the kf process: kf leaves ``Tracks.methods`` within 2 s and tracks keep flowing;
-3. attaches a new kf process (``dynobs launch --add classifier:kf``): kf comes back;
+2. SIGKILLs the kf process: the supervisor starts a new one within 2 s (design §11), kf
+   shows again in ``Tracks.methods``, and tracks keep flowing meanwhile;
+3. attaches one more classifier (``dynobs launch --add classifier:sta``, cheap enough to beat
+   fusion's real-time deadline on a busy host) and is refused a second kf while the
+   supervised one lives;
 4. SIGKILLs fusion: the controller's watchdog commands a stop, with its reason.
 """
 
@@ -68,6 +71,12 @@ def _pids(session: Any) -> dict[str, int]:
     return out
 
 
+def _started_at_s(pid: int) -> float:
+    """When process `pid` started, in seconds on CLOCK_BOOTTIME (Linux /proc)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return int(fields[19]) / os.sysconf("SC_CLK_TCK")
+
+
 def _largest_gap(seqs: list[int]) -> int:
     ordered = sorted(set(seqs))
     return max((b - a for a, b in zip(ordered, ordered[1:], strict=False)), default=0)
@@ -105,21 +114,29 @@ def test_swap_kill_restart_and_watchdog_on_a_running_pipeline(tmp_path: Path) ->
                 assert after[name] == before[name], name
             assert after["cba1"] == before["cba2"], "the swap must not restart the process"
 
-            # 2. A classifier dies: fusion stops waiting for it, tracks keep coming.
+            # 2. A classifier dies: the supervisor starts it again, fusion votes with it again.
             os.kill(after["kf"], signal.SIGKILL)
             killed_at = time.monotonic()
-            assert wait_until(lambda: watch.methods_now() == ("cba1", "mba"), 2.0), (
+            killed_boot_s = time.clock_gettime(time.CLOCK_BOOTTIME)
+            new_kf = wait_until(lambda: (_pids(s).get("kf") or after["kf"]) != after["kf"]
+                                and _pids(s)["kf"], 30.0, step_s=0.1)
+            assert new_kf, output(run, 1.0)
+            assert _started_at_s(new_kf) - killed_boot_s <= 2.0
+            assert wait_until(lambda: watch.methods_now() == ("cba1", "kf", "mba"), 30.0), (
                 watch.methods_now())
-            time.sleep(2.0)
             flowing = watch.seqs_since(killed_at)
-            # 10 Hz: about 20 samples in the 2 s since the kill, none of them skipped twice over.
             assert len(flowing) >= 14 and _largest_gap(flowing) <= 2, flowing
 
-            # 3. Restarted, it is voted with again.
+            # 3. Attached by hand: one more classifier joins; a second kf is refused.
             with process(["-m", "deploy", "launch", "--add", "classifier:kf",
+                          "--connect", endpoint(port)]) as twice:
+                assert "already running" in output(twice, 30.0)
+            assert twice.returncode == 1
+            with process(["-m", "deploy", "launch", "--add", "classifier:sta",
                           "--connect", endpoint(port)]) as added:
-                assert wait_until(lambda: watch.methods_now() == ("cba1", "kf", "mba"), 30.0), (
-                    watch.methods_now())
+                assert wait_until(
+                    lambda: watch.methods_now() == ("cba1", "kf", "mba", "sta"), 30.0), (
+                    watch.methods_now(), added.poll(), output(run, 1.0)[-3000:])
 
                 # 4. Fusion dies: within a few sample periods the controller stops the robot.
                 os.kill(_pids(s)["fusion"], signal.SIGKILL)
