@@ -262,12 +262,13 @@ def vote(
 ) -> tuple[Label, float]:
     """Combine per-method labels into one label and a confidence in it (0.5..1).
 
-    `evidence` and `bias` are read by the ``evidence`` rule only (``log_odds``); without an
-    `evidence` table that rule uses ``FusionConfig().evidence``.
+    `evidence` (this sample's table, :meth:`Fusion._evidence`) and `bias` are read by the
+    ``evidence`` rule only (``log_odds``), which needs them.
     """
     if rule == "evidence":
-        table = evidence if evidence is not None else FusionConfig().evidence
-        score = log_odds(votes, table, bias)
+        if evidence is None:
+            raise ValueError("vote: the evidence rule needs an evidence table")
+        score = log_odds(votes, evidence, bias)
         label_e: Label = "dynamic" if score > 0 else "static"
         return label_e, _sigmoid(abs(score))
     if not votes:
@@ -332,7 +333,8 @@ class Fusion:
             for m in methods:
                 if m not in votes and m in cfg.dynamic_only:
                     votes[m] = "static"
-            label, conf = vote(votes, cfg.vote_rule, weights)
+            label, conf = vote(votes, cfg.vote_rule, weights, evidence=table,
+                               bias=cfg.evidence_bias)
             score = log_odds(votes, table, cfg.evidence_bias, cfg.default_evidence)
             decided.append(_Decision(center, votes, label, conf, score))
 

@@ -32,13 +32,14 @@ def cli(argv: list[str]) -> int:
 
 
 def working_classifiers() -> list[str]:
-    names = []
-    for name in registry.available():
+    """Every registered classifier; one that cannot be created fails the test that asks,
+    naming it (the built-ins must always build)."""
+    names = registry.available()
+    for name in names:
         try:
             registry.create(name)
-        except Exception:
-            continue
-        names.append(name)
+        except Exception as exc:
+            pytest.fail(f"classifier {name!r} cannot be created: {type(exc).__name__}: {exc}")
     return names
 
 
@@ -134,8 +135,7 @@ def test_suite_and_scenario_are_exclusive() -> None:
 @pytest.fixture(scope="module")
 def real_methods() -> list[str]:
     names = working_classifiers()
-    if not names:
-        pytest.skip("no registered classifier can be created yet (sta/mba/cba1/cba2 pending)")
+    assert names, "no classifier is registered (the dynobs.classifiers entry points are missing)"
     return names
 
 

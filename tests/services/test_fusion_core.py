@@ -202,3 +202,13 @@ def test_runtime_switch_to_evidence_and_back() -> None:
 def test_evidence_config_is_checked(kwargs: dict[str, object], field: str) -> None:
     with pytest.raises(ValueError, match=field):
         FusionConfig(**kwargs)  # type: ignore[arg-type]
+
+
+def test_the_evidence_rule_never_falls_back_to_the_default_table() -> None:
+    # Fusion passes its own (context-weighted) table; a call without one is a bug, not a
+    # silent vote with FusionConfig()'s defaults.
+    with pytest.raises(ValueError, match="evidence table"):
+        vote({"mba": "dynamic"}, "evidence", {})
+    table = {"mba": (3.0, -3.0)}
+    assert vote({"mba": "dynamic"}, "evidence", {}, evidence=table, bias=-2.0)[0] == "dynamic"
+    assert vote({"mba": "dynamic"}, "evidence", {}, evidence=table, bias=-4.0)[0] == "static"

@@ -176,19 +176,6 @@ def split_compatible(
     return abs(float(ci.minor_axis @ cj.minor_axis)) >= config.k1_split
 
 
-def krishnapuram_compatible(
-    ci: ClusterStats, cj: ClusterStats, shared_time_fraction: float, config: CcmConfig
-) -> bool:
-    """Form (i): Eqs. (4) and (5) plus the time-disjointness modification."""
-    if shared_time_fraction > config.max_shared_time_fraction:
-        return False
-    spread = np.sqrt(ci.eigvals_px2[0]) + np.sqrt(cj.eigvals_px2[0])
-    dist = float(np.linalg.norm(ci.center - cj.center))
-    if spread <= 0.0 or dist / spread > config.k3:
-        return False
-    return abs(float(ci.minor_axis @ cj.minor_axis)) >= config.k1
-
-
 def shared_time_fraction(t_i: np.ndarray, t_j: np.ndarray) -> float:
     """Share of the smaller cluster's vectors whose timestamp the other cluster also has."""
     return _shared_fraction(_time_counts(t_i), _time_counts(t_j))

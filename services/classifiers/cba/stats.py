@@ -136,14 +136,6 @@ def clusters_from_labels(xy: np.ndarray, labels: np.ndarray) -> list[ClusterStat
     ]
 
 
-def mahalanobis_sq(xy: np.ndarray, center: np.ndarray, cov_px2: np.ndarray) -> np.ndarray:
-    """Squared Mahalanobis distance of each row of ``xy`` to ``center`` under ``cov_px2``."""
-    d = xy - center
-    inv = np.linalg.inv(cov_px2)
-    out: np.ndarray = np.einsum("ni,ij,nj->n", d, inv, d)
-    return out
-
-
 def mean_nn_distance_px(xy: np.ndarray) -> float:
     """Mean Euclidean distance from each point to its nearest other point (0 for < 2 points).
 
