@@ -22,15 +22,9 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 from deploy import cli  # noqa: E402
+from deploy.drawing import DYNAMIC_COLOR, SampleFrame, draw_sample, draw_summary  # noqa: E402
 from deploy.record import read_recording  # noqa: E402
-from deploy.render import (  # noqa: E402
-    DYNAMIC_COLOR,
-    Collected,
-    choose_seqs,
-    collect,
-    draw_sample,
-    draw_summary,
-)
+from deploy.render import Collected, choose_seqs, collect  # noqa: E402
 from protocol import Pose, encode, keys, unpack  # noqa: E402
 from tests.transport.helpers import endpoint, output, process  # noqa: E402
 
@@ -191,7 +185,6 @@ def test_draw_sample_draws_each_stream_with_title_and_px_axes(
 
 
 def test_draw_sample_of_an_empty_frame_draws_nothing_but_the_axes() -> None:
-    from deploy.render import SampleFrame
 
     fig, ax = plt.subplots()
     try:
