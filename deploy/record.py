@@ -1,12 +1,15 @@
 """``dynobs record``: every message of a robot, byte for byte, into an MCAP file (DESIGN §8).
 
-The recorder is a Zenoh client beside the services (DESIGN §2): it subscribes to
-``dynobs/{robot}/**`` (or ``--key``), then declares the liveliness token ``alive/record``, so a
-launcher that waits for the token before starting the simulator knows nothing is missed (as
-:mod:`deploy.recorder` does for scoring). Zenoh's callbacks only put ``(key, payload, times)``
-on an unbounded queue; the main loop drains it into the file. On SIGINT or SIGTERM (or after
-``--duration-s`` / ``--count``) the subscriber is undeclared, what is queued is written, the
-MCAP summary and footer are written and the process exits 0: nothing received is lost.
+The recorder is a :class:`services.runtime.Node` named ``record`` beside the services (DESIGN
+§2), in the Node's recorder mode: an unbounded inbox and a raw subscription to
+``dynobs/{robot}/**`` (or ``--key``), so Zenoh's callbacks only queue ``(key, payload bytes,
+receive time, Zenoh stamp)`` and the main loop writes them into the file. After subscribing it
+declares the liveliness token ``alive/record``, so a launcher that waits for the token before
+starting the simulator knows nothing is missed (as :mod:`deploy.recorder` does for scoring);
+like every node it answers ``admin/record/status`` (counts, inbox depth) and
+``admin/record/config``. On SIGINT or SIGTERM (or after ``--duration-s`` / ``--count``) the
+subscription is undeclared, what is queued is written, the MCAP summary and footer are written
+and the process exits 0: nothing received is lost.
 
 File format (shared with :mod:`deploy.replay` and :mod:`deploy.render`; docs/protocol.md,
 "Recordings (MCAP)"):
@@ -27,8 +30,9 @@ File format (shared with :mod:`deploy.replay` and :mod:`deploy.render`; docs/pro
 
 Choices of this module (DESIGN is silent on them):
 
-- The queue is unbounded, like :mod:`deploy.recorder`'s: a recording that silently drops
-  samples would not be the run; a run is at most a few thousand samples a minute.
+- The inbox is unbounded (``Node(never_drop=True)``), like :mod:`deploy.recorder`'s: a
+  recording that silently drops samples would not be the run; a run is at most a few
+  thousand samples a minute.
 - A file that cannot be created is a bad command line (exit 2, the path named), found before
   any Zenoh session opens.
 - A file without its footer (a recorder killed with SIGKILL, or a crash) is read as far as
@@ -42,12 +46,9 @@ command line or an unwritable file.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import datetime as dt
 import io
 import logging
-import queue
-import signal
 import struct
 import sys
 import threading
@@ -55,12 +56,13 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from types import FrameType, TracebackType
+from types import TracebackType
 from typing import IO, Any
 
 from protocol import keys
+from services.runtime import Node, NodeConfig, Received
 from transport.config import DEFAULT_ROUTER_ENDPOINT
-from transport.session import client_session, is_transport_error
+from transport.session import is_transport_error
 
 logger = logging.getLogger("dynobs.record")
 
@@ -273,97 +275,53 @@ def read_recording(path: Path) -> Iterator[RecordedMessage]:
 
 # --- the command -----------------------------------------------------------------------------
 
-def sample_times_ns(sample: Any) -> tuple[int, int]:
-    """(log_ns, publish_ns) of a Zenoh sample received now."""
-    log_ns = time.time_ns()
-    stamp = getattr(sample, "timestamp", None)
-    if stamp is None:
-        return log_ns, log_ns
-    try:
-        # Zenoh's NTP64 counts from the Unix epoch (not NTP's 1900), as time.time_ns() does.
-        return log_ns, int(stamp.get_time_as_ntp64().as_nanos())
-    except Exception:  # an unexpected stamp must not lose the sample
-        return log_ns, log_ns
-
-
-class _Stop:
-    """Set by SIGINT/SIGTERM; the previous handlers come back on exit."""
-
-    def __init__(self) -> None:
-        self.event = threading.Event()
-        self._old: dict[int, Any] = {}
-
-    def __enter__(self) -> _Stop:
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                self._old[sig] = signal.signal(sig, self._on_signal)
-        return self
-
-    def __exit__(self, *_exc: object) -> None:
-        for sig, old in self._old.items():
-            signal.signal(sig, old)
-
-    def _on_signal(self, _signum: int, _frame: FrameType | None) -> None:
-        self.event.set()
-
-
 def record(path: Path, connect: str, robot: str, keyexpr: str | None = None,
            duration_s: float | None = None, count: int | None = None,
-           stop: threading.Event | None = None) -> dict[str, int]:
-    """Record into `path` until `stop` is set, `duration_s` passed or `count` messages were
-    written; returns the messages written per key. ``OSError`` if `path` cannot be created."""
-
-
+           stop: threading.Event | None = None, handle_signals: bool = True) -> dict[str, int]:
+    """Record into `path` until `stop` is set, SIGINT/SIGTERM (with `handle_signals`, in the
+    main thread), `duration_s` passed or `count` messages were written; returns the messages
+    written per key. ``OSError`` if `path` cannot be created, :class:`TransportError` if the
+    router cannot be reached (checked first: an existing file is then left alone)."""
     stop = stop if stop is not None else threading.Event()
     expr = keyexpr if keyexpr is not None else f"{keys.robot_prefix(robot)}/**"
-    inbox: queue.SimpleQueue[tuple[str, bytes, int, int]] = queue.SimpleQueue()
+    settings = {"file": path, "keyexpr": expr, "duration_s": duration_s, "count": count}
+    node = Node(SERVICE, NodeConfig(robot=robot, connect=(connect,)), config=settings,
+                handle_signals=handle_signals, never_drop=True)
+    with node, McapLog(path, robot, expr) as log:
+        written = 0
 
-    def on_sample(sample: Any) -> None:
-        key = str(sample.key_expr)
-        if is_control_plane(key):
-            return
-        log_ns, publish_ns = sample_times_ns(sample)
-        inbox.put((key, sample.payload.to_bytes(), log_ns, publish_ns))
+        def write(got: Received[bytes]) -> None:
+            nonlocal written
+            if is_control_plane(got.key):
+                return
+            publish_ns = got.stamp_ns if got.stamp_ns is not None else got.received_ns
+            log.write(got.key, got.msg, got.received_ns, publish_ns)
+            written += 1
 
-    # The session first: a router that cannot be reached must not truncate an existing file.
-    session = client_session(connect)
-    try:
-        with McapLog(path, robot, expr) as log:
-            declared: list[Any] = []
-            written = 0
-            try:
-                declared.append(session.declare_subscriber(expr, on_sample))
-                declared.append(session.liveliness().declare_token(keys.alive(SERVICE, robot)))
-                deadline = None if duration_s is None else time.monotonic() + duration_s
-                while not stop.is_set() and (count is None or written < count):
-                    timeout = 0.1
-                    if deadline is not None:
-                        timeout = min(timeout, deadline - time.monotonic())
-                        if timeout <= 0:
-                            break
-                    try:
-                        item = inbox.get(timeout=timeout)
-                    except queue.Empty:
-                        continue
-                    log.write(*item)
-                    written += 1
-                    if inbox.empty():
-                        log.flush()
-            finally:
-                # Undeclare first: after this nothing more is queued, so the drain is whole.
-                for handle in reversed(declared):
-                    with contextlib.suppress(Exception):
-                        handle.undeclare()
-                while count is None or written < count:
-                    try:
-                        item = inbox.get_nowait()
-                    except queue.Empty:
+        try:
+            node.subscribe(expr, raw=True)
+            node.announce()
+            deadline = None if duration_s is None else time.monotonic() + duration_s
+            while node.running and not stop.is_set() and (count is None or written < count):
+                timeout = 0.1
+                if deadline is not None:
+                    timeout = min(timeout, deadline - time.monotonic())
+                    if timeout <= 0:
                         break
-                    log.write(*item)
-                    written += 1
-            return dict(log.counts)
-    finally:
-        session.close()
+                got = node.receive(timeout_s=timeout)
+                if got is None:
+                    continue
+                write(got)
+                if node.inbox_depth == 0:
+                    log.flush()
+        finally:
+            # Unsubscribe first: after this nothing more is queued, so the drain is whole.
+            node.unsubscribe()
+            for got in node.drain():
+                if count is not None and written >= count:
+                    break
+                write(got)
+        return dict(log.counts)
 
 
 def summary_lines(path: Path, counts: dict[str, int]) -> list[str]:
@@ -401,13 +359,11 @@ def run_record(args: argparse.Namespace) -> int:
     keyexpr = None
     if args.key is not None:
         keyexpr = keys.full_key(args.key, args.robot)
-    with _Stop() as stop:
-        try:
-            counts = record(path, args.connect, args.robot, keyexpr, args.duration_s,
-                            args.count, stop.event)
-        except OSError as exc:
-            print(f"dynobs record: cannot write {path}: {exc.strerror or exc}", file=sys.stderr)
-            return 2
+    try:
+        counts = record(path, args.connect, args.robot, keyexpr, args.duration_s, args.count)
+    except OSError as exc:
+        print(f"dynobs record: cannot write {path}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
     for line in summary_lines(path, counts):
         print(line, file=sys.stderr)
     return 0

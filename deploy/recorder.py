@@ -10,9 +10,11 @@ the same :meth:`RunResult.score` (DESIGN §7).
 
 Choices of this module (DESIGN is silent on them):
 
-- Zenoh's callbacks only append the raw payload to an unbounded queue; decoding happens in
-  :meth:`Recorder.drain` on the caller's thread. Unbounded because a recorder that drops a
-  sample silently would make the score wrong; a run is at most a few thousand samples.
+- The recorder is a :class:`services.runtime.Node` with ``never_drop=True``: Zenoh's
+  callbacks only append the payload to its unbounded inbox; decoding (by the Node, rejects
+  counted in its status) happens in :meth:`Recorder.drain` on the caller's thread. Unbounded
+  because a recorder that drops a sample silently would make the score wrong; a run is at
+  most a few thousand samples.
 - Per (method, seq) the first message wins; later ones are counted in ``duplicates``. In
   lockstep there are none; a second report would be a restarted service.
 - A seq without a truth frame is left out of the result (scoring needs the truth to judge a
@@ -22,7 +24,7 @@ Choices of this module (DESIGN is silent on them):
 - Fused tracks become detections by :func:`services.convert.track_to_detection`, the function
   the in-process runner uses (position, label, confidence, track id), every published track
   whatever its state; truth frames by :func:`services.convert.truth_frame`, likewise.
-  ``Tracks`` carries no compute time, so the fused ``compute_ms`` entries are NaN.
+  The fused ``compute_ms`` is the ``Tracks`` message's.
 - Collisions and the minimum clearance are recomputed from the truth (the ``GroundTruth``
   message has neither): the robot's disc of the scenario's radius against every object's
   signed distance, in seq order, counted the way :class:`sim.simulation.Simulation` counts
@@ -32,9 +34,7 @@ Choices of this module (DESIGN is silent on them):
 
 from __future__ import annotations
 
-import contextlib
 import math
-import queue
 import time
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -44,11 +44,11 @@ from typing import Any
 import numpy as np
 
 from deploy.results import FUSED, RunResult
-from protocol import GroundTruth, ObjectReport, ProtocolError, Tracks, decode, keys
+from protocol import GroundTruth, ObjectReport, Tracks, keys
 from services.convert import reported_to_detection, track_to_detection, truth_frame
+from services.runtime import Node, NodeConfig
 from services.types import Detection
 from sim.geometry import signed_distance_circle, signed_distance_polygon
-from transport.session import client_session
 
 SERVICE = "recorder"
 """The recorder's liveliness name: ``alive/recorder``; pass it to the launcher's wait_for."""
@@ -218,9 +218,12 @@ class RunAccumulator:
 class Recorder:
     """A Zenoh client recording one run into a :class:`RunAccumulator`; a context manager.
 
-    On entry: opens a client session to `endpoint`, subscribes, then declares
-    ``alive/{service}``. On exit: undeclares everything and closes the session. Read the
-    recording with :meth:`wait_complete` / :meth:`drain` and ``accumulator.result()``.
+    A :class:`services.runtime.Node` named `service` in the recorders' mode (an unbounded
+    inbox, decoding on the caller's thread). On entry: opens a client session to `endpoint`,
+    subscribes, then declares ``alive/{service}``; ``admin/{service}/status`` shows what it
+    received. Signals are left to the caller (the launcher). On exit: undeclares everything
+    and closes the session. Read the recording with :meth:`wait_complete` / :meth:`drain` and
+    ``accumulator.result()``.
     """
 
     def __init__(
@@ -235,23 +238,19 @@ class Recorder:
         self.endpoint = endpoint
         self.robot = robot
         self.service = service
-        self.rejected = 0
-        """Payloads the codec refused (counted, skipped)."""
-        self.last_error: str | None = None
-        self._inbox: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
-        self._declared: list[Any] = []
-        self._session: Any = None
+        settings = {"scenario": accumulator.scenario, "samples": accumulator.samples,
+                    "methods": accumulator.methods}
+        self._node = Node(service, NodeConfig(robot=robot, connect=(endpoint,)),
+                          config=settings, handle_signals=False, never_drop=True)
 
     def __enter__(self) -> Recorder:
-
-
-        self._session = client_session(self.endpoint)
+        node = self._node
+        node.__enter__()
         try:
             for key in (keys.truth(self.robot), keys.perception("*", self.robot),
                         keys.tracks(self.robot)):
-                self._declared.append(self._session.declare_subscriber(key, self._enqueue))
-            token = self._session.liveliness().declare_token(keys.alive(self.service, self.robot))
-            self._declared.append(token)
+                node.subscribe(key)
+            node.announce()
         except BaseException:
             self.close()
             raise
@@ -266,33 +265,25 @@ class Recorder:
         self.close()
 
     def close(self) -> None:
-        for handle in reversed(self._declared):
-            with contextlib.suppress(Exception):  # the session may be gone already
-                handle.undeclare()
-        self._declared.clear()
-        if self._session is not None:
-            self._session.close()
-            self._session = None
+        self._node.__exit__(None, None, None)
 
-    def _enqueue(self, sample: Any) -> None:
-        self._inbox.put((str(sample.key_expr), sample.payload.to_bytes()))
+    @property
+    def rejected(self) -> int:
+        """Payloads the codec refused (counted, skipped)."""
+        return sum(int(c["rejected"]) for c in self._node.status()["keys"].values())
+
+    @property
+    def last_error(self) -> str | None:
+        error = self._node.status()["last_error"]
+        return str(error) if error is not None else None
 
     def drain(self) -> int:
         """Decode and file everything received so far; returns how many messages were filed."""
         filed = 0
-        while True:
-            try:
-                key, payload = self._inbox.get_nowait()
-            except queue.Empty:
-                return filed
-            try:
-                msg = decode(payload)
-            except ProtocolError as exc:
-                self.rejected += 1
-                self.last_error = f"rejected on {key}: {exc}"
-                continue
-            acc = self.accumulator
-            method = keys.method_from_perception_key(key)
+        acc = self.accumulator
+        for got in self._node.drain():
+            msg = got.msg
+            method = keys.method_from_perception_key(got.key)
             if isinstance(msg, GroundTruth):
                 acc.add_truth(msg)
             elif isinstance(msg, Tracks):
@@ -303,6 +294,8 @@ class Recorder:
                 acc.unexpected += 1
                 continue
             filed += 1
+        self._node.set_status(duplicates=acc.duplicates, unexpected=acc.unexpected)
+        return filed
 
     def wait_complete(self, timeout_s: float, poll_s: float = 0.05) -> bool:
         """Drain until every expected message is there or `timeout_s` passed; True if complete.

@@ -11,9 +11,26 @@ A node is a loop over one inbox::
             ...
 
 Zenoh delivers samples on its own threads; the subscription callbacks only copy the payload
-into a bounded queue (never decode, never block), and :meth:`Node.receive` decodes in the
-node's thread. A payload the codec rejects is counted per key, logged at most once per second
-per key, and skipped: a bad publisher cannot kill a consumer (DESIGN §5).
+(with the key, the receive time and the Zenoh timestamp) into a bounded queue (never decode,
+never block), and :meth:`Node.receive` decodes in the node's thread. A payload the codec
+rejects is counted per key, logged at most once per second per key, and skipped: a bad
+publisher cannot kill a consumer (DESIGN §5). A full inbox drops the sample and counts it.
+
+The recorders' inbox mode: ``Node(..., never_drop=True)`` makes the inbox unbounded (a
+recording that silently lost a sample would not be the run; the callback still blocks
+nothing), its depth is counted in status, and ``subscribe(key, raw=True)`` hands over the
+payload bytes as received instead of decoding them. At the end, :meth:`Node.unsubscribe`
+then :meth:`Node.drain` read everything that arrived, even after a stop::
+
+    with Node("record", conf, never_drop=True) as node:
+        node.subscribe(f"{keys.robot_prefix(robot)}/**", raw=True)
+        node.announce()
+        while node.running:
+            got = node.receive(timeout_s=0.1)  # got.msg: bytes, got.stamp_ns: Zenoh stamp
+            ...
+        node.unsubscribe()
+        for got in node.drain():
+            ...
 """
 
 from __future__ import annotations
@@ -29,7 +46,7 @@ import queue
 import signal
 import threading
 import time
-from collections.abc import Callable, Collection, Mapping, Sequence
+from collections.abc import Callable, Collection, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType, TracebackType
@@ -44,7 +61,6 @@ from transport.session import open_session
 
 log = logging.getLogger("dynobs.runtime")
 
-M = TypeVar("M", bound=Message)
 T = TypeVar("T")
 
 
@@ -237,13 +253,19 @@ class KeyCounters:
 
 
 @dataclass(frozen=True)
-class Received(Generic[M]):
-    """One decoded message from a subscription."""
+class Received(Generic[T]):
+    """One message from a subscription: decoded, or the payload bytes of a raw one."""
 
     key: str
-    msg: M
+    """The key the sample was published on (a concrete key, not the subscription's)."""
+    msg: T
+    """The decoded message; for a ``raw=True`` subscription the payload bytes as received."""
     received_at: float
     """time.time() when Zenoh handed the sample over (before queueing and decoding)."""
+    received_ns: int = 0
+    """The same instant in ns since the Unix epoch (``time.time_ns()``)."""
+    stamp_ns: int | None = None
+    """The sample's Zenoh timestamp in ns since the Unix epoch, None if it had none."""
 
 
 @dataclass(frozen=True)
@@ -285,16 +307,33 @@ _STOP = object()
 class _Subscription:
     key: str
     msg_type: type[Message] | None
+    raw: bool = False
     handle: Any = field(default=None, repr=False)
+
+
+def stamp_ns(sample: Any) -> int | None:
+    """A Zenoh sample's timestamp in ns since the Unix epoch, or None without one."""
+    stamp = getattr(sample, "timestamp", None)
+    if stamp is None:
+        return None
+    try:
+        # Zenoh's NTP64 counts from the Unix epoch (not NTP's 1900), as time.time_ns() does.
+        return int(stamp.get_time_as_ntp64().as_nanos())
+    except Exception:  # an unexpected stamp must not lose the sample
+        return None
 
 
 class Node:
     """One service's presence on the network; use as a context manager.
 
-    On entry: opens the session, declares ``alive/{service}`` and the admin queryables
-    ``admin/{service}/status`` and ``admin/{service}/config``, and (in the main thread)
-    makes SIGINT/SIGTERM request a clean stop. On exit: undeclares everything, closes the
-    session and restores the previous signal handlers; nothing is left running.
+    On entry: opens the session, declares the admin queryables ``admin/{service}/status``
+    and ``admin/{service}/config``, and (in the main thread, with `handle_signals`) makes
+    SIGINT/SIGTERM request a clean stop; :meth:`announce` declares ``alive/{service}``. On
+    exit: undeclares everything, closes the session and restores the previous signal
+    handlers; nothing is left running.
+
+    `never_drop` makes the inbox unbounded instead of ``conf.inbox_size`` samples (the
+    recorders' mode, module docstring).
     """
 
     def __init__(
@@ -303,6 +342,7 @@ class Node:
         conf: NodeConfig | None = None,
         config: Any = None,
         handle_signals: bool = True,
+        never_drop: bool = False,
     ) -> None:
         keys.alive(service)  # raises ValueError for a bad service name
         self.service = service
@@ -313,7 +353,10 @@ class Node:
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self._counters: dict[str, KeyCounters] = {}
-        self._inbox: queue.Queue[Any] = queue.Queue(maxsize=self.conf.inbox_size)
+        self.never_drop = never_drop
+        # maxsize 0 is queue.Queue's unbounded: put_nowait never raises Full.
+        self._inbox: queue.Queue[Any] = queue.Queue(0 if never_drop else self.conf.inbox_size)
+        self._inbox_peak = 0
         self._subs: dict[str, _Subscription] = {}
         self._admin: dict[str, AdminHandler] = {}
         self._declared: list[Any] = []
@@ -392,53 +435,107 @@ class Node:
 
     # -- data
 
-    def subscribe(self, key: str, msg_type: type[Message] | None) -> None:
+    def subscribe(
+        self, key: str, msg_type: type[Message] | None = None, *, raw: bool = False
+    ) -> None:
         """Receive `key` (a key expression, wildcards allowed) through :meth:`receive`,
-        decoded as `msg_type`; None accepts any message type the codec knows."""
+        decoded as `msg_type` (None accepts any message type the codec knows); with `raw`
+        the payload bytes are handed over as received, never decoded nor rejected."""
         if key in self._subs:
             raise ValueError(f"already subscribed to {key}")
-        sub = _Subscription(key, msg_type)
+        if raw and msg_type is not None:
+            raise ValueError(f"subscribe {key}: a raw subscription decodes nothing, no msg_type")
+        sub = _Subscription(key, msg_type, raw)
         self._counter(key)
         sub.handle = self.session.declare_subscriber(key, lambda s, k=key: self._enqueue(k, s))
         self._declared.append(sub.handle)
         self._subs[key] = sub
 
+    def unsubscribe(self) -> None:
+        """Undeclare every subscription: nothing more enters the inbox, so a :meth:`drain`
+        after this reads the last of what was received."""
+        for sub in self._subs.values():
+            if sub.handle is None:
+                continue
+            handle, sub.handle = sub.handle, None
+            with contextlib.suppress(ValueError):
+                self._declared.remove(handle)
+            try:
+                handle.undeclare()
+            except Exception as err:  # the session may already be gone; best-effort
+                log.debug("undeclare failed: %s", err)
+
     def _enqueue(self, key: str, sample: Any) -> None:
         try:
-            item = (key, str(sample.key_expr), sample.payload.to_bytes(), time.time())
+            now_ns = time.time_ns()
+            item = (key, str(sample.key_expr), sample.payload.to_bytes(), now_ns,
+                    stamp_ns(sample))
             self._inbox.put_nowait(item)
         except queue.Full:
             self._count(key, "dropped")
             self._ratelog.warning(f"full:{key}", f"inbox full, dropped a sample on {key}")
+            return
+        depth = self._inbox.qsize()
+        if depth > self._inbox_peak:
+            self._inbox_peak = depth
 
-    def receive(self, timeout_s: float = 0.5) -> Received[Any] | None:
-        """The next valid message on any subscription, or None on timeout or stop.
-
-        A message the codec rejects is counted (``rejected``), logged rate-limited and
-        skipped; receive() then keeps waiting for the rest of `timeout_s`.
-        """
-        deadline = time.monotonic() + timeout_s
-        while self.running:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                return None
-            try:
-                item = self._inbox.get(timeout=remaining)
-            except queue.Empty:
-                return None
-            if item is _STOP:
-                return None
-            sub_key, sample_key, payload, received_at = item
-            sub = self._subs[sub_key]
+    def _open(self, item: tuple[str, str, bytes, int, int | None]) -> Received[Any] | None:
+        """An inbox item as handed to the loop: decoded (None if rejected), or raw."""
+        sub_key, sample_key, payload, received_ns, stamp = item
+        sub = self._subs[sub_key]
+        msg: Any = payload
+        if not sub.raw:
             try:
                 msg = decode(payload, expected=sub.msg_type)
             except ProtocolError as exc:
                 self._count(sub_key, "rejected")
                 self.record_error(f"rejected on {sample_key}: {exc}", key=f"reject:{sub_key}")
-                continue
-            self._count(sub_key, "received")
-            return Received(sample_key, msg, received_at)
+                return None
+        self._count(sub_key, "received")
+        return Received(sample_key, msg, received_ns / 1e9, received_ns, stamp)
+
+    def receive(self, timeout_s: float = 0.5) -> Received[Any] | None:
+        """The next valid message on any subscription, or None on timeout or stop.
+
+        A message the codec rejects is counted (``rejected``), logged rate-limited and
+        skipped; receive() then keeps waiting for the rest of `timeout_s`. A `timeout_s` of
+        0 (or less) takes what is already there without waiting.
+        """
+        deadline = time.monotonic() + timeout_s
+        while self.running:
+            remaining = deadline - time.monotonic()
+            try:
+                if remaining > 0:
+                    item = self._inbox.get(timeout=remaining)
+                else:
+                    item = self._inbox.get_nowait()
+            except queue.Empty:
+                return None
+            if item is _STOP:
+                return None
+            got = self._open(item)
+            if got is not None:
+                return got
         return None
+
+    def drain(self) -> Iterator[Received[Any]]:
+        """Every valid message already in the inbox, as :meth:`receive` gives them, without
+        waiting and also after a stop (a recorder's last read; :meth:`unsubscribe` first)."""
+        while True:
+            try:
+                item = self._inbox.get_nowait()
+            except queue.Empty:
+                return
+            if item is _STOP:
+                continue
+            got = self._open(item)
+            if got is not None:
+                yield got
+
+    @property
+    def inbox_depth(self) -> int:
+        """Samples received and not yet taken by :meth:`receive` / :meth:`drain`."""
+        return self._inbox.qsize()
 
     def publisher(self, key: str, block: bool = True) -> Outlet:
         """An encoding publisher on `key`.
@@ -496,6 +593,8 @@ class Node:
                 "keys": {k: dataclasses.asdict(c) for k, c in self._counters.items()},
                 "errors": self._errors,
                 "last_error": self._last_error,
+                "inbox_depth": self._inbox.qsize(),
+                "inbox_peak": self._inbox_peak,
                 **self._extra,
             }
 

@@ -145,6 +145,60 @@ def test_stop_wakes_a_blocked_receive() -> None:
         assert not node.running
 
 
+def test_never_drop_raw_inbox_keeps_every_payload_byte_for_byte() -> None:
+    """The recorders' mode: 10,000 samples published as fast as the publisher can while the
+    loop reads nothing (2.4x the default inbox) all come out, raw and in order, with their
+    Zenoh stamps; a bounded node beside it drops and counts what did not fit."""
+    import zenoh
+
+    port = 27405
+    n = 10_000
+    payloads = [i.to_bytes(4, "big") + (b"\xc1 not msgpack" if i % 2 else b"") for i in range(n)]
+    conf = NodeConfig(connect=(endpoint(port),))
+    small = NodeConfig(connect=(endpoint(port),), inbox_size=64)
+    with router(port), client(port) as other, Node(
+        "rec", conf, handle_signals=False, never_drop=True
+    ) as node, Node("small", small, handle_signals=False) as bounded:
+        with pytest.raises(ValueError, match="raw"):
+            node.subscribe(keys.scan(), Scan, raw=True)
+        node.subscribe(f"{keys.robot_prefix()}/**", raw=True)
+        bounded.subscribe(keys.scan(), raw=True)
+        node.announce()
+        pub = other.declare_publisher(keys.scan(), congestion_control=zenoh.CongestionControl.BLOCK)
+        assert wait_until(lambda: pub.matching_status.matching, 5.0)
+        time.sleep(0.2)  # both subscriptions at the router
+        sent_ns = time.time_ns()
+        for payload in payloads:
+            pub.put(payload)
+        assert wait_until(lambda: node.inbox_depth >= n, 20.0), node.inbox_depth
+
+        def bounded_total() -> int:
+            c = bounded.status()["keys"][keys.scan()]
+            return int(c["dropped"]) + bounded.inbox_depth
+
+        assert wait_until(lambda: bounded_total() >= n, 10.0), bounded.status()
+        st = node.status()
+        assert st["inbox_depth"] == n and st["inbox_peak"] >= n
+        assert bounded.status()["keys"][keys.scan()]["dropped"] >= n - 64
+
+        first = node.receive(timeout_s=0)  # takes what is there without waiting
+        node.stop()
+        assert node.receive(timeout_s=5.0) is None  # stopped: the loop ends ...
+        node.unsubscribe()
+        got = [first, *node.drain()]  # ... and the last read still gets everything
+    assert [g.msg for g in got if g is not None] == payloads
+    assert all(g is not None and g.key == keys.scan() for g in got)
+    for g in (got[0], got[-1]):
+        assert g is not None and g.stamp_ns is not None
+        assert sent_ns - 1e9 < g.stamp_ns < g.received_ns + 1e9 < sent_ns + 31e9
+        assert g.received_at == g.received_ns / 1e9
+    st = node.status()
+    assert st["keys"][f"{keys.robot_prefix()}/**"] == {
+        "received": n, "published": 0, "rejected": 0, "dropped": 0
+    }
+    assert st["inbox_depth"] == 0
+
+
 # ---------------------------------------------------------------------------- real process
 
 
