@@ -3,6 +3,12 @@
 Key names in the file are DESIGN §4's (``sim/scan``, ``perception/{method}/objects``);
 :func:`resolve_key` turns them into full key expressions through :mod:`protocol.keys` only,
 so no key string is pasted anywhere else.
+
+Parameters (issue #14, one configuration path): ``[params.SERVICE]`` tables (field -> value,
+nested tables for nested fields; :func:`parse_params`) become ``--set FIELD=VALUE`` items on
+that service's command line (:mod:`services.params`), and each service's ``run_params``
+(config field -> one of :data:`RUN_SETTINGS`) says which of the run's settings the launcher
+passes it, so the launcher has no branch on a service's name.
 """
 
 from __future__ import annotations
@@ -15,8 +21,25 @@ from pathlib import Path
 from typing import Any
 
 from protocol import MESSAGE_TYPES, keys
+from services.params import flatten
 
 DEFAULT_GRAPH = Path(__file__).with_name("graph.toml")
+
+RUN_SETTINGS: dict[str, str] = {
+    "pacing": '"lockstep" or "realtime": the run\'s pace',
+    "await_keys": "lockstep: the full keys of every output downstream of the simulator",
+    "await_timeout_s": "lockstep: how long the simulator waits for them per sample",
+    "has_controller": "true when a service of the run publishes control/cmd_vel",
+    "linger": "always true: the services outlive their last sample until stopped",
+    "fusion_deadline_s": "fusion's per-seq deadline: --fusion-deadline-s, else half the "
+                         "await timeout in lockstep",
+    "fusion_rule": "fusion's vote rule: --fusion-rule",
+    "treat_all_static": "true with --treat-all-static",
+    "controller_deadline_s": "lockstep: 0.75 x the await timeout, so the controller answers "
+                             "before the simulator gives up on the sample",
+}
+"""What ``run_params`` may name: the run-level settings :func:`deploy.launcher.run_settings`
+computes (a setting that is None for a run is not passed)."""
 
 _FIXED_KEYS: dict[str, Callable[[str], str]] = {
     "sim/scan": keys.scan,
@@ -81,6 +104,9 @@ class ServiceSpec:
     restart: bool = False
     """``restart = "always"``: the supervisor restarts it when it dies (design §11); otherwise
     ("never", the default) its death is reported, and ends the run if it is on the spine."""
+    run_params: tuple[tuple[str, str], ...] = ()
+    """(config field, run setting) pairs: the launcher passes ``--set FIELD=VALUE`` with the
+    run's value of each setting (one of :data:`RUN_SETTINGS`) that is not None."""
 
     def installed(self) -> bool:
         try:
@@ -97,6 +123,17 @@ class Graph:
     services: tuple[ServiceSpec, ...]
     source: str = "<memory>"
     methods: tuple[str, ...] = field(default=())
+    params: Mapping[str, Mapping[str, Any]] = field(default_factory=dict, hash=False)
+    """``[params.SERVICE]``: service id -> dotted config field -> value (a per-method
+    service's id is its method)."""
+
+    def params_for(self, name: str) -> dict[str, Any]:
+        """The ``[params]`` of service `name` (empty when it has none)."""
+        return dict(self.params.get(name, {}))
+
+    def with_params(self, params: Mapping[str, Mapping[str, Any]]) -> Graph:
+        """This graph with `params` merged over its own, field by field."""
+        return replace(self, params=merge_params(self.params, params))
 
     def service(self, name: str) -> ServiceSpec:
         for s in self.services:
@@ -128,7 +165,7 @@ class Graph:
                         per_method=False,
                     )
                 )
-        return Graph(tuple(out), self.source, tuple(methods))
+        return Graph(tuple(out), self.source, tuple(methods), self.params)
 
     def without(self, names: Iterable[str]) -> Graph:
         drop = set(names)
@@ -217,13 +254,67 @@ def _port(raw: Any, where: str) -> Port:
 
 _SERVICE_FIELDS = {
     "name", "module", "inputs", "outputs", "args", "doc", "per_method", "optional", "needs_goal",
-    "restart",
+    "restart", "run_params",
 }
+
+
+def _run_params(raw: Any, where: str) -> tuple[tuple[str, str], ...]:
+    if not isinstance(raw, Mapping):
+        raise GraphError(f"{where}: expected a table {{config field = run setting}}")
+    pairs = []
+    for name, setting in flatten(raw).items():
+        if setting not in RUN_SETTINGS:
+            raise GraphError(f"{where}.{name}: unknown run setting {setting!r}; one of "
+                             f"{', '.join(RUN_SETTINGS)}")
+        pairs.append((name, setting))
+    return tuple(pairs)
+
+
+def param_services(graph: Graph) -> set[str]:
+    """The service ids a ``[params.SERVICE]`` table may name: every service of `graph`, and
+    every registered classifier when the graph has a per-method template."""
+    names = {s.name for s in graph.services if not s.per_method}
+    if any(s.per_method for s in graph.services):
+        from services.classifiers import registry
+
+        names |= set(registry.available()) | set(graph.methods)
+    return names
+
+
+def parse_params(raw: Any, graph: Graph, where: str) -> dict[str, dict[str, Any]]:
+    """A ``[params]`` table (``[params.SERVICE]`` tables, nested tables for nested fields) as
+    service -> dotted field -> value; GraphError naming `where` and an unknown service.
+
+    The field names and values are checked by the service itself (``--set``, exit status 2
+    naming the field), since only it knows its config dataclass.
+    """
+    if not isinstance(raw, Mapping):
+        raise GraphError(f"{where}: expected [params.SERVICE] tables")
+    known = param_services(graph)
+    out: dict[str, dict[str, Any]] = {}
+    for name, table in raw.items():
+        if name not in known:
+            raise GraphError(f"{where}.{name}: no service {name!r} in {graph.source}; one of "
+                             f"{', '.join(sorted(known))}")
+        if not isinstance(table, Mapping):
+            raise GraphError(f"{where}.{name}: expected a table of FIELD = VALUE")
+        out[name] = flatten(table)
+    return out
+
+
+def merge_params(
+    base: Mapping[str, Mapping[str, Any]], over: Mapping[str, Mapping[str, Any]]
+) -> dict[str, dict[str, Any]]:
+    """`over` merged over `base`, service by service and field by field."""
+    out = {name: dict(table) for name, table in base.items()}
+    for name, table in over.items():
+        out.setdefault(name, {}).update(table)
+    return out
 RESTART_POLICIES = ("always", "never")
 
 
 def parse_graph(data: Mapping[str, Any], source: str = "<memory>") -> Graph:
-    unknown_top = set(data) - {"service"}
+    unknown_top = set(data) - {"service", "params"}
     if unknown_top:
         raise GraphError(f"{source}: unknown top-level key(s) {sorted(unknown_top)}")
     raw_services = data.get("service", [])
@@ -264,9 +355,13 @@ def parse_graph(data: Mapping[str, Any], source: str = "<memory>") -> Graph:
                 optional=raw.get("optional", False),
                 needs_goal=raw.get("needs_goal", False),
                 restart=restart == "always",
+                run_params=_run_params(raw.get("run_params", {}), f"{where}.run_params"),
             )
         )
-    return Graph(tuple(services), source)
+    graph = Graph(tuple(services), source)
+    if "params" in data:
+        graph = replace(graph, params=parse_params(data["params"], graph, f"{source}: params"))
+    return graph
 
 
 def load_graph(path: Path | str = DEFAULT_GRAPH) -> Graph:
