@@ -92,6 +92,30 @@ def echo(args: argparse.Namespace) -> int:
     return 0
 
 
+def config_lines(reply: Any) -> list[str]:
+    """A service's ``admin/{service}/config`` reply as ``dynobs status --config`` prints it:
+    what it runs (scenario, method ...) on one line, then its effective config one field a
+    line, by the name ``--set`` gives it (``node.FIELD`` for the node's own settings)."""
+    from services.params import NODE, effective_assignments
+
+    if not isinstance(reply, dict):
+        return [f"config: {reply!r}"]
+    if "config" not in reply and NODE not in reply:  # not services.params.published()
+        reply = {"config": reply}
+    info = {k: v for k, v in reply.items() if k not in ("config", NODE)}
+    lines = ["config: " + " ".join(f"{k}={json.dumps(v)}" for k, v in info.items())
+             if info else "config:"]
+    for name, value in effective_assignments(reply).items():
+        lines.append(f"  {name} = {value if isinstance(value, str) else json.dumps(value)}")
+    return lines
+
+
+def _service_of_admin_key(key: str) -> str:
+    """``dynobs/r1/admin/{service}/config`` -> the service."""
+    parts = key.split("/")
+    return parts[-2] if len(parts) >= 2 else key
+
+
 def status(args: argparse.Namespace) -> int:
     from transport.session import alive_services, query_json
 
@@ -99,11 +123,17 @@ def status(args: argparse.Namespace) -> int:
     try:
         names = alive_services(session, args.robot, timeout_s=args.timeout_s)
         replies = query_json(session, keys.admin("*", "status", args.robot), args.timeout_s)
+        configs = ({_service_of_admin_key(k): v for k, v in query_json(
+            session, keys.admin("*", "config", args.robot), args.timeout_s).items()}
+            if args.config else {})
     finally:
         session.close()
     by_service = {str(v.get("service", k)): v for k, v in replies.items()}
     if args.json:
-        print(json.dumps({"alive": sorted(names), "status": by_service}, indent=2))
+        doc: dict[str, Any] = {"alive": sorted(names), "status": by_service}
+        if args.config:
+            doc["config"] = configs
+        print(json.dumps(doc, indent=2))
         return 0 if names else 1
     if not names and not by_service:
         print(f"no live services for robot {args.robot} at {args.connect}")
@@ -125,6 +155,10 @@ def status(args: argparse.Namespace) -> int:
                   f"dropped {c['dropped']:>4}")
         if st.get("last_error"):
             print(f"  last error: {st['last_error']}")
+        if args.config:
+            for line in (config_lines(configs[name]) if name in configs
+                         else ["config: no reply"]):
+                print(f"  {line}")
     return 0
 
 
@@ -148,6 +182,8 @@ def build_parser(load_extensions: bool = True) -> tuple[argparse.ArgumentParser,
     p.add_argument("--connect", default=DEFAULT_ROUTER_ENDPOINT, metavar="ENDPOINT")
     p.add_argument("--timeout-s", type=float, default=1.0)
     p.add_argument("--json", action="store_true")
+    p.add_argument("--config", action="store_true",
+                   help="also each service's effective config, by its --set names")
     p.set_defaults(func=status)
 
     problems: list[str] = []

@@ -110,6 +110,7 @@ def plan_host(launch: LaunchFile, host: str | None = None, scenario: Path | None
         await_timeout_s=launch.await_timeout_s,
         exclude=tuple(unassigned),
         score=launch.score,
+        params={name: dict(table) for name, table in launch.params.items()},
     )
     try:
         g, warnings = plan(graph, opts, list(launch.methods), scene)

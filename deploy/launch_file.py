@@ -12,11 +12,11 @@ from __future__ import annotations
 import re
 import tomllib
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from deploy.graph import DEFAULT_GRAPH, Graph, load_graph
+from deploy.graph import DEFAULT_GRAPH, Graph, GraphError, load_graph, parse_params
 from protocol import keys
 from transport.config import TlsFiles
 
@@ -33,7 +33,7 @@ _IP_ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws)/(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-
                           r":(\d{1,5})([?#].*)?$")
 _WILDCARDS = ("0.0.0.0", "[::]")
 _TOP_KEYS = {"name", "description", "scenario", "robot", "pace", "await_timeout_s", "score",
-             "host", "tls"}
+             "host", "tls", "params"}
 _HOST_KEYS = {"listen", "connect", "services"}
 _TLS_KEYS = {"ca", "cert", "key", "local"}
 HOST_PLACEHOLDER = "{host}"
@@ -114,6 +114,8 @@ class LaunchFile:
     hosts: tuple[HostSpec, ...]
     tls: TlsSpec | None = None
     """``[tls]``: mutual TLS between the hosts' routers; None: plain endpoints."""
+    params: Mapping[str, Mapping[str, Any]] = field(default_factory=dict, hash=False)
+    """``[params.SERVICE]``: service id -> config field -> value, over the graph's."""
 
     @property
     def methods(self) -> tuple[str, ...]:
@@ -405,7 +407,20 @@ def parse_launch(data: Mapping[str, Any], source: str = "<memory>",
     _check_reachable(hosts, source)
     return LaunchFile(source, top["name"], top["description"], top["scenario"], top["robot"],
                       top["realtime"], top["await_timeout_s"], top["score"], tuple(hosts),
-                      top["tls"])
+                      top["tls"], launch_params(data, source, g))
+
+
+def launch_params(data: Mapping[str, Any], source: str, graph: Graph) -> dict[str, dict[str, Any]]:
+    """A launch file's ``[params.SERVICE]`` tables (as in the graph, :func:`deploy.graph.
+    parse_params`; a classifier by its method, ``classifier:METHOD`` too), which the launch's
+    services get over the graph's ``[params]``. LaunchError naming an unknown service."""
+    raw = data.get("params", {})
+    if isinstance(raw, Mapping):
+        raw = {str(k).removeprefix(CLASSIFIER_PREFIX): v for k, v in raw.items()}
+    try:
+        return parse_params(raw, graph, f"{source}: params")
+    except GraphError as exc:
+        raise LaunchError(str(exc)) from exc
 
 
 def load_launch(path: Path | str, graph_path: Path | str = DEFAULT_GRAPH) -> LaunchFile:

@@ -3,10 +3,11 @@
 Order of events: the router session opens (listening on ``--listen``); every service but the
 simulator starts (``sys.executable -m MODULE``) and the launcher waits for all their
 liveliness tokens (a node declares its token after its subscriptions, so then nothing can
-miss sample 0); the simulator starts with ``--linger`` and, in lockstep, ``--await`` for
-every output downstream of it. While it runs one status line per second is printed. When the
-simulator reports ``done`` the per-stage counts are read from the admin queryables and
-printed as a table, then every process gets SIGTERM (SIGKILL after a grace period).
+miss sample 0); the simulator starts with ``--set node.linger=true`` and, in lockstep,
+``node.awaits`` = every output downstream of it. While it runs one status line per second is
+printed. When the simulator reports ``done`` the per-stage counts are read from the admin
+queryables and printed as a table, then every process gets SIGTERM (SIGKILL after a grace
+period).
 
 Score table: unless switched off, a recorder (:mod:`deploy.recorder`, a Zenoh client in this
 process) is attached before the simulator starts; at the end its recording is scored by DESIGN
@@ -31,6 +32,10 @@ Choices of the launcher:
   real-time default (50 ms): fusion then always waits for every live classifier, so its
   output does not depend on process scheduling (DESIGN §2: lockstep and in-process results
   must be identical), and still answers before the simulator gives up on the sample.
+- A service's command line (:func:`command_for`) is ``python -m MODULE``, the graph's
+  ``args``, then ``--set FIELD=VALUE`` for each of its ``run_params`` whose run setting
+  (:func:`run_settings`) is not None, then its ``[params]`` of the graph, then those of the
+  launch file and ``--set SERVICE.FIELD=VALUE`` (the last ``--set`` of a field wins).
 
 A classifier, fusion or the controller that dies mid-run is reported and the run goes on; a
 stage of the spine that dies ends it.
@@ -53,7 +58,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from deploy.graph import DEFAULT_GRAPH, Graph, ServiceSpec, load_graph
+from deploy.graph import DEFAULT_GRAPH, Graph, ServiceSpec, load_graph, param_services
 from deploy.status import counts_table, status_line
 from deploy.supervisor import (
     ALWAYS,
@@ -65,6 +70,7 @@ from deploy.supervisor import (
     warn,
 )
 from protocol import keys
+from services.params import to_set_args
 from transport.config import DEFAULT_ROUTER_ENDPOINT
 from transport.session import alive_services, query_json, router_session
 
@@ -160,8 +166,15 @@ class RunOptions:
     waited for like `wait_for` so it shows sample 0, and stopped with SIGINT after the run."""
     viz_port: int = 8765
     """The viewer's WebSocket port (0 = any free one; the viewer logs which)."""
+    params: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """Service id -> config field -> value, merged over the graph's ``[params]`` (a launch
+    file's ``[params.SERVICE]``, ``dynobs run --set SERVICE.FIELD=VALUE``)."""
 
     def __post_init__(self) -> None:
+        for name, table in self.params.items():
+            if not isinstance(name, str) or not isinstance(table, Mapping):
+                raise ValueError(f"params: expected service -> {{field: value}}, got "
+                                 f"{name!r}: {table!r}")
         if not 0 <= self.viz_port <= 65535:
             raise ValueError(f"viz_port: must be 0..65535, got {self.viz_port}")
         for name in ("start_timeout_s", "await_timeout_s", "status_interval_s",
@@ -180,6 +193,11 @@ def plan(
     warnings."""
     g = graph.expand(methods)
     warnings = []
+    known = param_services(graph) | set(methods)
+    for name in opts.params:
+        if name not in known:
+            raise ValueError(f"params: no service {name!r} in {g.source}; one of "
+                             f"{', '.join(sorted(known))}")
     names = {s.name for s in g.services}
     unknown = sorted(set(opts.exclude) - names)
     if unknown:
@@ -203,34 +221,52 @@ def plan(
     return g, warnings
 
 
-def command_for(spec: ServiceSpec, opts: RunOptions, g: Graph) -> list[str]:
-    argv = [sys.executable, "-m", spec.module, "--connect", opts.listen, "--robot", opts.robot]
-    argv += spec.command_args(scenario=str(opts.scenario))
-    if spec.name == "simulator":
-        argv.append("--linger")
-        if any(s.name == "controller" for s in g.services):
-            argv.append("--controlled")
-        if opts.realtime:
-            argv.append("--realtime")
-        else:
-            argv += ["--lockstep", "--await-timeout-s", str(opts.await_timeout_s)]
-            for k in g.lockstep_keys(opts.robot):
-                argv += ["--await", k]
-    if spec.name == "fusion":
-        deadline = opts.fusion_deadline_s
-        if deadline is None and not opts.realtime:
-            deadline = opts.await_timeout_s / 2.0
-        if deadline is not None:
-            argv += ["--deadline-s", str(deadline)]
-        if opts.fusion_rule is not None:
-            argv += ["--rule", opts.fusion_rule]
-    if spec.name == "controller" and opts.treat_all_static:
-        argv.append("--treat-all-static")
-    if spec.name == "controller" and not opts.realtime:
+def run_settings(opts: RunOptions, g: Graph) -> dict[str, Any]:
+    """The run-level settings of :data:`deploy.graph.RUN_SETTINGS` for a run of `g` with
+    `opts`; a service's ``run_params`` pick from these, and None is not passed."""
+    lockstep = not opts.realtime
+    fusion_deadline_s = opts.fusion_deadline_s
+    if fusion_deadline_s is None and lockstep:
+        fusion_deadline_s = opts.await_timeout_s / 2.0
+    return {
+        "pacing": "lockstep" if lockstep else "realtime",
+        "await_keys": g.lockstep_keys(opts.robot) if lockstep else None,
+        "await_timeout_s": opts.await_timeout_s if lockstep else None,
+        "has_controller": True if g.publishers("control/cmd_vel") else None,
+        "linger": True,
+        "fusion_deadline_s": fusion_deadline_s,
+        "fusion_rule": opts.fusion_rule,
+        "treat_all_static": True if opts.treat_all_static else None,
         # In lockstep the controller must wait for this seq's tracks, which may themselves
         # wait up to fusion's deadline: answer before the simulator gives up on the sample.
-        argv += ["--deadline-s", str(0.75 * opts.await_timeout_s)]
+        "controller_deadline_s": 0.75 * opts.await_timeout_s if lockstep else None,
+    }
+
+
+def command_for(spec: ServiceSpec, opts: RunOptions, g: Graph) -> list[str]:
+    """How `spec` is started in a run of `g` with `opts` (see the module docstring)."""
+    argv = [sys.executable, "-m", spec.module, "--connect", opts.listen, "--robot", opts.robot]
+    argv += spec.command_args(scenario=str(opts.scenario))
+    settings = run_settings(opts, g)
+    argv += to_set_args({name: settings[setting] for name, setting in spec.run_params
+                         if settings[setting] is not None})
+    argv += to_set_args(g.params_for(spec.name))
+    argv += to_set_args(opts.params.get(spec.name, {}))
     return argv
+
+
+def parse_service_sets(items: Sequence[str]) -> dict[str, dict[str, str]]:
+    """``dynobs run --set SERVICE.FIELD=VALUE`` items as service -> field -> value text;
+    ValueError naming a malformed item."""
+    out: dict[str, dict[str, str]] = {}
+    for item in items:
+        target, sep, value = item.partition("=")
+        service, dot, name = target.strip().partition(".")
+        if not sep or not dot or not service or not name:
+            raise ValueError(f"--set {item!r}: expected SERVICE.FIELD=VALUE, e.g. "
+                             "features.min_beams=3 or fusion.node.deadline_s=0.2")
+        out.setdefault(service, {})[name] = value
+    return out
 
 
 def scored_methods(g: Graph) -> list[str]:
@@ -491,6 +527,11 @@ def add_parser(subparsers: Any) -> None:
                    help="the viewer's WebSocket port (default 8765; 0 = any free port)")
     p.add_argument("--no-score", dest="score", action="store_false",
                    help="no recorder, no score table at the end")
+    p.add_argument("--set", dest="set", action="append", default=[],
+                   metavar="SERVICE.FIELD=VALUE",
+                   help="a config field of one service, e.g. features.min_beams=3, "
+                        "mba.pemd.crossing_px=12, fusion.node.deadline_s=0.2 (repeatable; "
+                        "after the graph's [params])")
     p.set_defaults(func=run_from_args)
 
 
@@ -520,6 +561,7 @@ def run_from_args(args: argparse.Namespace) -> int:
             record=args.record,
             viz=args.viz,
             viz_port=args.viz_port,
+            params=parse_service_sets(args.set),
         )
     except ValueError as exc:
         say(f"error: {exc}", sys.stderr)

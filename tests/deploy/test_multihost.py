@@ -11,6 +11,7 @@ any process left in them killed) whatever happens. Loopback port 7860 is this fi
 from __future__ import annotations
 
 import contextlib
+import json
 import re
 import signal
 import subprocess
@@ -25,6 +26,7 @@ from deploy.graph import load_graph
 from deploy.host_plan import plan_host
 from deploy.launch_file import LaunchError, is_wildcard, load_launch, parse_launch
 from protocol import keys
+from services.params import set_items
 from tests.deploy.netns import counts, launch_in, stop, veth_pair
 from tests.transport.helpers import REPO, wait_until
 from transport.config import (
@@ -199,9 +201,10 @@ def test_each_host_plans_its_share_of_one_graph() -> None:
     # base's controller.
     sim_cmd = robot.command(robot.graph.service("simulator"))
     assert sim_cmd[sim_cmd.index("--connect") + 1] == f"tcp/{ROBOT_IP}:7447"
-    awaited = {sim_cmd[i + 1] for i, a in enumerate(sim_cmd) if a == "--await"}
+    sim_sets = set_items(sim_cmd)
+    awaited = set(json.loads(sim_sets["node.awaits"]))
     assert {keys.perception(m) for m in METHODS} | {keys.tracks(), keys.cmd_vel()} <= awaited
-    assert "--controlled" in sim_cmd and "--lockstep" in sim_cmd
+    assert sim_sets["node.controlled"] == "true" and sim_sets["node.pacing"] == "lockstep"
     for spec in base.local:
         cmd = base.command(spec)
         assert cmd[cmd.index("--connect") + 1] == f"tcp/{BASE_IP}:7447", cmd
@@ -222,7 +225,7 @@ def test_plan_follows_the_scenario_and_names_what_cannot_run(tmp_path: Path) -> 
     assert "controller" not in {s.name for s in base.graph.services}
     assert any("controller does not run" in w for w in base.warnings)
     robot = plan_host(two, "robot", scenario=FIG18, check_methods=False)
-    assert "--controlled" not in robot.command(robot.graph.service("simulator"))
+    assert "node.controlled" not in set_items(robot.command(robot.graph.service("simulator")))
 
     with pytest.raises(LaunchError, match="--scenario: no such file"):
         plan_host(two, "robot", scenario=tmp_path / "none.toml", check_methods=False)
@@ -237,8 +240,9 @@ def test_plan_follows_the_scenario_and_names_what_cannot_run(tmp_path: Path) -> 
     assert {s.name for s in robot.graph.services} == {"simulator", "odometry", "features",
                                                       "mba"}
     assert "site.toml: on no host, not run: fusion, controller" in robot.warnings
-    awaited = robot.command(robot.graph.service("simulator"))
-    assert keys.tracks() not in awaited and "--controlled" not in awaited
+    sim_sets = set_items(robot.command(robot.graph.service("simulator")))
+    assert keys.tracks() not in json.loads(sim_sets["node.awaits"])
+    assert "node.controlled" not in sim_sets
     data = base_data()
     data["host"]["base"]["services"] = ["classifier:nope", "fusion"]
     with pytest.raises(LaunchError, match="^site.toml: host.base.services: classifier:nope: "):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import queue
 import re
 from pathlib import Path
@@ -13,11 +14,20 @@ import zenoh
 
 from deploy import cli
 from deploy.evaluate import resolve_methods, run_all
-from deploy.graph import Graph, load_graph
-from deploy.launcher import RunOptions, command_for, connect_endpoint, plan, scored_methods
+from deploy.graph import RUN_SETTINGS, Graph, load_graph, parse_graph
+from deploy.launcher import (
+    RunOptions,
+    command_for,
+    connect_endpoint,
+    parse_service_sets,
+    plan,
+    run_settings,
+    scored_methods,
+)
 from deploy.record import read_recording
 from deploy.results import eval_json, format_table
 from protocol import keys
+from services.params import set_items
 from sim.scenario import load_scenario
 from tests.transport.helpers import REPO, endpoint, output, process, wait_until
 from transport.config import profile, to_zenoh
@@ -146,6 +156,49 @@ def test_ctrl_c_stops_every_service_and_exits_130(tmp_path: Path) -> None:
         raise AssertionError(f"service pid {pid} still running after Ctrl-C\n{log}")
 
 
+def test_status_shows_each_services_effective_config(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str],
+) -> None:
+    # dynobs run --set reaches the node, which answers admin/{service}/config with its
+    # effective config; dynobs status --config prints it by the --set names.
+    import signal
+
+    port = 27413
+    scenario = short_scenario(tmp_path, 200)  # 20 s in real time: stopped long before
+    with process(["-m", "deploy", "run", str(scenario), "--realtime", "--methods", "kf",
+                  "--listen", endpoint(port), "--wait-for", "probe", "--no-score",
+                  "--set", "features.min_beams=3", "--set", "kf.min_hits=4",
+                  "--set", "fusion.node.deadline_s=0.2"]) as proc:
+        s = wait_until(lambda: _open_client(port), 30.0, step_s=0.2)
+        assert s is not None, output(proc, 1.0)
+        try:
+            scans: queue.Queue[bytes] = queue.Queue()
+            s.declare_subscriber(keys.scan(), lambda smp: scans.put(b""))
+            token = s.liveliness().declare_token(keys.alive("probe"))
+            scans.get(timeout=60.0)  # everything is up
+            capsys.readouterr()
+            assert cli.main(["status", "--connect", endpoint(port), "--config"]) == 0
+            text = capsys.readouterr().out
+            assert cli.main(["status", "--connect", endpoint(port), "--config", "--json"]) == 0
+            doc = json.loads(capsys.readouterr().out)
+            proc.send_signal(signal.SIGINT)
+            log = output(proc, 20.0)
+            token.undeclare()
+        finally:
+            s.close()
+    assert proc.returncode == 130, log
+    assert "  min_beams = 3" in text and "  min_hits = 4" in text, text
+    assert "  node.deadline_s = 0.2" in text and "  vote_rule = " in text, text
+    assert "  node.pacing = realtime" in text and "  node.linger = true" in text, text
+    config = doc["config"]
+    assert config["features"]["config"]["min_beams"] == 3
+    assert config["kf"]["method"] == "kf" and config["kf"]["config"]["min_hits"] == 4
+    assert config["fusion"]["node"]["deadline_s"] == 0.2
+    assert config["simulator"]["node"]["pacing"] == "realtime"
+    assert set(doc["status"]) == set(config) == {"simulator", "odometry", "features", "kf",
+                                                 "fusion"}
+
+
 def names(g: Graph) -> set[str]:
     return {s.name for s in g.services}
 
@@ -160,8 +213,10 @@ def test_plan_runs_a_scripted_scenario_open_loop_and_honours_exclude() -> None:
     g_script, _ = plan(graph, opts, ["kf"], scripted)
     assert {"controller", "fusion", "kf"} <= names(g_goal)
     assert "controller" not in names(g_script) and "fusion" in names(g_script)
-    assert "--controlled" not in command_for(g_script.service("simulator"), opts, g_script)
-    assert "--controlled" in command_for(g_goal.service("simulator"), opts, g_goal)
+    script_sets = set_items(command_for(g_script.service("simulator"), opts, g_script))
+    goal_sets = set_items(command_for(g_goal.service("simulator"), opts, g_goal))
+    assert "node.controlled" not in script_sets and goal_sets["node.controlled"] == "true"
+    assert goal_sets["node.linger"] == "true" and goal_sets["node.pacing"] == "lockstep"
     assert scored_methods(g_script) == ["kf", "fused"]
 
     no_fusion, _ = plan(graph, RunOptions(exclude=("fusion",)), ["kf"], goal)
@@ -177,15 +232,106 @@ def test_plan_runs_a_scripted_scenario_open_loop_and_honours_exclude() -> None:
 def test_fusion_waits_for_every_classifier_in_lockstep() -> None:
     g, _ = plan(load_graph(), RunOptions(), ["kf"], load_scenario(FIG18))
     fusion = g.service("fusion")
-    lockstep = command_for(fusion, RunOptions(await_timeout_s=8.0), g)
-    assert lockstep[lockstep.index("--deadline-s") + 1] == "4.0"
-    assert "--deadline-s" not in command_for(fusion, RunOptions(realtime=True), g)
-    chosen = command_for(fusion, RunOptions(realtime=True, fusion_deadline_s=0.2), g)
-    assert chosen[chosen.index("--deadline-s") + 1] == "0.2"
+    lockstep = set_items(command_for(fusion, RunOptions(await_timeout_s=8.0), g))
+    assert lockstep == {"node.deadline_s": "4.0"}
+    assert set_items(command_for(fusion, RunOptions(realtime=True), g)) == {}
+    chosen = command_for(fusion, RunOptions(realtime=True, fusion_deadline_s=0.2,
+                                            fusion_rule="evidence"), g)
+    assert set_items(chosen) == {"node.deadline_s": "0.2", "vote_rule": "evidence"}
     with pytest.raises(ValueError, match="fusion_deadline_s"):
         RunOptions(fusion_deadline_s=0.0)
     with pytest.raises(ValueError, match="record_timeout_s"):
         RunOptions(record_timeout_s=-1.0)
+
+
+def test_run_settings_are_the_graphs_and_reach_services_by_run_params_only() -> None:
+    g, _ = plan(load_graph(), RunOptions(), ["kf"], load_scenario(FIG18))
+    assert set(run_settings(RunOptions(), g)) == set(RUN_SETTINGS)
+    # command_for knows no service by name: a service declaring run_params gets them.
+    other = parse_graph({"service": [
+        {"name": "simulator", "module": "m.sim",
+         "outputs": [{"key": "sim/scan", "type": "Scan"}]},
+        {"name": "anything", "module": "m.x", "inputs": [{"key": "sim/scan", "type": "Scan"}],
+         "run_params": {"node": {"mode": "pacing"}, "timeout": "await_timeout_s",
+                        "rule": "fusion_rule"}},
+    ], "params": {"anything": {"depth": 3, "inner": {"flag": True}}}})
+    assert set_items(command_for(other.service("simulator"), RunOptions(), other)) == {}
+    cmd = command_for(other.service("anything"), RunOptions(await_timeout_s=4.0), other)
+    assert cmd[cmd.index("--set"):] == ["--set", "node.mode=lockstep", "--set", "timeout=4.0",
+                                        "--set", "depth=3", "--set", "inner.flag=true"]
+    rt = set_items(command_for(other.service("anything"), RunOptions(realtime=True), other))
+    assert rt == {"node.mode": "realtime", "depth": "3", "inner.flag": "true"}
+
+
+def test_controller_and_simulator_command_lines() -> None:
+    goal = load_scenario(REPO / "sim/scenarios/paper/fig27.toml")
+    opts = RunOptions(treat_all_static=True, await_timeout_s=8.0)
+    g, _ = plan(load_graph(), opts, ["kf"], goal)
+    assert set_items(command_for(g.service("controller"), opts, g)) == {
+        "treat_all_static": "true", "node.deadline_s": "6.0"}
+    assert set_items(command_for(g.service("controller"), RunOptions(realtime=True), g)) == {}
+    sim = set_items(command_for(g.service("simulator"), opts, g))
+    assert json.loads(sim["node.awaits"]) == g.lockstep_keys()
+    assert keys.cmd_vel() in json.loads(sim["node.awaits"])
+    assert sim["node.await_timeout_s"] == "8.0" and sim["node.controlled"] == "true"
+    realtime = set_items(command_for(g.service("simulator"), RunOptions(realtime=True), g))
+    assert realtime == {"node.pacing": "realtime", "node.controlled": "true",
+                        "node.linger": "true"}
+
+
+def test_params_of_graph_launch_and_command_line_come_in_that_order() -> None:
+    graph = load_graph().with_params({"features": {"min_beams": 3, "jump_px": 5.0},
+                                      "kf": {"min_hits": 4}})
+    opts = RunOptions(params={"features": {"min_beams": "6"}, "fusion": {"node.deadline_s": 1}})
+    g, _ = plan(graph, opts, ["kf"], load_scenario(FIG18))
+    features = command_for(g.service("features"), opts, g)
+    assert features[features.index("--set"):] == ["--set", "min_beams=3", "--set", "jump_px=5.0",
+                                                  "--set", "min_beams=6"]
+    assert set_items(features) == {"min_beams": "6", "jump_px": "5.0"}
+    assert set_items(command_for(g.service("kf"), opts, g)) == {"min_hits": "4"}
+    # the run's own deadline first, the explicit param after it (the last one wins)
+    fusion = command_for(g.service("fusion"), opts, g)
+    assert [a for a in fusion if a.startswith("node.deadline_s=")] == ["node.deadline_s=5.0",
+                                                                       "node.deadline_s=1"]
+    # a service that does not run in this scenario may have params; an unknown one may not
+    plan(graph, RunOptions(params={"controller": {"x": 1}, "sta": {"y": 2}}), ["kf"],
+         load_scenario(FIG18))
+    with pytest.raises(ValueError, match="params: no service 'featurs'"):
+        plan(graph, RunOptions(params={"featurs": {"x": 1}}), ["kf"], load_scenario(FIG18))
+
+
+def test_launch_files_take_params_tables_over_the_graphs() -> None:
+    from deploy.host_plan import plan_host
+    from deploy.launch_file import LaunchError, parse_launch
+
+    data: dict[str, Any] = {
+        "scenario": str(FIG18),
+        "host": {"local": {"listen": ["tcp/127.0.0.1:7447"],
+                           "services": ["simulator", "odometry", "features", "classifier:kf",
+                                        "fusion"]}},
+        "params": {"features": {"min_beams": 3}, "classifier:kf": {"min_hits": 4},
+                   "fusion": {"node": {"deadline_s": 2.0}}},
+    }
+    launch = parse_launch(data, "site.toml")
+    assert launch.params == {"features": {"min_beams": 3}, "kf": {"min_hits": 4},
+                             "fusion": {"node.deadline_s": 2.0}}
+    host = plan_host(launch, check_methods=False)
+    assert set_items(host.command(host.graph.service("features"))) == {"min_beams": "3"}
+    assert set_items(host.command(host.graph.service("kf"))) == {"min_hits": "4"}
+    assert set_items(host.command(host.graph.service("fusion")))["node.deadline_s"] == "2.0"
+    data["params"] = {"featurs": {"min_beams": 3}}
+    with pytest.raises(LaunchError, match=r"^site.toml: params.featurs: no service 'featurs'"):
+        parse_launch(data, "site.toml")
+
+
+def test_dynobs_run_set_takes_service_dot_field() -> None:
+    assert parse_service_sets(["features.min_beams=3", "mba.pemd.crossing_px=12",
+                               "features.min_beams=4"]) == {
+        "features": {"min_beams": "4"}, "mba": {"pemd.crossing_px": "12"}}
+    for bad in ("min_beams=3", "features.min_beams", ".x=1", "features.=1"):
+        with pytest.raises(ValueError, match="expected SERVICE.FIELD=VALUE"):
+            parse_service_sets([bad])
+    assert cli.main(["run", "--set", "min_beams=3"]) == 2
 
 
 def test_connect_endpoint_replaces_wildcard_listen_addresses() -> None:
