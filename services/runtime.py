@@ -291,8 +291,11 @@ class Outlet:
         self._publisher = publisher
 
     def put(self, msg: Message) -> None:
-        self._publisher.put(encode(msg))
+        payload = encode(msg)
+        # Counted before the put: a subscriber that got N messages then asks for the status
+        # must see at least N (counting after raced that query on a Zenoh thread).
         self._node._count(self.key, "published")
+        self._publisher.put(payload)
 
     @property
     def matching(self) -> bool:
