@@ -1,53 +1,92 @@
-"""The messages of DESIGN §5, one frozen dataclass each.
+"""The messages of DESIGN §5, one frozen ``msgspec.Struct`` each.
 
-Every message carries the common header ``robot``, ``seq`` and ``stamp``; the codec adds ``v``
-(schema major version) and ``type`` (the class name) on the wire. Lengths are px, time is
-samples, speeds are px/sample, angles are radians (DESIGN §3).
+Every message carries the common header ``robot``, ``seq`` and ``stamp``; on the wire the
+codec adds ``v`` (schema major version) and ``type`` (the class name). Lengths are px, time
+is samples, speeds are px/sample, angles are radians (DESIGN §3).
+
+The annotations are the schema: :mod:`protocol.codec` decodes msgpack straight into these
+classes with ``msgspec``, which checks every type, length and bound in C. A number is finite
+unless its annotation says ``+inf`` is legal (``FloatOrInf``: a scan's no-echo range, a
+vertical edge's slope); NaN and ``-inf`` are never legal. Every variable-length array holds
+at most :data:`MAX_ARRAY_LEN` elements.
 
 Large numeric arrays (scan ranges, point windows) are ``numpy`` float64 arrays in memory and
-plain msgpack arrays of numbers on the wire; their allowed shape is declared in the field's
-metadata (``shape``: ``None`` for any length) and whether ``inf`` is a legal value
-(``allow_inf``). Small fixed vectors (a centre, a velocity) are tuples.
+plain msgpack arrays of numbers on the wire: the schema reads them as lists of checked floats
+and ``__post_init__`` turns them into arrays; a message built in code from arrays is checked
+there too, so a producer cannot build what its receivers would reject. Small fixed vectors
+(a centre, a velocity) are tuples.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
-from typing import Any, ClassVar, Literal
+import sys
+from itertools import chain
+from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal
 
 import numpy as np
+from msgspec import Meta, Struct
+from msgspec.structs import force_setattr
 
 SCHEMA_VERSION = 1
+MAX_ARRAY_LEN = 200_000
+"""No array on the wire may hold more elements (beams, points, objects)."""
+MAX_MAP_LEN = 10_000
+"""No map on the wire (a track's votes) may hold more entries."""
+
+_LONG = Meta(max_length=MAX_ARRAY_LEN)
+_BIG = sys.float_info.max
 
 Label = Literal["dynamic", "static"]
 TrackState = Literal["tentative", "confirmed", "coasting"]
-Point2 = tuple[float, float]
+Finite = Annotated[float, Meta(ge=-_BIG, le=_BIG)]
+"""A float that is neither NaN nor ±inf (NaN fails any bound, inf fails these)."""
+FloatOrInf = Annotated[float, Meta(ge=-_BIG)]
+"""A float where ``+inf`` means something (no echo, a vertical line); never NaN or -inf."""
+Point2 = tuple[Finite, Finite]
+
+if TYPE_CHECKING:
+    FloatArray = np.ndarray
+    FloatOrInfArray = np.ndarray
+    RowArray4 = np.ndarray
+else:
+    FloatArray = Annotated[list[Finite], _LONG]
+    """A 1-D float64 array of finite numbers."""
+    FloatOrInfArray = Annotated[list[FloatOrInf], _LONG]
+    """A 1-D float64 array where ``+inf`` is legal (NaN and -inf are not)."""
+    RowArray4 = Annotated[
+        list[tuple[Finite, Finite, Finite, Finite]], Meta(max_length=MAX_ARRAY_LEN // 4)
+    ]
+    """An (N, 4) float64 array of finite numbers, rows on the wire."""
 
 
-def array_field(*shape: int | None, allow_inf: bool = False) -> Any:
-    """A float64 array field: `shape` with ``None`` for a free dimension."""
-    return field(metadata={"shape": shape, "allow_inf": allow_inf})
+def _floats(value: Any, name: str, allow_inf: bool) -> np.ndarray:
+    """A 1-D float64 array from what code passed in, checked as the schema checks the wire."""
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim != 1:
+        raise ValueError(f"{name}: expected a 1-D array, got shape {arr.shape}")
+    if not np.isfinite(arr).all():
+        if np.isnan(arr).any():
+            raise ValueError(f"{name}: NaN is not allowed")
+        if not allow_inf or (arr == -np.inf).any():
+            raise ValueError(f"{name}: must be finite" + (" or +inf" if allow_inf else ""))
+    return arr
 
 
-def finite_or_inf() -> Any:
-    """A float field where ``inf`` is meaningful (e.g. no echo, a vertical line's slope)."""
-    return field(metadata={"allow_inf": True})
-
-
-@dataclass(frozen=True, eq=False)
-class Message:
+class Message(Struct, frozen=True, gc=False, tag_field="type"):
     """Common header. ``seq`` is the simulation sample index; ``stamp`` is seconds."""
 
     robot: str
     seq: int
-    stamp: float
+    stamp: Finite
 
     TYPE: ClassVar[str] = "Message"
 
     def __eq__(self, other: object) -> bool:
         if type(other) is not type(self):
             return NotImplemented
-        return all(_equal(getattr(self, f.name), getattr(other, f.name)) for f in fields(self))
+        return all(
+            _equal(getattr(self, name), getattr(other, name)) for name in self.__struct_fields__
+        )
 
     __hash__ = None  # type: ignore[assignment]
 
@@ -58,66 +97,87 @@ def _equal(a: Any, b: Any) -> bool:
     return bool(a == b)
 
 
-@dataclass(frozen=True, eq=False)
-class Scan(Message):
+class Scan(Message, frozen=True, gc=False, tag="Scan"):
     """One sweep of the range sensor. ``ranges`` px (``inf`` = no echo), bearings robot frame."""
 
-    ranges: np.ndarray = array_field(None, allow_inf=True)
-    bearings_rad: np.ndarray = array_field(None)
-    cone_rad: float = 0.0
-    max_range: float = 100.0
-    sensor_radius: float = 0.0
+    ranges: FloatOrInfArray
+    bearings_rad: FloatArray
+    cone_rad: Finite = 0.0
+    max_range: Finite = 100.0
+    sensor_radius: Finite = 0.0
     """px from the robot centre to each sensor (the ring sits on the rim, paper §3)."""
 
     TYPE: ClassVar[str] = "Scan"
 
     def __post_init__(self) -> None:
-        if self.ranges.shape != self.bearings_rad.shape:
-            raise ValueError(
-                f"Scan: ranges has {self.ranges.shape[0]} beams, bearings_rad "
-                f"{self.bearings_rad.shape[0]}"
-            )
+        ranges, bearings = self.ranges, self.bearings_rad
+        if type(ranges) is list and type(bearings) is list:  # decoded: every number checked
+            n = len(ranges)
+            if len(bearings) != n:
+                raise ValueError(f"Scan: ranges has {n} beams, bearings_rad {len(bearings)}")
+            both = np.fromiter(chain(ranges, bearings), np.float64, 2 * n)
+            ranges, bearings = both[:n], both[n:]
+        else:
+            ranges = _floats(ranges, "ranges", allow_inf=True)
+            bearings = _floats(bearings, "bearings_rad", allow_inf=False)
+            if ranges.shape != bearings.shape:
+                raise ValueError(
+                    f"Scan: ranges has {ranges.shape[0]} beams, bearings_rad {bearings.shape[0]}"
+                )
+        force_setattr(self, "ranges", ranges)
+        force_setattr(self, "bearings_rad", bearings)
 
 
-@dataclass(frozen=True, eq=False)
-class Odometry(Message):
+class Odometry(Message, frozen=True, gc=False, tag="Odometry"):
     """Noisy wheel increments for this sample: forward distance px, heading change rad."""
 
-    d_forward: float = 0.0
-    d_theta_rad: float = 0.0
+    d_forward: Finite = 0.0
+    d_theta_rad: Finite = 0.0
 
     TYPE: ClassVar[str] = "Odometry"
 
 
-@dataclass(frozen=True, eq=False)
-class Pose(Message):
+class Pose(Message, frozen=True, gc=False, tag="Pose"):
     """Estimated pose (world frame) and average velocity over a short window.
 
     DESIGN §5 calls the forward speed ``v``, but ``v`` is already the header's schema version,
     so on the wire it is ``speed`` (px/sample).
     """
 
-    x: float = 0.0
-    y: float = 0.0
-    theta_rad: float = 0.0
-    speed: float = 0.0
-    omega_rad: float = 0.0
+    x: Finite = 0.0
+    y: Finite = 0.0
+    theta_rad: Finite = 0.0
+    speed: Finite = 0.0
+    omega_rad: Finite = 0.0
 
     TYPE: ClassVar[str] = "Pose"
 
 
-@dataclass(frozen=True, eq=False)
-class PointWindow(Message):
+class PointWindow(Message, frozen=True, gc=False, tag="PointWindow"):
     """World points of the last ``window`` samples, rows ``[x px, y px, t sample, beam]``."""
 
-    points: np.ndarray = array_field(None, 4)
+    points: RowArray4
     window: int = 5
 
     TYPE: ClassVar[str] = "PointWindow"
 
+    def __post_init__(self) -> None:
+        points = self.points
+        if type(points) is list:  # decoded: rows of four checked numbers
+            arr = np.fromiter(chain.from_iterable(points), np.float64, 4 * len(points))
+            arr = arr.reshape(len(points), 4)
+        else:
+            arr = np.asarray(points, dtype=np.float64)
+            if arr.size == 0:
+                arr = np.zeros((0, 4))
+            elif arr.ndim != 2 or arr.shape[1] != 4:
+                raise ValueError(f"points: expected shape Nx4, got {arr.shape}")
+            elif not np.isfinite(arr).all():
+                raise ValueError("points: must be finite")
+        force_setattr(self, "points", arr)
 
-@dataclass(frozen=True)
-class Feature:
+
+class Feature(Struct, frozen=True, gc=False):
     """One extracted edge (paper §2.1.1). World frame.
 
     ``slope`` is dy/dx and ``intercept`` the y-intercept; for a vertical edge ``slope`` is
@@ -126,96 +186,88 @@ class Feature:
 
     center: Point2
     endpoints: tuple[Point2, Point2]
-    slope: float = finite_or_inf()
-    intercept: float = 0.0
-    beams: tuple[int, ...] = ()
+    slope: FloatOrInf = 0.0
+    intercept: Finite = 0.0
+    beams: Annotated[tuple[int, ...], _LONG] = ()
 
 
-@dataclass(frozen=True, eq=False)
-class Features(Message):
-    objects: tuple[Feature, ...] = ()
+class Features(Message, frozen=True, gc=False, tag="Features"):
+    objects: Annotated[tuple[Feature, ...], _LONG] = ()
 
     TYPE: ClassVar[str] = "Features"
 
 
-@dataclass(frozen=True)
-class ReportedObject:
+class ReportedObject(Struct, frozen=True, gc=False):
     """One object as a classifier sees it; ``confidence`` in 0..1 is for ``label``."""
 
     center: Point2
     label: Label
-    confidence: float
+    confidence: Finite
     endpoints: tuple[Point2, Point2] | None = None
-    beams: tuple[int, ...] | None = None
+    beams: Annotated[tuple[int, ...], _LONG] | None = None
     track: int | None = None
 
 
-@dataclass(frozen=True, eq=False)
-class ObjectReport(Message):
+class ObjectReport(Message, frozen=True, gc=False, tag="ObjectReport"):
     method: str = ""
-    objects: tuple[ReportedObject, ...] = ()
-    compute_ms: float = 0.0
+    objects: Annotated[tuple[ReportedObject, ...], _LONG] = ()
+    compute_ms: Finite = 0.0
 
     TYPE: ClassVar[str] = "ObjectReport"
 
 
-@dataclass(frozen=True)
-class Track:
+class Track(Struct, frozen=True, gc=False):
     """A fused, tracked object. ``covariance`` is 4x4 over (x, y, vx, vy), row-major."""
 
     id: int
     label: Label
-    confidence: float
-    votes: dict[str, Label]
+    confidence: Finite
+    votes: Annotated[dict[str, Label], Meta(max_length=MAX_MAP_LEN)]
     position: Point2
     velocity: Point2
-    covariance: tuple[tuple[float, float, float, float], ...]
+    covariance: Annotated[tuple[tuple[Finite, Finite, Finite, Finite], ...], _LONG]
     state: TrackState
 
 
-@dataclass(frozen=True, eq=False)
-class Tracks(Message):
-    methods: tuple[str, ...] = ()
-    tracks: tuple[Track, ...] = ()
-    compute_ms: float = 0.0
+class Tracks(Message, frozen=True, gc=False, tag="Tracks"):
+    methods: Annotated[tuple[str, ...], _LONG] = ()
+    tracks: Annotated[tuple[Track, ...], _LONG] = ()
+    compute_ms: Finite = 0.0
     """Time fusion spent on this sample (association, vote, tracking)."""
 
     TYPE: ClassVar[str] = "Tracks"
 
 
-@dataclass(frozen=True, eq=False)
-class VelocityCommand(Message):
+class VelocityCommand(Message, frozen=True, gc=False, tag="VelocityCommand"):
     """Forward speed px/sample and turn rad/sample, with a short human-readable reason.
 
     ``speed`` is DESIGN §5's ``v``, renamed because ``v`` is the header's schema version.
     """
 
-    speed: float = 0.0
-    omega_rad: float = 0.0
+    speed: Finite = 0.0
+    omega_rad: Finite = 0.0
     reason: str = ""
 
     TYPE: ClassVar[str] = "VelocityCommand"
 
 
-@dataclass(frozen=True)
-class TruthObject:
+class TruthObject(Struct, frozen=True, gc=False):
     """An obstacle as it really is at this sample; exactly one of polygon / circle is set."""
 
     id: str
     dynamic: bool
     velocity: Point2
-    polygon: tuple[Point2, ...] | None = None
-    circle: tuple[float, float, float] | None = None
+    polygon: Annotated[tuple[Point2, ...], _LONG] | None = None
+    circle: tuple[Finite, Finite, Finite] | None = None
 
 
-@dataclass(frozen=True, eq=False)
-class GroundTruth(Message):
+class GroundTruth(Message, frozen=True, gc=False, tag="GroundTruth"):
     """What really is: obstacles, the owner id of every beam's echo, the true robot pose."""
 
-    objects: tuple[TruthObject, ...] = ()
-    beam_owner: tuple[str | None, ...] = ()
-    robot_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    robot_velocity: tuple[float, float] = (0.0, 0.0)
+    objects: Annotated[tuple[TruthObject, ...], _LONG] = ()
+    beam_owner: Annotated[tuple[str | None, ...], _LONG] = ()
+    robot_pose: tuple[Finite, Finite, Finite] = (0.0, 0.0, 0.0)
+    robot_velocity: tuple[Finite, Finite] = (0.0, 0.0)
     """True (speed px/sample, omega rad/sample): scoring splits by the real rotation."""
 
     TYPE: ClassVar[str] = "GroundTruth"

@@ -6,6 +6,7 @@ import contextlib
 import math
 
 import msgpack
+import msgspec
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -63,10 +64,13 @@ def _scan() -> p.Scan:
         ({"seq": True}, "field 'Scan.seq': expected an integer"),
         ({"robot": 3}, "field 'Scan.robot': expected a string"),
         ({"stamp": float("nan")}, "field 'Scan.stamp': NaN is not allowed"),
-        ({"ranges": [1.0, float("nan"), 2.0]}, "field 'Scan.ranges': NaN is not allowed"),
-        ({"ranges": [1.0, "x", 2.0]}, "field 'Scan.ranges': not a rectangular array"),
+        ({"ranges": [1.0, float("nan"), 2.0]}, "field 'Scan.ranges[1]': NaN is not allowed"),
+        ({"ranges": [1.0, -float("inf"), 2.0]}, "field 'Scan.ranges[1]': -inf is not allowed"),
+        ({"ranges": [1.0, "x", 2.0]}, "field 'Scan.ranges[1]': expected a number, got str"),
+        ({"ranges": [[1.0], 2.0, 3.0]}, "field 'Scan.ranges[0]': expected a number, got array"),
         ({"ranges": [1.0, 2.0]}, "field 'Scan': Scan: ranges has 2 beams"),
-        ({"bearings_rad": [0.0, float("inf"), 1.0]}, "field 'Scan.bearings_rad': must be finite"),
+        ({"bearings_rad": [0.0, float("inf"), 1.0]},
+         "field 'Scan.bearings_rad[1]': must be finite"),
         ({"max_range": float("inf")}, "field 'Scan.max_range': must be finite"),
         ({"ranges": 5}, "field 'Scan.ranges': expected an array"),
     ],
@@ -95,8 +99,13 @@ def test_nested_field_path_is_named() -> None:
 def test_oversized_array_is_rejected() -> None:
     n = 250_000
     data = _tamper(_scan(), ranges=[1.0] * n, bearings_rad=[0.0] * n)
-    with pytest.raises(p.ProtocolError, match="payload: not valid msgpack"):
+    with pytest.raises(p.ProtocolError, match="field 'Scan.ranges': 250000 elements exceeds"):
         p.decode(data)
+    feats = next(m for m in every_message() if isinstance(m, p.Features))
+    raw = msgpack.unpackb(p.encode(feats), raw=False)
+    raw["objects"][0]["beams"] = list(range(n))
+    with pytest.raises(p.ProtocolError, match=r"Features\.objects\[0\]\.beams': 250000 elem"):
+        p.decode(msgpack.packb(raw))
 
 
 def test_unknown_extra_keys_are_ignored() -> None:
@@ -106,9 +115,25 @@ def test_unknown_extra_keys_are_ignored() -> None:
 
 def test_inf_is_legal_only_where_declared() -> None:
     assert math.isinf(p.decode(p.encode(_scan())).ranges[1])
-    pw = p.PointWindow(robot="r1", seq=0, stamp=0.0, points=np.array([[np.inf, 0, 0, 0]]))
-    with pytest.raises(p.ProtocolError, match="PointWindow.points': must be finite"):
-        p.decode(p.encode(pw))
+    pw = p.PointWindow(robot="r1", seq=0, stamp=0.0, points=np.array([[1.0, 0, 0, 0]]))
+    with pytest.raises(p.ProtocolError, match=r"PointWindow.points\[0\]\[0\]': must be finite"):
+        p.decode(_tamper(pw, points=[[math.inf, 0.0, 0.0, 0.0]]))
+    feats = next(m for m in every_message() if isinstance(m, p.Features))
+    raw = msgpack.unpackb(p.encode(feats), raw=False)
+    raw["objects"][0]["slope"] = math.nan
+    with pytest.raises(p.ProtocolError, match=r"Features.objects\[0\].slope': NaN is not"):
+        p.decode(msgpack.packb(raw))
+
+
+def test_a_producer_cannot_build_what_receivers_reject() -> None:
+    with pytest.raises(ValueError, match="points: must be finite"):
+        p.PointWindow(robot="r1", seq=0, stamp=0.0, points=np.array([[np.inf, 0, 0, 0]]))
+    with pytest.raises(ValueError, match="bearings_rad: must be finite"):
+        p.Scan(robot="r1", seq=0, stamp=0.0, ranges=np.ones(1), bearings_rad=np.array([np.inf]))
+    with pytest.raises(ValueError, match="ranges: NaN"):
+        p.Scan(robot="r1", seq=0, stamp=0.0, ranges=np.array([np.nan]), bearings_rad=np.zeros(1))
+    with pytest.raises(ValueError, match="points: expected shape Nx4"):
+        p.PointWindow(robot="r1", seq=0, stamp=0.0, points=np.zeros((3, 3)))
 
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -160,3 +185,23 @@ def test_arbitrary_maps_raise_only_protocol_error(raw: dict[str, object]) -> Non
         return
     assert isinstance(msg, p.Message)
     assert p.decode(p.encode(msg)) == msg
+
+
+def _plain(value: object) -> object:
+    if isinstance(value, msgspec.Struct):
+        return {name: _plain(getattr(value, name)) for name in value.__struct_fields__}
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, tuple | list):
+        return [_plain(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    return value
+
+
+@pytest.mark.parametrize("msg", every_message(), ids=lambda m: m.TYPE)
+def test_the_bytes_are_plain_msgpack_of_the_documented_map(msg: p.Message) -> None:
+    # The wire is msgpack.packb of {"v", "type", header, fields in declaration order}: byte
+    # for byte what the codec wrote before it ran on msgspec, and what any msgpack writer makes.
+    body = {"v": p.SCHEMA_VERSION, "type": msg.TYPE, **_plain(msg)}  # type: ignore[dict-item]
+    assert p.encode(msg) == msgpack.packb(body, use_bin_type=True)
