@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.pipeline import run_graph
-from deploy.launcher import DEFAULT_SCENARIO
+from deploy.run_plan import DEFAULT_SCENARIO
 from protocol import keys
 
 

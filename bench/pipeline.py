@@ -29,8 +29,8 @@ import msgpack
 import numpy as np
 
 from bench.hop import hop_latency_ms
-from deploy.launcher import RunOptions
 from deploy.launcher import run as launch
+from deploy.run_plan import RunOptions
 from protocol import keys
 from transport.session import TransportError, client_session
 

@@ -36,7 +36,7 @@ from typing import IO, Any
 
 from deploy.graph import DEFAULT_GRAPH, ServiceSpec, load_graph
 from deploy.launch_file import CLASSIFIER_PREFIX
-from deploy.launcher import check_classifier
+from deploy.run_plan import check_classifier
 from protocol import keys
 from transport.session import client_session
 

@@ -38,7 +38,7 @@ from services.classifiers.base import Classifier
 from sim.scenario import Scenario, ScenarioError, load_scenario
 
 if TYPE_CHECKING:
-    from deploy.launcher import RunOptions
+    from deploy.run_plan import RunOptions
 
 ClassifierFactory = Callable[[], Classifier]
 FusionFactory = Callable[[], Any]
@@ -189,7 +189,7 @@ def pipeline_options(
 ) -> RunOptions:
     """The launcher options of one ``--pipeline`` run (see the module docstring)."""
     from deploy.graph import load_graph
-    from deploy.launcher import RunOptions
+    from deploy.run_plan import RunOptions
 
     services = {s.name for s in load_graph().services}
     # The launcher itself drops the controller for a scripted scene, and for any scene once

@@ -23,7 +23,7 @@ from deploy.launch_file import (
     check_endpoint,
     proto_port,
 )
-from deploy.launcher import RunOptions, check_classifier, command_for, connect_endpoint, plan
+from deploy.run_plan import RunOptions, check_classifier, command_for, connect_endpoint, plan
 from deploy.tls import TlsError, check_files
 from sim.scenario import load_scenario
 from transport.config import TlsFiles, host_router

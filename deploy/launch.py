@@ -51,7 +51,8 @@ from deploy.certs import run_make_certs
 from deploy.graph import DEFAULT_GRAPH
 from deploy.host_plan import HostPlan, plan_host
 from deploy.launch_file import LAUNCHER_PREFIX, SIMULATOR, load_launch
-from deploy.launcher import process_specs, report_end, scored_methods
+from deploy.launcher import report_end
+from deploy.run_plan import process_specs, scored_methods
 from deploy.status import status_line
 from deploy.supervisor import ServiceFailed, Supervisor, say, warn
 from protocol import keys

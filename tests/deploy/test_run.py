@@ -15,7 +15,9 @@ import zenoh
 from deploy import cli
 from deploy.evaluate import resolve_methods, run_all
 from deploy.graph import RUN_SETTINGS, Graph, load_graph, parse_graph
-from deploy.launcher import (
+from deploy.record import read_recording
+from deploy.results import eval_json, format_table
+from deploy.run_plan import (
     RunOptions,
     command_for,
     connect_endpoint,
@@ -24,8 +26,6 @@ from deploy.launcher import (
     run_settings,
     scored_methods,
 )
-from deploy.record import read_recording
-from deploy.results import eval_json, format_table
 from protocol import keys
 from services.params import set_items
 from sim.scenario import load_scenario
@@ -140,8 +140,11 @@ def test_ctrl_c_stops_every_service_and_exits_130(tmp_path: Path) -> None:
             s.declare_subscriber(keys.scan(), lambda smp: scans.put(b""))
             token = s.liveliness().declare_token(keys.alive("probe"))
             scans.get(timeout=30.0)  # the simulator is running
-            pids = [st["pid"] for st in query_json(s, keys.admin("*", "status"), 2.0).values()]
-            assert len(pids) == 3  # simulator, odometry, features
+            statuses = query_json(s, keys.admin("*", "status"), 2.0).values()
+            by_service = {st["service"]: st["pid"] for st in statuses}
+            # The spine, and the launcher's own scoring recorder (a Node in the launcher).
+            assert set(by_service) == {"simulator", "odometry", "features", "recorder"}
+            pids = list(by_service.values())
             proc.send_signal(signal.SIGINT)
             log = output(proc, 20.0)
             token.undeclare()
