@@ -1,4 +1,4 @@
-"""Scan -> features latency over Zenoh on loopback (DESIGN §8 ``dynobs bench`` ingredient).
+"""Scan -> features latency over Zenoh on loopback (design §8 ``dynobs bench`` ingredient).
 
 Runs the spine (simulator, odometry/map builder, feature extractor; no classifiers) with
 :func:`bench.pipeline.run_graph` (the launcher's embedded router and a client in this process

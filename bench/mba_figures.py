@@ -3,7 +3,7 @@
 Runs the MBA classifier (``services.classifiers.mba``) through the in-process runner
 (``deploy.inprocess.run_scenario``, which times every ``classify`` call) on paper scenes, once
 with the 24-sonar ring the scene files describe and once re-sensed with a 360-ray full-circle
-laser fan (``bench.compute.with_sensor``). Per sensor and scene it prints the DESIGN §7 score
+laser fan (``bench.compute.with_sensor``). Per sensor and scene it prints the design §7 score
 and, per truth object, in how many of the samples it was observed it was reported dynamic.
 
     .venv/bin/python -m bench.mba_figures                    # fig21 fig22 fig28

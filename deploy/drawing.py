@@ -29,7 +29,7 @@ ARROW_SAMPLES = 5.0
 """A track's velocity arrow shows where it would be this many samples later (px/sample
 arrows of one sample are too short to see at the scale of a room)."""
 DEFAULT_ROBOT_RADIUS_PX = 5.0
-"""The paper's robot (DESIGN §3), used when the recording has no ``sim/scan``."""
+"""The paper's robot (design §3), used when the recording has no ``sim/scan``."""
 
 DYNAMIC_COLOR = "#d62728"
 STATIC_COLOR = "#1f5fbf"
@@ -109,7 +109,7 @@ def draw_sample(ax: Axes, frame: SampleFrame, title: str,
                 robot_radius_px: float = DEFAULT_ROBOT_RADIUS_PX) -> list[str]:
     """Draw one seq's picture into `ax`; returns the legend labels (what was drawn).
 
-    Everything is in world px (DESIGN §3); detections keep the method's marker and take the
+    Everything is in world px (design §3); detections keep the method's marker and take the
     label's colour, as in the paper's figures of classified points (§3).
     """
     handles: list[Any] = []

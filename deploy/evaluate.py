@@ -1,10 +1,10 @@
-"""``dynobs eval``: score every method (and fusion) on a scenario suite (DESIGN §7, §8).
+"""``dynobs eval``: score every method (and fusion) on a scenario suite (design §7, §8).
 
 The default path runs the cores in one process (:mod:`deploy.inprocess`): fast and
 deterministic, so two runs write byte-identical JSON. ``--pipeline`` runs every scenario
 through the real processes over Zenoh in lockstep (:func:`deploy.launcher.execute`, embedded
 router on ``--listen``) with a recorder attached (:mod:`deploy.recorder`), and scores the
-recordings with the same code; DESIGN §2 and §8 require the same result, and
+recordings with the same code; design §2 and §8 require the same result, and
 ``tests/deploy/test_pipeline_equality.py`` checks it.
 
 ``--pipeline`` choices: each scenario is written to a temporary TOML file
@@ -45,7 +45,7 @@ FusionFactory = Callable[[], Any]
 """Returns a fresh ``services.fusion.core.Fusion``."""
 
 SUITES = ("paper", "rotation", "random")
-"""The suites of ``sim.suites`` (DESIGN §8 ``--suite NAME``)."""
+"""The suites of ``sim.suites`` (design §8 ``--suite NAME``)."""
 FUSION_RULES = ("majority", "evidence", "weighted", "any", "unanimous")
 """The vote rules of services.fusion.core (not imported here: it is only needed to run)."""
 
@@ -250,7 +250,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``eval`` on the ``dynobs`` command's subparsers."""
     parser: argparse.ArgumentParser = subparsers.add_parser(
         "eval",
-        help="score the methods against ground truth (DESIGN §7)",
+        help="score the methods against ground truth (design §7)",
         description=__doc__.split("\n\n")[0] if __doc__ else None,
     )
     source = parser.add_mutually_exclusive_group()
@@ -265,7 +265,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         "--methods", type=_method_list, metavar="a,b,...",
         help="comma-separated methods (default: every registered classifier, plus fused)",
     )
-    parser.add_argument("--json", type=Path, metavar="OUT", help="write the DESIGN §8 JSON here")
+    parser.add_argument("--json", type=Path, metavar="OUT", help="write the design §8 JSON here")
     parser.add_argument("--report", type=Path, metavar="DIR", help="write PNG plots + report.md")
     parser.add_argument(
         "--fusion-rule", choices=FUSION_RULES, default=None,

@@ -1,6 +1,6 @@
-"""The service graph as data (DESIGN §9.5): ``graph.toml`` loaded, expanded, type-checked.
+"""The service graph as data (design §9.5): ``graph.toml`` loaded, expanded, type-checked.
 
-Key names in the file are DESIGN §4's (``sim/scan``, ``perception/{method}/objects``);
+Key names in the file are design §4's (``sim/scan``, ``perception/{method}/objects``);
 :func:`resolve_key` turns them into full key expressions through :mod:`protocol.keys` only,
 so no key string is pasted anywhere else.
 

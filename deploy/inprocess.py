@@ -1,4 +1,4 @@
-"""The service graph's cores wired in one process, in the graph's order (DESIGN §1, §2).
+"""The service graph's cores wired in one process, in the graph's order (design §1, §2).
 
 Per sample, exactly what the nodes do over Zenoh:
 

@@ -104,13 +104,13 @@ class LaunchFile:
     scenario: Path
     """The scenario every host runs; relative paths in the file are relative to the file."""
     robot: str
-    """Robot id (DESIGN §4); every host's services use it."""
+    """Robot id (design §4); every host's services use it."""
     realtime: bool
     """``pace = "realtime"``: one sample per sample period; else lockstep (the default)."""
     await_timeout_s: float
     """Lockstep: how long the simulator waits for every output of a sample (across hosts)."""
     score: bool
-    """The simulator's host records the run and prints the DESIGN §7 score table."""
+    """The simulator's host records the run and prints the design §7 score table."""
     hosts: tuple[HostSpec, ...]
     tls: TlsSpec | None = None
     """``[tls]``: mutual TLS between the hosts' routers; None: plain endpoints."""

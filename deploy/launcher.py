@@ -10,7 +10,7 @@ queryables and printed as a table, then every process gets SIGTERM (SIGKILL afte
 period).
 
 Score table: unless switched off, a recorder (:mod:`deploy.recorder`, a Zenoh client in this
-process) is attached before the simulator starts; at the end its recording is scored by DESIGN
+process) is attached before the simulator starts; at the end its recording is scored by design
 §7 exactly as ``dynobs eval`` scores an in-process run, and printed per method and ``fused``
 (precision, recall, F1, time to detect, missed, with the run's collisions and minimum
 clearance) after the counts table.
@@ -30,7 +30,7 @@ Choices of the launcher:
   is not started and the simulator runs open loop, as ``dynobs eval`` runs every scenario.
 - In lockstep, fusion's per-seq deadline is half the simulator's await timeout instead of its
   real-time default (50 ms): fusion then always waits for every live classifier, so its
-  output does not depend on process scheduling (DESIGN §2: lockstep and in-process results
+  output does not depend on process scheduling (design §2: lockstep and in-process results
   must be identical), and still answers before the simulator gives up on the sample.
 - A service's command line (:func:`command_for`) is ``python -m MODULE``, the graph's
   ``args``, then ``--set FIELD=VALUE`` for each of its ``run_params`` whose run setting
@@ -90,7 +90,7 @@ log = logging.getLogger("dynobs.launcher")
 
 
 def score_table(result: RunResult) -> str:
-    """The DESIGN §7 score of one recorded run, formatted as ``dynobs eval`` prints it."""
+    """The design §7 score of one recorded run, formatted as ``dynobs eval`` prints it."""
     from deploy.results import eval_json, format_table
 
     doc = eval_json([result], list(result.methods))

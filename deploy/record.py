@@ -1,6 +1,6 @@
-"""``dynobs record``: every message of a robot, byte for byte, into an MCAP file (DESIGN §8).
+"""``dynobs record``: every message of a robot, byte for byte, into an MCAP file (design §8).
 
-The recorder is a :class:`services.runtime.Node` named ``record`` beside the services (DESIGN
+The recorder is a :class:`services.runtime.Node` named ``record`` beside the services (design
 §2), in the Node's recorder mode: an unbounded inbox and a raw subscription to
 ``dynobs/{robot}/**`` (or ``--key``), so Zenoh's callbacks only queue ``(key, payload bytes,
 receive time, Zenoh stamp)`` and the main loop writes them into the file. After subscribing it
@@ -18,7 +18,7 @@ File format (shared with :mod:`deploy.replay` and :mod:`deploy.render`; docs/pro
   profile ``""``, library ``"dynobs <version>"``.
 - One MCAP channel per Zenoh key seen, topic = the key (e.g. ``dynobs/r1/sim/scan``),
   message_encoding ``"msgpack"``, schema_id 0: no schema, the schema lives in ``protocol/``
-  and each payload's header names its type and version (DESIGN §4). Channel metadata
+  and each payload's header names its type and version (design §4). Channel metadata
   ``{"robot": ROBOT}``.
 - Each message: data = the Zenoh payload exactly as received (so a replay is byte-exact),
   log_time = receive time (``time.time_ns()``), publish_time = the Zenoh sample timestamp in
@@ -28,7 +28,7 @@ File format (shared with :mod:`deploy.replay` and :mod:`deploy.render`; docs/pro
 - Admin and liveliness traffic (``dynobs/{robot}/admin/**``, ``dynobs/{robot}/alive/**``) is
   not recorded: it is the services' control plane, not the run.
 
-Choices of this module (DESIGN is silent on them):
+Choices of this module (docs/design.md is silent on them):
 
 - The inbox is unbounded (``Node(never_drop=True)``), like :mod:`deploy.recorder`'s: a
   recording that silently drops samples would not be the run; a run is at most a few

@@ -3,12 +3,12 @@
 The recorder is a Zenoh client beside the services: it subscribes to ``sim/truth``, every
 ``perception/{method}/objects`` and ``perception/fused/tracks``, then declares the liveliness
 token ``alive/recorder`` (after its subscriptions, so a launcher that waits for the token
-before starting the simulator can rely on nothing being missed, DESIGN §2, §8). The messages
+before starting the simulator can rely on nothing being missed, design §2, §8). The messages
 are decoded by the one codec and gathered per seq by :class:`RunAccumulator`, which is pure
 and builds the very ``RunResult`` the in-process runner returns, so both paths go through
-the same :meth:`RunResult.score` (DESIGN §7).
+the same :meth:`RunResult.score` (design §7).
 
-Choices of this module (DESIGN is silent on them):
+Choices of this module (docs/design.md is silent on them):
 
 - The recorder is a :class:`services.runtime.Node` with ``never_drop=True``: Zenoh's
   callbacks only append the payload to its unbounded inbox; decoding (by the Node, rejects

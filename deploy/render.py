@@ -1,7 +1,7 @@
-"""``dynobs render FILE.mcap``: PNG pictures of a recorded run (DESIGN §8 "draw").
+"""``dynobs render FILE.mcap``: PNG pictures of a recorded run (design §8 "draw").
 
 Per chosen sample one PNG, ``{scenario}-seq{N}.png``, showing what the pipeline saw and
-decided at that sample (DESIGN §1 data flow, §4 keys):
+decided at that sample (design §1 data flow, §4 keys):
 
 - the map builder's point window (``map/points``, the last W samples' world points, older
   ones fainter: the x,y,t window MBA and the CBAs classify, paper §2.2-§2.3);
@@ -13,7 +13,7 @@ decided at that sample (DESIGN §1 data flow, §4 keys):
 - fusion's tracks (``perception/fused/tracks``): a ring per track, coloured by label, with
   its velocity drawn as the displacement over :data:`ARROW_SAMPLES` samples.
 
-Axes are world px with equal aspect (DESIGN §3); the title is ``scenario/seq``. Without
+Axes are world px with equal aspect (design §3); the title is ``scenario/seq``. Without
 ``--seq``/``--every`` the last sample is drawn. A summary PNG of the whole run,
 ``{scenario}-summary.png``, is always written: the true and estimated robot paths, each
 obstacle's true path, and every position where fusion reported a dynamic track.
@@ -28,7 +28,7 @@ wrong type for its key) is reported with its key and seq, counted and skipped; a
 seq that is not in the recording is reported and skipped. Exit 0 when at least one PNG was
 written, 2 when none was.
 
-Choices of this module (DESIGN is silent on them):
+Choices of this module (docs/design.md is silent on them):
 
 - Per (key, seq) the first message wins, as in :mod:`deploy.recorder`; later ones are
   counted as duplicates (a restarted service would publish a second one).
@@ -36,7 +36,7 @@ Choices of this module (DESIGN is silent on them):
   ``dynobs`` metadata record if it has one, else the file's stem: the messages themselves do
   not carry the scenario's name.
 - The robot's radius comes from a recorded ``sim/scan`` (its ``sensor_radius``: the ring sits
-  on the rim, paper §3) and is 5 px (the paper's robot, DESIGN §3) without one.
+  on the rim, paper §3) and is 5 px (the paper's robot, design §3) without one.
 """
 
 from __future__ import annotations
@@ -119,7 +119,7 @@ def _seq_of(payload: bytes) -> str:
 def collect(messages: Iterable[tuple[str, bytes]], robot: str) -> Collected:
     """Decode the (key, payload) pairs of `robot` that a picture uses; skip and count the rest.
 
-    A payload the codec rejects, or of another type than its key carries (DESIGN §4), is
+    A payload the codec rejects, or of another type than its key carries (design §4), is
     listed in ``bad`` with its key and seq and skipped.
     """
     out = Collected(robot)

@@ -1,4 +1,4 @@
-"""``dynobs replay``: publish a recording (:mod:`deploy.record`) back onto Zenoh (DESIGN §8).
+"""``dynobs replay``: publish a recording (:mod:`deploy.record`) back onto Zenoh (design §8).
 
 ``dynobs replay FILE.mcap [--connect ENDPOINT] [--speed X | --fast] [--robot R]`` opens a
 Zenoh client and puts each recorded message's bytes, unchanged, on the key it was recorded
@@ -7,7 +7,7 @@ waiting). ``--robot R`` re-roots every ``dynobs/{robot}/...`` key to ``dynobs/R/
 run of robot r1 can feed a viewer or a service of another robot id. The payloads' own
 ``robot`` header field is not rewritten: replay is byte-exact by design.
 
-Choices of this module (DESIGN is silent on them):
+Choices of this module (docs/design.md is silent on them):
 
 - The whole file is checked (magic, footer, summary) before the session opens, so a bad
   file is an error with nothing published.

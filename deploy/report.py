@@ -143,7 +143,7 @@ def markdown(doc: Mapping[str, Any], results: Sequence[RunResult]) -> str:
         "# dynobs evaluation",
         "",
         f"{len(doc['scenarios'])} scenarios, methods: {', '.join(methods)}. "
-        "Scoring: DESIGN §7 (match radius 15 px; rotating = |true ω| > 2°/sample).",
+        "Scoring: design §7 (match radius 15 px; rotating = |true ω| > 2°/sample).",
         "",
         "## Summary (pooled)",
         "",

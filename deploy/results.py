@@ -19,7 +19,7 @@ from services.types import Detection
 from sim.scoring import ReportedPoint, Score, ScoringConfig, TruthFrame, pool, score_run
 
 FUSED = "fused"
-"""The method name under which fusion's tracks are recorded and scored (DESIGN §8)."""
+"""The method name under which fusion's tracks are recorded and scored (design §8)."""
 
 PAPER_ORDER = ("sta", "mba", "cba1", "cba2")
 """Built-ins in the paper's order (§2.1-2.4); plugins follow, sorted by name."""
@@ -59,7 +59,7 @@ class RunResult:
         ]
 
     def score(self, config: ScoringConfig | None = None) -> dict[str, Score]:
-        """DESIGN §7 score of every method of this run (default scoring parameters)."""
+        """design §7 score of every method of this run (default scoring parameters)."""
         config = config if config is not None else ScoringConfig()
         return {m: score_run(self.frames, self.reports(m), config) for m in self.methods}
 
@@ -76,7 +76,7 @@ def clean_json(value: Any, digits: int = 6) -> Any:
 def eval_json(
     results: Sequence[RunResult], methods: Sequence[str], config: ScoringConfig | None = None
 ) -> dict[str, Any]:
-    """The DESIGN §8 document: methods, per-scenario metrics, and the pooled summary."""
+    """The design §8 document: methods, per-scenario metrics, and the pooled summary."""
     scores = [r.score(config) for r in results]
     return {
         "methods": list(methods),

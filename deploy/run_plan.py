@@ -91,7 +91,7 @@ class RunOptions:
     must be present before the simulator starts, so they miss nothing."""
     extra_env: dict[str, str] = field(default_factory=dict)
     score: bool = True
-    """Attach a recorder and print the DESIGN §7 score table at the end."""
+    """Attach a recorder and print the design §7 score table at the end."""
     exclude: tuple[str, ...] = ()
     """Services of the graph not to start (e.g. ``controller`` for an open-loop run); what
     then has no input publisher and is optional is dropped too."""
@@ -105,7 +105,7 @@ class RunOptions:
     record_timeout_s: float = 5.0
     """After the last sample, how long the recorder may wait for the last messages."""
     record: Path | None = None
-    """Also run ``deploy.record`` into this MCAP file (DESIGN §8), waited for like `wait_for`
+    """Also run ``deploy.record`` into this MCAP file (design §8), waited for like `wait_for`
     and stopped with SIGINT after the run so it finishes the file."""
     viz: bool = False
     """Also run the live viewer ``deploy.viz`` (a Foxglove WebSocket server on 127.0.0.1),

@@ -1,4 +1,4 @@
-"""``dynobs swap`` and ``dynobs stop``: runtime control of a running pipeline (DESIGN §8).
+"""``dynobs swap`` and ``dynobs stop``: runtime control of a running pipeline (design §8).
 
 ``dynobs swap ROBOT METHOD --to OTHER [--weights FILE]`` asks the classifier node that runs
 METHOD now (``admin/{METHOD}/swap``) to run OTHER from its next sample on, optionally with

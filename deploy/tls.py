@@ -1,4 +1,4 @@
-"""Certificates for the secure multi-host profile (DESIGN §2 ``deploy/``: "secure").
+"""Certificates for the secure multi-host profile (design §2 ``deploy/``: "secure").
 
 A launch file with a ``[tls]`` table (``docs/deploy.md``, "Secure links (TLS)") links its
 hosts' routers over ``tls/`` endpoints with mutual authentication: each router presents its

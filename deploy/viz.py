@@ -1,14 +1,14 @@
-"""Live viewer: a robot's messages as Foxglove scene updates (``dynobs run --viz``, DESIGN §8).
+"""Live viewer: a robot's messages as Foxglove scene updates (``dynobs run --viz``, design §8).
 
 ``python -m deploy.viz --connect ENDPOINT --robot R --port P`` is a Zenoh client beside the
-services (DESIGN §2). It subscribes to ``dynobs/{robot}/**``, declares the liveliness token
+services (design §2). It subscribes to ``dynobs/{robot}/**``, declares the liveliness token
 ``alive/viz`` after subscribing (as every node does, :mod:`services.runtime`), and serves a
 Foxglove WebSocket server on 127.0.0.1:P (default 8765; 0 = any free port, the one taken is
 logged) that Foxglove Studio connects to (``ws://127.0.0.1:P``).
 
 Every message it can draw becomes one ``foxglove.SceneUpdate`` on the topic named after its
 Zenoh key with a leading slash (``/dynobs/r1/map/points``), so each stream can be switched
-on and off in Foxglove; every entity is in frame ``world`` (DESIGN §3's world frame, 1 px =
+on and off in Foxglove; every entity is in frame ``world`` (design §3's world frame, 1 px =
 1 unit, z up, the ground at z = 0):
 
 - ``map/points`` -> entity ``points``: a small sphere per window point, older ones fainter
@@ -72,7 +72,7 @@ FRAME = "world"
 ARROW_SAMPLES = 5.0
 """A track's arrow is its displacement over this many samples (one sample is too short)."""
 DEFAULT_ROBOT_RADIUS_PX = 5.0
-"""The paper's robot (DESIGN §3) until a ``sim/scan`` says otherwise (its sensor_radius)."""
+"""The paper's robot (design §3) until a ``sim/scan`` says otherwise (its sensor_radius)."""
 POINT_SIZE_PX = 1.5
 DETECTION_SIZE_PX = 3.0
 TRACK_SIZE_PX = 8.0

@@ -1,4 +1,4 @@
-"""Key expressions of DESIGN §4, built here and nowhere else.
+"""Key expressions of design §4, built here and nowhere else.
 
 Every key lives under ``dynobs/{robot}/``. Services call these functions rather than pasting
 strings, so a rename happens in one place.

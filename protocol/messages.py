@@ -1,8 +1,8 @@
-"""The messages of DESIGN §5, one frozen ``msgspec.Struct`` each.
+"""The messages of design §5, one frozen ``msgspec.Struct`` each.
 
 Every message carries the common header ``robot``, ``seq`` and ``stamp``; on the wire the
 codec adds ``v`` (schema major version) and ``type`` (the class name). Lengths are px, time
-is samples, speeds are px/sample, angles are radians (DESIGN §3).
+is samples, speeds are px/sample, angles are radians (design §3).
 
 The annotations are the schema: :mod:`protocol.codec` decodes msgpack straight into these
 classes with ``msgspec``, which checks every type, length and bound in C. A number is finite
@@ -140,7 +140,7 @@ class Odometry(Message, frozen=True, gc=False, tag="Odometry"):
 class Pose(Message, frozen=True, gc=False, tag="Pose"):
     """Estimated pose (world frame) and average velocity over a short window.
 
-    DESIGN §5 calls the forward speed ``v``, but ``v`` is already the header's schema version,
+    design §5 calls the forward speed ``v``, but ``v`` is already the header's schema version,
     so on the wire it is ``speed`` (px/sample).
     """
 
@@ -241,7 +241,7 @@ class Tracks(Message, frozen=True, gc=False, tag="Tracks"):
 class VelocityCommand(Message, frozen=True, gc=False, tag="VelocityCommand"):
     """Forward speed px/sample and turn rad/sample, with a short human-readable reason.
 
-    ``speed`` is DESIGN §5's ``v``, renamed because ``v`` is the header's schema version.
+    ``speed`` is design §5's ``v``, renamed because ``v`` is the header's schema version.
     """
 
     speed: Finite = 0.0

@@ -1,4 +1,4 @@
-"""What every service node shares (DESIGN §2): session config, liveliness token, admin
+"""What every service node shares (design §2): session config, liveliness token, admin
 queryables, signal handling, decode-and-count subscriptions, encoding publishers.
 
 A node is a loop over one inbox::
@@ -14,7 +14,7 @@ Zenoh delivers samples on its own threads; the subscription callbacks only copy 
 (with the key, the receive time and the Zenoh timestamp) into a bounded queue (never decode,
 never block), and :meth:`Node.receive` decodes in the node's thread. A payload the codec
 rejects is counted per key, logged at most once per second per key, and skipped: a bad
-publisher cannot kill a consumer (DESIGN §5). A full inbox drops the sample and counts it.
+publisher cannot kill a consumer (design §5). A full inbox drops the sample and counts it.
 
 The recorders' inbox mode: ``Node(..., never_drop=True)`` makes the inbox unbounded (a
 recording that silently lost a sample would not be the run; the callback still blocks
@@ -66,7 +66,7 @@ T = TypeVar("T")
 
 @dataclass(frozen=True)
 class NodeConfig:
-    """How a node joins the Zenoh network (DESIGN §4: everything under ``dynobs/{robot}``)."""
+    """How a node joins the Zenoh network (design §4: everything under ``dynobs/{robot}``)."""
 
     robot: str = keys.DEFAULT_ROBOT
     """Robot id; several robots share one network by id."""

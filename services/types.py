@@ -1,7 +1,7 @@
 """The in-memory shapes the pure cores hand each other (numpy, no transport).
 
 Nodes convert between these and the wire messages of :mod:`protocol`; the in-process runner
-passes them straight through. World frame, px, samples, radians (DESIGN §3).
+passes them straight through. World frame, px, samples, radians (design §3).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """The simulated world: scenarios, geometry, the sonar/laser model, kinematics, the run loop.
 
-Pure numpy; imports nothing else of dynobs (DESIGN §2, docs/architecture.md).
+Pure numpy; imports nothing else of dynobs (design §2, docs/architecture.md).
 """
 
 from sim.kinematics import (

@@ -63,7 +63,7 @@ class GeneratorConfig:
     """Chance that the robot follows a turning script rather than pursuing a goal."""
     turn_deg: tuple[float, float] = (3.0, 12.0)
     """Range of |turn rate| of a scripted turning segment, deg/sample (paper silent; above
-    the 2 deg/sample at which DESIGN §7 calls the robot rotating)."""
+    the 2 deg/sample at which design §7 calls the robot rotating)."""
     static_offset_px: tuple[float, float] = (15.0, 80.0)
     """Distance of a static object's centre from the path point it is placed beside, px
     (within the 100 px sonar range)."""
@@ -75,7 +75,7 @@ class GeneratorConfig:
     min_pass_px: float = 4.0
     """Least predicted gap between a dynamic object and the nominal robot (rims), px."""
     max_range_px: float = 100.0
-    """Sonar range written into each scenario, px (DESIGN §6 default)."""
+    """Sonar range written into each scenario, px (design §6 default)."""
     robot_radius_px: float = 5.0
     """Robot radius, px (§3: "a circle of radius 5 pixels")."""
 

@@ -1,4 +1,4 @@
-"""Unicycle kinematics and wheel odometry, per sample (docs/architecture.md, DESIGN §3).
+"""Unicycle kinematics and wheel odometry, per sample (docs/architecture.md, design §3).
 
 A sample's motion is a forward step d px and a turn dθ rad; the pose update integrates them
 at the midpoint heading, exactly as the odometry integrator of the map builder does::

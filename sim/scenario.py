@@ -1,7 +1,7 @@
-"""Scenario files (DESIGN §6): TOML in, frozen dataclasses out, every error naming its key.
+"""Scenario files (design §6): TOML in, frozen dataclasses out, every error naming its key.
 
 A scenario is a world (obstacles), a robot (start pose, motion source, limits, odometry noise),
-a sensor and a run length. Units are the paper's (DESIGN §3): px, samples, px/sample; angles
+a sensor and a run length. Units are the paper's (design §3): px, samples, px/sample; angles
 are degrees in the file and in these specs (suffix ``_deg`` or documented), radians in code
 that uses them.
 
@@ -65,9 +65,9 @@ class SensorSpec:
     fov_deg: float = 360.0
     """Field of view, degrees; 360 = full ring (§2.1: 15° apart), less = a fan from -fov/2."""
     max_range: float = 100.0
-    """px; echoes farther than this are reported as ``inf`` (paper silent; DESIGN §6)."""
+    """px; echoes farther than this are reported as ``inf`` (paper silent; design §6)."""
     noise_std: float = 0.5
-    """px, standard deviation of the Gaussian range noise (paper silent; DESIGN §6)."""
+    """px, standard deviation of the Gaussian range noise (paper silent; design §6)."""
     dropout: float = 0.0
     """Probability per beam and sample that an echo is lost (reported ``inf``)."""
 
@@ -251,7 +251,7 @@ class ObstacleSpec:
 
 @dataclass(frozen=True)
 class Scenario:
-    """A complete run: world, robot, sensor and length (DESIGN §6)."""
+    """A complete run: world, robot, sensor and length (design §6)."""
 
     name: str
     """Short name, e.g. the paper figure ("fig18")."""
@@ -264,7 +264,7 @@ class Scenario:
     seed: int = 0
     """Seed of ``numpy.random.default_rng``: same seed, same run (>= 0)."""
     sample_period_s: float = 0.1
-    """Wall-clock seconds per sample when run in real time (DESIGN §3)."""
+    """Wall-clock seconds per sample when run in real time (design §3)."""
     sensor: SensorSpec = field(default_factory=SensorSpec)
     """The range sensor; the paper's sonar ring by default."""
     obstacles: tuple[ObstacleSpec, ...] = ()
@@ -479,7 +479,7 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<memory>") -> Scenari
 
 
 def load_scenario(path: str | Path) -> Scenario:
-    """Read and check a DESIGN §6 scenario file; errors name the file, the key and why."""
+    """Read and check a design §6 scenario file; errors name the file, the key and why."""
     source = str(path)
     try:
         with open(path, "rb") as fh:

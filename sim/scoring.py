@@ -1,11 +1,11 @@
-"""Score a run's reports against its ground truth (DESIGN §7), the same way for every method.
+"""Score a run's reports against its ground truth (design §7), the same way for every method.
 
 The input is one :class:`TruthFrame` per sample (what was really there, which objects some beam
 echoed from, how fast the robot really turned) and, per method, the objects it reported at each
 sample (:class:`ReportedPoint`: a centre and a label). The in-process runner and a recorder of
 a Zenoh pipeline both fill these in, so both paths are scored by the same code.
 
-Rules (DESIGN §7), per sample:
+Rules (design §7), per sample:
 
 - a truth object is *observed* when at least one beam's echo came from it;
 - each report is matched to the truth object whose boundary is nearest its centre if that
@@ -18,7 +18,7 @@ Rules (DESIGN §7), per sample:
 TP, FN and TN count objects; FP counts reports (two dynamic reports on one static box are two
 false alarms). ``static`` reports never count: a method only claims motion through ``dynamic``.
 
-Choices where DESIGN §7 and the paper (§3.2 compares the methods only qualitatively) are silent:
+Choices where design §7 and the paper (§3.2 compares the methods only qualitatively) are silent:
 
 - A ``dynamic`` report matched to a dynamic object that no beam echoed from this sample is
   neither TP nor FP: the object is there and moving, so the report is not a false alarm (a
@@ -39,7 +39,7 @@ Choices where DESIGN §7 and the paper (§3.2 compares the methods only qualitat
   waiting) starts its clock when it is first observed moving. The figure is the median over
   detected objects, ``None`` when no object was detected (JSON ``null``; an average of nothing
   has no value). Objects observed while dynamic but never detected count in ``missed``.
-- The rotating/straight split (|true omega| > 2 deg/sample, DESIGN §7): counts split by the
+- The rotating/straight split (|true omega| > 2 deg/sample, design §7): counts split by the
   robot's state at each sample. An object's ``time_to_detect`` and ``missed`` go to one split,
   decided by the robot's state over the object's *detection interval* (first observation while
   dynamic through first TP, or through its last observation while dynamic if never detected):
@@ -64,13 +64,13 @@ Point2 = tuple[float, float]
 
 @dataclass(frozen=True)
 class ScoringConfig:
-    """Parameters of the scoring rules (DESIGN §7)."""
+    """Parameters of the scoring rules (design §7)."""
 
     match_radius_px: float = 15.0
-    """A report farther than this from every object boundary is a phantom (DESIGN §7)."""
+    """A report farther than this from every object boundary is a phantom (design §7)."""
     rotating_omega_rad: float = math.radians(2.0)
     """The robot counts as rotating at a sample when |true omega| exceeds this, rad/sample
-    (DESIGN §7: 2 deg/sample)."""
+    (design §7: 2 deg/sample)."""
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.match_radius_px) and self.match_radius_px >= 0.0):
@@ -89,7 +89,7 @@ class TruthObject:
 
     id: str
     dynamic: bool
-    """True when it moved between the previous sample and this one (DESIGN §6)."""
+    """True when it moved between the previous sample and this one (design §6)."""
     polygon: tuple[Point2, ...] | None = None
     """Vertices in px, world frame, in order (either winding)."""
     circle: tuple[float, float, float] | None = None
@@ -212,7 +212,7 @@ class SplitScore:
         )
 
     def as_dict(self) -> dict[str, Any]:
-        """The per-method keys of the DESIGN §8 JSON (without the splits)."""
+        """The per-method keys of the design §8 JSON (without the splits)."""
         return {
             "tp": self.tp,
             "fp": self.fp,
@@ -239,7 +239,7 @@ class Score:
     straight: SplitScore = field(default_factory=SplitScore)
 
     def as_dict(self) -> dict[str, Any]:
-        """DESIGN §8: the overall keys plus ``rotating`` and ``straight`` with the same keys."""
+        """design §8: the overall keys plus ``rotating`` and ``straight`` with the same keys."""
         out = self.overall.as_dict()
         out["rotating"] = self.rotating.as_dict()
         out["straight"] = self.straight.as_dict()
@@ -249,7 +249,7 @@ class Score:
 def match_reports(
     frame: TruthFrame, reports: Sequence[ReportedPoint], match_radius_px: float = 15.0
 ) -> list[str | None]:
-    """The id of the truth object each report matches, ``None`` for a phantom (DESIGN §7)."""
+    """The id of the truth object each report matches, ``None`` for a phantom (design §7)."""
     matches: list[str | None] = []
     for report in reports:
         best_id: str | None = None
@@ -276,7 +276,7 @@ def score_run(
     reports: Sequence[Sequence[ReportedPoint]],
     config: ScoringConfig = ScoringConfig(),
 ) -> Score:
-    """Score one method's per-sample `reports` (aligned with `frames`) by DESIGN §7."""
+    """Score one method's per-sample `reports` (aligned with `frames`) by design §7."""
     if len(frames) != len(reports):
         raise ValueError(f"reports: {len(reports)} samples of reports for {len(frames)} frames")
     counts = {True: _Counts(), False: _Counts()}

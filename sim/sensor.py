@@ -5,7 +5,7 @@ the nearest obstacle point inside its wedge (full angle ``cone``, centred on the
 bearing). Occlusion needs no special treatment: the nearest point wins. A laser fan is the
 same model with ``cone = 0`` (a single ray per beam).
 
-Beam numbering (DESIGN §3, docs/architecture.md): on a full ring of N beams beam k looks at
+Beam numbering (design §3, docs/architecture.md): on a full ring of N beams beam k looks at
 ``(k - (N//2 - 1)) * 360°/N`` counter-clockwise from the heading (24 sonars: 11 ahead, 12–22
 left, 0–10 right, 23 behind); a partial fan spreads its beams evenly from ``-fov/2`` (beam 0)
 to ``+fov/2``.
@@ -45,7 +45,7 @@ _WEDGE_EPS = 1e-12
 
 
 def beam_bearings_rad(count: int, fov_deg: float) -> FloatArray:
-    """(count,) beam bearings, rad, counter-clockwise from the heading (DESIGN §3)."""
+    """(count,) beam bearings, rad, counter-clockwise from the heading (design §3)."""
     if count < 1:
         raise ValueError(f"count: must be >= 1, got {count}")
     if fov_deg >= 360.0:

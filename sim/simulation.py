@@ -5,7 +5,7 @@ zero odometry); each later one moves the obstacles to sample t, moves the robot 
 command, else the scenario's script, else straight pursuit of its goal), checks for collisions
 and senses.
 
-Choices where the paper and DESIGN are silent:
+Choices where the paper and docs/design.md are silent:
 
 - Randomness: two independent streams spawned from ``numpy.random.default_rng(seed)``, one
   for odometry and one for the sensor, so changing the sensor (e.g. beam count) leaves the

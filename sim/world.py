@@ -1,9 +1,9 @@
-"""Obstacles over time (DESIGN §6): static, constant velocity, or a waypoint path.
+"""Obstacles over time (design §6): static, constant velocity, or a waypoint path.
 
 The state at sample t is a pure function of t, so runs are reproducible and any sample can be
 evaluated without replaying the ones before it.
 
-Choices where DESIGN §6 is silent (tested in tests/sim/test_simulation.py):
+Choices where design §6 is silent (tested in tests/sim/test_simulation.py):
 
 - A constant-velocity obstacle has been moving forever: its displacement is ``v * t`` for every
   integer t, so it is already dynamic at sample 0.
@@ -32,7 +32,7 @@ MOVE_EPS_PX = 1e-9
 
 @dataclass(frozen=True, eq=False)
 class ObjectState:
-    """Ground truth for one obstacle at one sample (DESIGN §5 ``GroundTruth.objects``)."""
+    """Ground truth for one obstacle at one sample (design §5 ``GroundTruth.objects``)."""
 
     id: str
     dynamic: bool

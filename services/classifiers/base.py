@@ -1,4 +1,4 @@
-"""The one interface every static/dynamic classifier implements (DESIGN §9.2).
+"""The one interface every static/dynamic classifier implements (design §9.2).
 
 A classifier is a stateful object fed one :class:`~services.types.Observation` per sample, in
 sample order; it returns the objects it sees this sample. It holds no transport: the

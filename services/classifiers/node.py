@@ -5,7 +5,7 @@ only to the keys its ``inputs`` name, assembles one :class:`~services.types.Obse
 seq once every needed input of that seq has arrived, and publishes an ``ObjectReport`` on
 ``perception/{method}/objects`` with the wall time of ``classify`` as ``compute_ms``.
 
-Runtime control (DESIGN §4 ``admin/{service}/**``, §8 ``dynobs swap``/``dynobs stop``):
+Runtime control (design §4 ``admin/{service}/**``, §8 ``dynobs swap``/``dynobs stop``):
 
 - ``admin/{method}/swap`` with a JSON payload ``{"to": NAME, "weights": PATH}`` (either may be
   left out; selector parameters ``to=``/``weights=`` work too) builds a fresh classifier
@@ -89,7 +89,7 @@ INPUT_KEYS: dict[str, tuple[Callable[[str], str], type[Message]]] = {
     "points": (keys.points, PointWindow),
     "features": (keys.features, Features),
 }
-"""Classifier.inputs name -> (key of DESIGN §4, message type); deploy/graph.toml lists the same."""
+"""Classifier.inputs name -> (key of design §4, message type); deploy/graph.toml lists the same."""
 
 ADMIN_POLL_S = 0.1
 """Longest wait in the node loop before swap/stop queries are looked at when no input comes."""

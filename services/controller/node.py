@@ -2,10 +2,10 @@
 -> ``control/cmd_vel``.
 
 Per pose sample the node runs :func:`services.controller.core.plan` toward the scenario's goal
-(DESIGN §6 ``[robot] goal``; a scripted scenario has no goal and is refused at start) with
+(design §6 ``[robot] goal``; a scripted scenario has no goal and is refused at start) with
 the latest feature extractor edges as static obstacles and the latest fused tracks as
 ``ObstacleTrack`` s (a track labelled ``dynamic`` moves with its velocity unless
-``--treat-all-static``), and publishes a ``VelocityCommand`` with the pose's seq (DESIGN §5).
+``--treat-all-static``), and publishes a ``VelocityCommand`` with the pose's seq (design §5).
 Robot limits (radius, cruise and top speed, turn rate) come from the scenario, so the
 planner never asks for more than the simulator will do.
 
@@ -78,7 +78,7 @@ class ControllerNodeConfig:
     """Timing of the controller node (dynobs' choices; the paper gives no controller)."""
 
     sample_period_s: float = 0.1
-    """Wall-clock seconds per sample (DESIGN §3 default; the node takes the scenario's)."""
+    """Wall-clock seconds per sample (design §3 default; the node takes the scenario's)."""
     stale_periods: float = 3.0
     """Pose or tracks older than this many sample periods stop the robot (issue #6)."""
     deadline_s: float = 0.05

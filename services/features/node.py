@@ -4,7 +4,7 @@ Per sample, the window rows with ``t == seq`` are put back on their beams as the
 :func:`~services.features.core.extract_features` takes (NaN = no echo), exactly as the
 in-process runner does, so both paths give the same segments.
 
-``map/pose`` is not subscribed although DESIGN §1 draws it into this box: the core does not
+``map/pose`` is not subscribed although design §1 draws it into this box: the core does not
 read the pose (the points are already in the world frame), and joining a third key per sample
 would only add latency and one more way to drop a sample.
 """

@@ -75,7 +75,7 @@ class FusionConfig:
     rotation_sensitive: tuple[str, ...] = ("sta",)
     """Methods whose weight drops while the robot turns (paper §3.2.1)."""
     rotation_threshold_rad: float = float(np.radians(2.0))
-    """|ω| in rad/sample above which the robot counts as rotating (DESIGN §7's 2°/sample)."""
+    """|ω| in rad/sample above which the robot counts as rotating (design §7's 2°/sample)."""
     rotation_weight_factor: float = 0.3
     """Multiplier on a rotation-sensitive method's weight while rotating."""
     evidence: Mapping[str, tuple[float, float]] = field(
@@ -102,7 +102,7 @@ class FusionConfig:
     dynamic_only: tuple[str, ...] = ("sta",)
     """Methods that only report dynamic objects: their silence is a static vote."""
     association_gate_px: float = 15.0
-    """Objects of different methods closer than this may be the same object (DESIGN §7)."""
+    """Objects of different methods closer than this may be the same object (design §7)."""
     track_gate_chi2: float = 13.8
     """Chi-square gate (2 dof, 99.9 %) for a candidate to update a track."""
     process_noise: float = 0.5

@@ -3,10 +3,10 @@
 Per seq the node gathers the classifiers' ``ObjectReport`` s and, once every *expected*
 classifier has answered for that seq or ``deadline_s`` has passed since the first report of
 that seq, runs :meth:`Fusion.update` on exactly the reports it has and publishes ``Tracks``
-whose ``methods`` are those reports' methods (DESIGN §5). The turn rate given to the weighted
+whose ``methods`` are those reports' methods (design §5). The turn rate given to the weighted
 vote is the ``Pose`` of the same seq, or 0 when that pose did not arrive.
 
-Choices of this adapter (the paper has no fusion; DESIGN §1 and §5 fix only the wire):
+Choices of this adapter (the paper has no fusion; design §1 and §5 fix only the wire):
 
 - *Expected* classifiers are the live services (liveliness tokens ``alive/*``) that are a
   registered classifier (``services.classifiers.registry.available()``) or have published on
@@ -65,7 +65,7 @@ class FusionNodeConfig:
 
     deadline_s: float = 0.05
     """Seconds after the first report of a seq after which it is fused with what arrived:
-    half of DESIGN §3's default sample period of 0.1 s, so fusion keeps the sample rate."""
+    half of design §3's default sample period of 0.1 s, so fusion keeps the sample rate."""
     max_pending: int = 64
     """Seqs that may wait at once; beyond that the oldest is dropped (counted as overflow)."""
     restart_after_seq: int = 10

@@ -7,7 +7,7 @@ applies the cone-ray correction of §3.3 (Fig. 29): a sonar reading is not known
 cone's centre ray, and the pattern of neighbouring readings tells which edge of the cone most
 likely saw the object.
 
-Pure numpy; no transport. Units: px, samples, radians (DESIGN §3).
+Pure numpy; no transport. Units: px, samples, radians (design §3).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Simulator node: publishes ``sim/scan``, ``sim/odom`` and ``sim/truth`` for every sample.
 
-Pacing (DESIGN §8 ``--realtime|--lockstep``):
+Pacing (design §8 ``--realtime|--lockstep``):
 
 - ``--lockstep`` (default): after publishing sample t, wait until every key given with
   ``--await`` has published seq t, then simulate t+1. A wait that exceeds
@@ -174,7 +174,7 @@ def run(scenario_path: Path, conf: NodeConfig,
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m services.simulator.node", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("scenario", type=Path, help="scenario TOML file (DESIGN §6)")
+    parser.add_argument("scenario", type=Path, help="scenario TOML file (design §6)")
     pace = parser.add_mutually_exclusive_group()
     pace.add_argument("--realtime", action="store_true",
                       help="one sample per sample_period_s (= --set node.pacing=realtime)")

@@ -1,4 +1,4 @@
-"""One contract every registered classifier keeps, whatever its method (DESIGN §9.7)."""
+"""One contract every registered classifier keeps, whatever its method (design §9.7)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""``dynobs launch LAUNCH.toml --host NAME``: the graph spread over hosts (DESIGN §8).
+"""``dynobs launch LAUNCH.toml --host NAME``: the graph spread over hosts (design §8).
 
 The file's checks, each host's plan and the ``host-router`` profile are tested without a
 network. The end-to-end test runs the shipped ``deploy/launch/two-host.toml`` unchanged over

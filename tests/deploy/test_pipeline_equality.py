@@ -1,4 +1,4 @@
-"""DESIGN §2/§8: ``dynobs eval --pipeline`` (real processes over Zenoh, lockstep) scores exactly
+"""design §2/§8: ``dynobs eval --pipeline`` (real processes over Zenoh, lockstep) scores exactly
 as the in-process runner; plus the recorder's pure parts (truth, clearance, gaps)."""
 
 from __future__ import annotations

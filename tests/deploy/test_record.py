@@ -1,4 +1,4 @@
-"""``dynobs record`` / ``dynobs replay`` (DESIGN §8): the MCAP format, real processes over
+"""``dynobs record`` / ``dynobs replay`` (design §8): the MCAP format, real processes over
 loopback (ports 27430-27432, used by no other test), and ``dynobs run --record``."""
 
 from __future__ import annotations

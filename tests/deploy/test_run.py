@@ -344,7 +344,7 @@ def test_connect_endpoint_replaces_wildcard_listen_addresses() -> None:
 
 
 def test_dynobs_run_of_two_scenarios_scores_each_and_pools_them(tmp_path: Path) -> None:
-    # DESIGN §8: `dynobs run [SCENARIO…]`. Each scenario is its own run; with --record each
+    # design §8: `dynobs run [SCENARIO…]`. Each scenario is its own run; with --record each
     # gets its own file; at the end one table pools both.
     first = short_scenario(tmp_path, 4)
     second = tmp_path / "second.toml"

@@ -1,4 +1,4 @@
-"""``dynobs eval``: the DESIGN §8 JSON, method selection, errors, determinism, the report."""
+"""``dynobs eval``: the design §8 JSON, method selection, errors, determinism, the report."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The DESIGN §7 scoring rules on hand-made frames, one rule per test."""
+"""The design §7 scoring rules on hand-made frames, one rule per test."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The scenario loader: DESIGN §6 files in, errors that name the file, the key and why."""
+"""The scenario loader: design §6 files in, errors that name the file, the key and why."""
 
 from __future__ import annotations
 

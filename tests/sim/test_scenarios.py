@@ -1,6 +1,6 @@
 """The paper's scenes and the rotation scenes: they load, run, and show what the captions say.
 
-Sensor numbering (DESIGN §3): 11 ahead, 12–22 left, 0–10 right, 23 behind. "Near" below means
+Sensor numbering (design §3): 11 ahead, 12–22 left, 0–10 right, 23 behind. "Near" below means
 under 40 px, the lower end of the medium class that fig3c's [9, 9] VOC implies at 3.2
 px/sample (nine far and nine medium samples span ~58 px below the 100 px max range).
 """
@@ -24,7 +24,7 @@ PAPER_STEMS = {
     "fig21", "fig22", "fig23", "fig24", "fig25", "fig27", "fig28",
 }
 NEAR_PX = 40.0
-ROTATING_RAD = math.radians(2.0)  # DESIGN §7
+ROTATING_RAD = math.radians(2.0)  # design §7
 
 
 @cache

@@ -1,4 +1,4 @@
-"""The sonar ring / laser fan as a cone model (paper §2.1 Fig. 1, §3; DESIGN §3)."""
+"""The sonar ring / laser fan as a cone model (paper §2.1 Fig. 1, §3; design §3)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Two sessions in one process exchange an encoded message through a router (DESIGN §9.7)."""
+"""Two sessions in one process exchange an encoded message through a router (design §9.7)."""
 
 from __future__ import annotations
 
