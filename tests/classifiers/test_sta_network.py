@@ -11,7 +11,8 @@ import pytest
 
 from services.classifiers.sta import DEFAULT_WEIGHTS, NumpyNet, StaClassifier, WeightsError
 from services.classifiers.sta.dataset import DatasetConfig
-from services.classifiers.sta.network import NetworkConfig, torch_probability
+from services.classifiers.sta.fit import torch_probability
+from services.classifiers.sta.network import NetworkConfig
 from services.classifiers.sta.train import (
     PAPER_EXAMPLES,
     add_parser,

@@ -21,7 +21,7 @@ import numpy as np
 
 from .classifier import DEFAULT_WEIGHTS
 from .dataset import DatasetConfig, Experiences, generate_experiences
-from .network import NetworkConfig, NumpyNet, TrainResult, WeightsError, train_network
+from .network import NetworkConfig, NumpyNet, TrainResult, WeightsError
 
 DEFAULT_SEED = 7
 """The seed the shipped weights were trained with."""
@@ -68,6 +68,8 @@ class TrainReport:
 def train(seed: int = DEFAULT_SEED, dataset: DatasetConfig | None = None,
           network: NetworkConfig | None = None, progress: bool = False) -> TrainReport:
     """Generate experiences, fit the network on the training episodes, score the held-out."""
+    from .fit import train_network  # torch: training only, never at run time
+
     start = time.perf_counter()
     dataset = dataset or DatasetConfig()
     net_config = network or NetworkConfig(seed=seed)

@@ -1,0 +1,57 @@
+"""torch is for training only (issue #13): no service and no command but ``dynobs train``
+imports it. Each check runs in a fresh interpreter, so nothing another test imported counts."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+NODE_MODULES = sorted(
+    ".".join(p.relative_to(ROOT).with_suffix("").parts)
+    for p in (ROOT / "services").rglob("node.py")
+)
+
+
+def _fresh(code: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                          text=True, timeout=120)
+
+
+def test_every_node_module_is_found() -> None:
+    assert "services.classifiers.node" in NODE_MODULES
+    assert {"services.fusion.node", "services.simulator.node"} <= set(NODE_MODULES)
+
+
+@pytest.mark.parametrize("module", NODE_MODULES)
+def test_a_node_does_not_import_torch(module: str) -> None:
+    run = _fresh(f"import sys, {module}\nassert 'torch' not in sys.modules, 'torch'")
+    assert run.returncode == 0, run.stderr
+
+
+def test_building_every_registered_classifier_does_not_import_torch() -> None:
+    run = _fresh(
+        "import sys\n"
+        "import services.classifiers.node\n"
+        "from services.classifiers import registry\n"
+        "names = registry.available()\n"
+        "assert {'sta', 'mba', 'cba1', 'cba2', 'kf'} <= set(names), names\n"
+        "for name in names:\n"
+        "    registry.create(name)\n"
+        "assert 'torch' not in sys.modules, 'torch'\n"
+    )
+    assert run.returncode == 0, run.stderr
+
+
+def test_training_is_where_torch_is() -> None:
+    run = _fresh(
+        "import sys\n"
+        "import services.classifiers.sta.train\n"
+        "assert 'torch' not in sys.modules, 'the train module imports torch only to train'\n"
+        "import services.classifiers.sta.fit\n"
+        "assert 'torch' in sys.modules\n"
+    )
+    assert run.returncode == 0, run.stderr
