@@ -1,11 +1,13 @@
-"""The ``dynobs`` console script: a thin dispatcher over subcommand modules.
+"""The ``dynobs`` console script: a thin, lazy dispatcher over subcommand modules.
 
-Built in: ``run`` (:mod:`deploy.launcher`), ``echo`` and ``status`` (here), and the ``train``
-group whose models come from modules with ``add_train_parser``. Any other module
-listed in :data:`EXTENSIONS` that exists is imported lazily and contributes its own
-subcommands through ``add_parser(subparsers)``; each parser sets ``func`` (or the module
-exposes ``run(args)``), which returns the exit status. A module that fails to import is
-reported as a warning and never breaks the other commands.
+Each command lives in its own module (:data:`COMMANDS`); the parser imports only the module
+of the command being run, so ``dynobs --help`` and ``dynobs status`` pay for no numpy, torch
+or Zenoh they do not use. Built in: ``run`` (:mod:`deploy.launcher`), ``echo`` and
+``status`` (here), and the ``train`` group whose models come from the modules in
+:data:`TRAINERS` (``add_train_parser``). Every other module contributes its commands through
+``add_parser(subparsers)``; each parser sets ``func`` (or the module exposes ``run(args)``),
+which returns the exit status. A module that fails to import is reported as a warning and
+never breaks the other commands.
 """
 
 from __future__ import annotations
@@ -20,23 +22,27 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
-from protocol import keys
-from transport.config import DEFAULT_ROUTER_ENDPOINT
-from transport.session import client_session, is_transport_error
+COMMANDS: dict[str, tuple[str, str]] = {
+    "run": ("deploy.launcher", "run the whole pipeline on this host"),
+    "echo": ("deploy.cli", "print the messages on a key expression"),
+    "status": ("deploy.cli", "status of every live service of a robot"),
+    "train": ("deploy.cli", "regenerate a learned model from simulated experience"),
+    "eval": ("deploy.evaluate", "score the methods against ground truth (design §7)"),
+    "bench": ("bench.cli", "measure compute cost, scaling and Zenoh latency"),
+    "sta": ("services.classifiers.sta.train", "ask the STA network about one experience"),
+    "swap": ("deploy.swap", "swap a running classifier for another, or reload its weights"),
+    "stop": ("deploy.swap", "ask a running service to exit cleanly"),
+    "record": ("deploy.record", "record a robot's messages into an MCAP file"),
+    "replay": ("deploy.replay", "publish an MCAP recording back onto Zenoh"),
+    "render": ("deploy.render", "draw a recorded run (MCAP) as PNGs"),
+    "launch": ("deploy.launch", "start this host's share of a launch file, or attach a service "
+               "to a running pipeline"),
+}
+"""Command -> (the module that defines it, its one-line help for ``dynobs --help``).
+``tests/deploy/test_cli.py`` checks each line against the module's own parser."""
 
-EXTENSIONS = (
-    "deploy.evaluate",
-    "bench.cli",
-    "services.classifiers.sta.train",
-    "deploy.swap",
-    "deploy.record",
-    "deploy.replay",
-    "deploy.render",
-    "deploy.launch",
-)
-"""Modules that may add subcommands; missing ones are simply not offered."""
-
-BUILTIN = ("run", "echo", "status")
+TRAINERS = ("services.classifiers.sta.train",)
+"""Modules with ``add_train_parser``: the models under ``dynobs train``."""
 
 
 def _jsonish(value: Any) -> Any:
@@ -65,6 +71,9 @@ def format_message(key: str, payload: bytes) -> str:
 
 def echo(args: argparse.Namespace) -> int:
     import queue
+
+    from protocol import keys
+    from transport.session import client_session
 
     expr = keys.full_key(args.keyexpr, args.robot)
     inbox: queue.Queue[tuple[str, bytes]] = queue.Queue(maxsize=10_000)
@@ -117,7 +126,8 @@ def _service_of_admin_key(key: str) -> str:
 
 
 def status(args: argparse.Namespace) -> int:
-    from transport.session import alive_services, query_json
+    from protocol import keys
+    from transport.session import alive_services, client_session, query_json
 
     session = client_session(args.connect)
     try:
@@ -162,22 +172,23 @@ def status(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser(load_extensions: bool = True) -> tuple[argparse.ArgumentParser, list[str]]:
-    """The parser, and the warnings of extension modules that failed to import."""
-    from deploy import launcher
+def _add_echo(sub: Any) -> None:
+    from protocol import keys
+    from transport.config import DEFAULT_ROUTER_ENDPOINT
 
-    parser = argparse.ArgumentParser(prog="dynobs", description="dynobs: which things move?")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    launcher.add_parser(sub)
-
-    p = sub.add_parser("echo", help="print the messages on a key expression")
+    p = sub.add_parser("echo", help=COMMANDS["echo"][1])
     p.add_argument("keyexpr", help="key expression, absolute or relative to dynobs/{robot}/")
     p.add_argument("--connect", default=DEFAULT_ROUTER_ENDPOINT, metavar="ENDPOINT")
     p.add_argument("--robot", default=keys.DEFAULT_ROBOT)
     p.add_argument("--count", type=int, default=None, help="stop after N messages")
     p.set_defaults(func=echo)
 
-    p = sub.add_parser("status", help="status of every live service of a robot")
+
+def _add_status(sub: Any) -> None:
+    from protocol import keys
+    from transport.config import DEFAULT_ROUTER_ENDPOINT
+
+    p = sub.add_parser("status", help=COMMANDS["status"][1])
     p.add_argument("robot", nargs="?", default=keys.DEFAULT_ROBOT)
     p.add_argument("--connect", default=DEFAULT_ROUTER_ENDPOINT, metavar="ENDPOINT")
     p.add_argument("--timeout-s", type=float, default=1.0)
@@ -186,39 +197,77 @@ def build_parser(load_extensions: bool = True) -> tuple[argparse.ArgumentParser,
                    help="also each service's effective config, by its --set names")
     p.set_defaults(func=status)
 
+
+def _add_train(sub: Any, problems: list[str]) -> None:
+    train = sub.add_parser("train", help=COMMANDS["train"][1])
+    train_sub = train.add_subparsers(dest="what", metavar="MODEL", required=True)
+    for name in TRAINERS:
+        module = _import(name, problems)
+        add_train = getattr(module, "add_train_parser", None)
+        if add_train is not None:
+            add_train(train_sub)
+
+
+def _import(name: str, problems: list[str]) -> Any:
+    """The module `name`, or None (missing: silently; failing: a warning in `problems`)."""
+    try:
+        if importlib.util.find_spec(name.partition(".")[0]) is None:
+            return None
+        return importlib.import_module(name)
+    except Exception as exc:
+        problems.append(f"{name}: {type(exc).__name__}: {exc}")
+        return None
+
+
+def _add_from_module(sub: Any, name: str, problems: list[str]) -> None:
+    """Every command module `name` defines, with ``func`` defaulting to its ``run``."""
+    module = _import(name, problems)
+    add = getattr(module, "add_parser", None)
+    if add is None:
+        return
+    before = set(sub.choices)
+    add(sub)
+    run_fn = getattr(module, "run", None)
+    for cmd in set(sub.choices) - before:
+        if sub.choices[cmd].get_default("func") is None and run_fn is not None:
+            sub.choices[cmd].set_defaults(func=run_fn)
+
+
+def build_parser(command: str | None = None) -> tuple[argparse.ArgumentParser, list[str]]:
+    """The parser with `command` complete (its module imported) and every other command a
+    placeholder that only lists it; the warnings of a module that failed to import."""
+    parser = argparse.ArgumentParser(prog="dynobs", description="dynobs: which things move?")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     problems: list[str] = []
-    train_sub = None
-    if load_extensions:
-        train = sub.add_parser("train", help="regenerate a learned model from simulated experience")
-        train_sub = train.add_subparsers(dest="what", metavar="MODEL", required=True)
-        for name in EXTENSIONS:
-            try:
-                if importlib.util.find_spec(name) is None:
-                    continue
-                module = importlib.import_module(name)
-            except Exception as exc:
-                problems.append(f"{name}: {type(exc).__name__}: {exc}")
-                continue
-            add_train = getattr(module, "add_train_parser", None)
-            if add_train is not None and train_sub is not None:
-                add_train(train_sub)
-            add = getattr(module, "add_parser", None)
-            if add is None:
-                continue
-            before = set(sub.choices)
-            add(sub)
-            run_fn = getattr(module, "run", None)
-            for cmd in set(sub.choices) - before:
-                if sub.choices[cmd].get_default("func") is None and run_fn is not None:
-                    sub.choices[cmd].set_defaults(func=run_fn)
+    module = COMMANDS[command][0] if command in COMMANDS else None
+    for name, (owner, help_text) in COMMANDS.items():
+        if name in sub.choices:
+            continue
+        if name != command and owner == module:
+            continue  # added below, with `command`, by its own module
+        if name != command:
+            if owner == "deploy.cli" or importlib.util.find_spec(owner.partition(".")[0]):
+                sub.add_parser(name, help=help_text, add_help=False)
+        elif name == "run":
+            from deploy import launcher
+
+            launcher.add_parser(sub)
+        elif name == "echo":
+            _add_echo(sub)
+        elif name == "status":
+            _add_status(sub)
+        elif name == "train":
+            _add_train(sub, problems)
+        else:
+            _add_from_module(sub, owner, problems)
     return parser, problems
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args_list = list(sys.argv[1:] if argv is None else argv)
-    # The built-in commands do not pay for importing the others (torch, scipy ...).
+    # Only the command being run is imported: `dynobs --help` and the control commands stay fast.
     first = next((a for a in args_list if not a.startswith("-")), None)
-    parser, problems = build_parser(load_extensions=first not in BUILTIN)
+    parser, problems = build_parser(first if first in COMMANDS else None)
     for p in problems:  # a subcommand whose module fails to import must not vanish silently
         print(f"warning: {p}", file=sys.stderr)
     args = parser.parse_args(args_list)
@@ -229,6 +278,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(func(args) or 0)
     except Exception as exc:
+        from transport.session import is_transport_error
+
         if not is_transport_error(exc):
             raise
         print(f"dynobs {args.command}: {exc}", file=sys.stderr)

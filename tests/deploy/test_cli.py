@@ -1,0 +1,80 @@
+"""The lazy command line: each command imports only its own module, every help still works."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from deploy import cli
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _fresh(code: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                          text=True, timeout=120)
+
+
+def _help_of(argv: list[str]) -> str:
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out), pytest.raises(SystemExit) as info:
+        cli.main([*argv, "--help"])
+    assert info.value.code == 0
+    return out.getvalue()
+
+
+def test_top_level_help_lists_every_command() -> None:
+    text = _help_of([])
+    for name, (_module, help_text) in cli.COMMANDS.items():
+        assert name in text
+        assert help_text.split()[0] in text
+
+
+@pytest.mark.parametrize("command", sorted(cli.COMMANDS))
+def test_every_command_has_its_own_help(command: str) -> None:
+    assert f"usage: dynobs {command}" in _help_of([command])
+
+
+@pytest.mark.parametrize("command", sorted(cli.COMMANDS))
+def test_the_listed_help_is_the_commands_own(command: str) -> None:
+    parser, problems = cli.build_parser(command)
+    assert problems == []
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    listed = {a.dest: a.help for a in sub._choices_actions}
+    assert listed[command] == cli.COMMANDS[command][1]
+
+
+def test_help_imports_no_command_module() -> None:
+    run = _fresh(
+        "import sys, contextlib, io\n"
+        "from deploy import cli\n"
+        "with contextlib.redirect_stdout(io.StringIO()), contextlib.suppress(SystemExit):\n"
+        "    cli.main(['--help'])\n"
+        "heavy = {'numpy', 'zenoh', 'torch', 'msgspec', 'deploy.launcher', 'bench.cli'}\n"
+        "assert not heavy & set(sys.modules), heavy & set(sys.modules)\n"
+    )
+    assert run.returncode == 0, run.stderr
+
+
+@pytest.mark.parametrize("command", sorted(set(cli.COMMANDS) - {"train"}))
+def test_no_command_but_train_imports_torch(command: str) -> None:
+    run = _fresh(
+        "import sys, contextlib, io\n"
+        "from deploy import cli\n"
+        "with contextlib.redirect_stdout(io.StringIO()), contextlib.suppress(SystemExit):\n"
+        f"    cli.main([{command!r}, '--help'])\n"
+        "assert 'torch' not in sys.modules\n"
+    )
+    assert run.returncode == 0, run.stderr
+
+
+def test_an_unknown_command_is_a_usage_error() -> None:
+    with contextlib.redirect_stderr(io.StringIO()), pytest.raises(SystemExit) as info:
+        cli.main(["no-such-command"])
+    assert info.value.code == 2
