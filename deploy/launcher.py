@@ -32,13 +32,15 @@ Choices of the launcher:
   real-time default (50 ms): fusion then always waits for every live classifier, so its
   output does not depend on process scheduling (design §2: lockstep and in-process results
   must be identical), and still answers before the simulator gives up on the sample.
-- A service's command line (:func:`command_for`) is ``python -m MODULE``, the graph's
+- A service's command line (:func:`deploy.run_plan.command_for`) is ``python -m MODULE``, the graph's
   ``args``, then ``--set FIELD=VALUE`` for each of its ``run_params`` whose run setting
-  (:func:`run_settings`) is not None, then its ``[params]`` of the graph, then those of the
+  (:func:`deploy.run_plan.run_settings`) is not None, then its ``[params]`` of the graph, then those of the
   launch file and ``--set SERVICE.FIELD=VALUE`` (the last ``--set`` of a field wins).
 
-A classifier, fusion or the controller that dies mid-run is reported and the run goes on; a
-stage of the spine that dies ends it.
+Every process is owned by one :class:`deploy.supervisor.Supervisor` (design §11): a classifier
+that crashes is started again after a backoff (``restart = "always"`` in the graph); fusion or
+the controller that dies is reported and the run goes on; a stage of the spine that dies ends
+it. The commands come from :mod:`deploy.run_plan`.
 
 Exit status: 0 when every service exited 0, 1 when any failed (crashed, or had to be
 killed), 2 for a bad command line or graph, 130 after Ctrl-C.
