@@ -1,9 +1,13 @@
-"""``dynobs bench --json OUT``: compute cost, scaling with beams, Zenoh latency, and targets.
+"""``dynobs bench --json OUT``: compute cost, scaling with beams, the codec, the graph over
+Zenoh beside the bare graph, and targets.
 
-Prints a table and writes the JSON of issue #7:
-``{"compute": {...}, "scaling": {...}, "pipeline": {...}, "targets": [...]}``, plus ``spine``
-(the map builder's and the feature extractor's per-sample cost). A missed target
-is a finding, not a failure: the command exits 0 whenever it could measure.
+Prints a table and writes the JSON
+``{"spine", "compute", "scaling", "codec", "cli", "pipeline", "targets"}``: ``spine`` the map
+builder's and the feature extractor's per-sample cost, ``codec`` decode/encode per message
+type against plain msgpack (:mod:`bench.codec`), ``cli`` the time of ``dynobs --help``,
+``pipeline`` the real-time graph beside the bare graph and lockstep throughput
+(:mod:`bench.pipeline`). A missed target is a finding, not a failure: the command exits 0
+whenever it could measure (docs/decisions/bench-targets.md).
 """
 
 from __future__ import annotations
@@ -20,6 +24,14 @@ import numpy as np
 TARGETS_P99_MS = {"sta": 0.3, "mba": 1.0, "cba1": 3.0, "cba2": 10.0}
 """Issue #7: compute p99 on the sonar ring."""
 TARGET_EXPONENT = 1.3
+CODEC_RATIO = 3.0
+"""decode <= 3x msgpack.unpackb and encode <= 3x msgpack.packb of the same message."""
+OVERHEAD_VS_BARE = 2.0
+"""A service's CPU per sample minus its compute <= 2x the bare graph's same process."""
+E2E_SLACK_MS = 3.0
+"""e2e p99 <= bare p99 + the slowest classifier's compute p99 + this."""
+RSS_TOTAL_MB, RSS_STA_MB = 600.0, 80.0
+HELP_S, SWAP_S, LOCKSTEP_PER_S = 0.3, 1.0, 100.0
 PAPER_METHODS = ("sta", "mba", "cba1", "cba2")
 BENCH_SCENES = ("fig18", "fig22", "fig23", "fig25")
 """Paper scenes with static and dynamic objects, short enough to run at 720 beams."""
@@ -36,7 +48,10 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument(
         "--no-pipeline", action="store_true", help="skip the Zenoh measurements (no processes)"
     )
-    p.add_argument("--port", type=int, default=7460, help="loopback port of the bench router")
+    p.add_argument("--port", type=int, default=7460,
+                   help="loopback port of the bench router (and the next two)")
+    p.add_argument("--pipeline-samples", type=int, default=300,
+                   help="samples of the real-time runs at 10 Hz (default 300)")
     p.set_defaults(func=run)
 
 
@@ -48,31 +63,56 @@ def _targets(report: dict[str, Any]) -> list[dict[str, Any]]:
             out.append(_target(f"{method} sonar24 p99", value, limit))
     for method, fit in report["scaling"].items():
         out.append(_target(f"{method} scaling exponent", fit["exponent"], TARGET_EXPONENT))
+    for type_name, c in report.get("codec", {}).items():
+        out.append(_target(f"{type_name} decode / msgpack.unpackb", c["decode_ratio"],
+                           CODEC_RATIO))
+        out.append(_target(f"{type_name} encode / msgpack.packb", c["encode_ratio"],
+                           CODEC_RATIO))
+    if "cli" in report:
+        out.append(_target("dynobs --help s", report["cli"]["help_s"], HELP_S))
     rt = report.get("pipeline", {}).get("realtime")
     if rt:
-        out.append(_target("realtime e2e p50", rt["e2e_p50_ms"], 6.0))
-        out.append(_target("realtime e2e p99", rt["e2e_p99_ms"], 15.0))
-        out.append(_target("realtime overhead_ratio", rt["overhead_ratio"], 2.0))
-        out.append(_target("realtime dropped", rt["dropped"], 0))
+        out += _realtime_targets(rt)
     ls = report.get("pipeline", {}).get("lockstep")
     if ls:
-        out.append(
-            {
-                "name": "lockstep samples_per_s",
-                "value": ls["samples_per_s"],
-                "limit": 100.0,
-                "pass": bool(ls["samples_per_s"] >= 100.0),
-            }
-        )
+        out.append(_target("lockstep samples_per_s", ls["samples_per_s"], LOCKSTEP_PER_S,
+                           at_least=True))
     return out
 
 
-def _target(name: str, value: float, limit: float) -> dict[str, Any]:
+def _realtime_targets(rt: dict[str, Any]) -> list[dict[str, Any]]:
+    graph, bare = rt["graph"], rt["bare"]
+    out = [
+        _target("realtime e2e p50", graph["e2e_p50_ms"], 6.0),
+        _target("realtime e2e p99", graph["e2e_p99_ms"], 15.0),
+        _target("realtime dropped", graph["dropped"], 0),
+    ]
+    slowest = max((v for m, v in graph["compute_p99_ms"].items() if m != "fused"), default=0.0)
+    out.append(_target("realtime e2e p99 vs bare p99 + slowest compute p99 + 3 ms",
+                       graph["e2e_p99_ms"], bare["e2e_p99_ms"] + slowest + E2E_SLACK_MS))
+    for name, p in rt["per_process"].items():
+        if p["overhead_vs_bare"] is not None:
+            out.append(_target(f"{name} (cpu - compute) / bare cpu", p["overhead_vs_bare"],
+                               OVERHEAD_VS_BARE))
+    out.append(_target("rss services + launcher MB", graph["rss_total_mb"], RSS_TOTAL_MB))
+    if "sta" in graph["rss_mb"]:
+        out.append(_target("sta rss MB", graph["rss_mb"]["sta"], RSS_STA_MB))
+    swap = rt.get("swap")
+    if swap:
+        effect = swap["effect_s"] if swap["effect_s"] is not None else math.inf
+        out.append(_target(f"swap {swap['from']} -> {swap['to']} to fused tracks s", effect,
+                           SWAP_S))
+    return out
+
+
+def _target(name: str, value: float, limit: float, at_least: bool = False) -> dict[str, Any]:
     ok = value is not None and not (isinstance(value, float) and math.isnan(value))
-    return {"name": name, "value": value, "limit": limit, "pass": bool(ok and value <= limit)}
+    met = ok and (value >= limit if at_least else value <= limit)
+    return {"name": name, "value": value, "limit": round(limit, 3), "pass": bool(met)}
 
 
 def run(args: argparse.Namespace) -> int:
+    from bench.codec import cli_section, codec_section
     from bench.compute import SCALING_BEAMS, compute_section, scaling_section
     from bench.spine import spine_section
     from services.classifiers import registry
@@ -96,13 +136,20 @@ def run(args: argparse.Namespace) -> int:
         ),
         "pipeline": {},
     }
+    # End to end "with all four classifiers and fusion running as processes".
+    four = [m for m in PAPER_METHODS if m in methods] or list(methods)
+    say("codec against plain msgpack, and the cores on fig27 in one process")
+    report["codec"] = codec_section(four, samples=30 if args.quick else 130,
+                                    rounds=5 if args.quick else 15)
+    report["cli"] = cli_section(runs=3 if args.quick else 10)
     if not args.no_pipeline:
+        from bench.codec import fig27_run
         from bench.pipeline import pipeline_section
 
-        # Issue #7: end to end "with all four classifiers and fusion running as processes".
-        four = [m for m in PAPER_METHODS if m in methods] or list(methods)
-        say(f"pipeline over Zenoh ({', '.join(four)}, fusion, controller)")
-        report["pipeline"] = pipeline_section(four, port=args.port, progress=say)
+        compute = fig27_run(four, samples=args.pipeline_samples).compute_ms
+        say(f"pipeline over Zenoh ({', '.join(four)}, fusion, controller) and the bare graph")
+        report["pipeline"] = pipeline_section(four, port=args.port, progress=say,
+                                              samples=args.pipeline_samples, compute_ms=compute)
     report["targets"] = _targets(report)
     _print(report)
     if args.json:
@@ -132,8 +179,31 @@ def _print(report: dict[str, Any]) -> None:
             f"{m:<8} {s['p50_ms']:>10.3f}ms {s['p99_ms']:>7.3f}ms "
             f"{l_['p50_ms']:>11.3f}ms {l_['p99_ms']:>7.3f}ms {e:>6.2f}"
         )
-    for name, section in report.get("pipeline", {}).items():
-        print(f"pipeline {name}: " + ", ".join(f"{k}={v}" for k, v in section.items()))
+    for type_name, c in report.get("codec", {}).items():
+        print(f"codec {type_name:<16} {c['bytes']:>6.0f} B  decode {c['decode_us']:7.1f} us "
+              f"(x{c['decode_ratio']:.2f} unpackb)  encode {c['encode_us']:7.1f} us "
+              f"(x{c['encode_ratio']:.2f} packb)")
+    rt = report.get("pipeline", {}).get("realtime")
+    if rt:
+        g, b = rt["graph"], rt["bare"]
+        print(f"realtime e2e p50/p99 {g['e2e_p50_ms']}/{g['e2e_p99_ms']} ms, bare graph "
+              f"{b['e2e_p50_ms']}/{b['e2e_p99_ms']} ms; RSS {g['rss_total_mb']} MB, bare "
+              f"{b['rss_total_mb']} MB")
+        print("{:<11} {:>8} {:>8} {:>8} {:>9} {:>6} {:>7} {:>7}".format(
+            "process", "cpu ms", "compute", "overhead", "bare cpu", "ratio", "rss MB", "bare"))
+        for name, p in rt["per_process"].items():
+            print(f"{name:<11} {p['cpu_ms']:>8} {_cell(p['compute_ms'])} "
+                  f"{_cell(p['overhead_ms'])} {_cell(p['bare_cpu_ms'], 9)} "
+                  f"{_cell(p['overhead_vs_bare'], 6)} {_cell(p['rss_mb'], 7)} "
+                  f"{_cell(p['bare_rss_mb'], 7)}")
+        if rt.get("swap"):
+            print(f"swap: {rt['swap']}")
+    if report.get("pipeline", {}).get("lockstep"):
+        print(f"lockstep: {report['pipeline']['lockstep']}")
     for t in report["targets"]:
         mark = "pass" if t["pass"] else "MISS"
         print(f"  [{mark}] {t['name']}: {t['value']} (limit {t['limit']})")
+
+
+def _cell(value: float | None, width: int = 8) -> str:
+    return f"{'-' if value is None else value:>{width}}"

@@ -14,9 +14,13 @@ hits both sides alike.
 
 from __future__ import annotations
 
+import dataclasses
 import statistics
+import subprocess
+import sys
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -48,43 +52,65 @@ SCENE = Path(__file__).resolve().parents[1] / "sim" / "scenarios" / "paper" / "f
 ROBOT = "r1"
 
 
-def pipeline_messages(
-    methods: Sequence[str], samples: int = 60, scenario: Path = SCENE
-) -> dict[str, list[Message]]:
-    """Every message the graph publishes over the first `samples` samples, by type."""
-    scene = load_scenario(scenario)
+@dataclass(frozen=True)
+class Fig27Run:
+    messages: dict[str, list[Message]]
+    """Every message the graph publishes, by type."""
+    compute_ms: dict[str, float]
+    """Per service (``simulator``, ``odometry``, ``features``, each method, ``fusion``,
+    ``controller``): the mean time its core takes per sample, in ms."""
+
+
+def fig27_run(methods: Sequence[str], samples: int = 60, scenario: Path = SCENE) -> Fig27Run:
+    """The graph's cores on fig27 in one process for `samples` samples, as the nodes run
+    them: every message they publish, and each service's compute per sample."""
+    scene = dataclasses.replace(load_scenario(scenario), samples=samples)
     sim = Simulation(scene)
     mapper = MapBuilder(MapBuilderConfig(start_pose=scenario_start_pose(scene)))
     classifiers = [registry.create(m) for m in methods]
     fusion = Fusion()
     controller = avoidance_controller(scene)
     out: dict[str, list[Message]] = {}
+    spent: dict[str, float] = {}
 
     def put(msg: Message) -> None:
         out.setdefault(msg.TYPE, []).append(msg)
 
+    def timed(service: str, fn: Callable[..., Any], *args: Any) -> Any:
+        t0 = time.perf_counter()
+        result = fn(*args)
+        spent[service] = spent.get(service, 0.0) + time.perf_counter() - t0
+        return result
+
     command = None
-    while not sim.done and sim.sample < samples:
-        sample = sim.step(command)
+    while not sim.done:
+        sample = timed("simulator", sim.step, command)
         seq, stamp = int(sample.seq), time.time()
         put(sample_to_scan(sample, ROBOT, stamp))
         put(sample_to_odometry(sample, ROBOT, stamp))
         put(sample_to_truth(sample, ROBOT, stamp))
         scan = sample_to_scan_data(sample)
-        pose, window = mapper.update(seq, sample.d_forward_px, sample.d_theta_rad, scan)
+        pose, window = timed("odometry", mapper.update, seq, sample.d_forward_px,
+                             sample.d_theta_rad, scan)
         put(estimate_to_pose(pose, ROBOT, seq, stamp))
         put(PointWindow(robot=ROBOT, seq=seq, stamp=stamp, points=window, window=5))
-        segments = extract_features(scan, window_points_xy(window, seq, len(scan.ranges_px)))
+        segments = timed("features", _features, scan, window, seq)
         put(segments_to_features(segments, ROBOT, seq, stamp))
         values = {"scan": scan, "pose": pose, "points": window, "features": segments}
         found = {}
         for c in classifiers:
-            found[c.name] = tuple(c.classify(observation(seq, c.inputs, values)))
+            found[c.name] = tuple(timed(c.name, c.classify, observation(seq, c.inputs, values)))
             put(detections_to_report(found[c.name], c.name, ROBOT, seq, stamp, 0.1))
-        tracks = fusion.update(found, pose.omega_rad)
+        tracks = timed("fusion", fusion.update, found, pose.omega_rad)
         put(tracks_message(tracks, found, ROBOT, seq, stamp, 0.1))
-        command = controller(pose, segments, tracks)
-    return out
+        command = timed("controller", controller, pose, segments, tracks)
+    n = max(1, sim.sample)
+    return Fig27Run(out, {k: v * 1000.0 / n for k, v in spent.items()})
+
+
+def _features(scan: Any, window: Any, seq: int) -> Any:
+    """What the feature node computes: this sample's rows of the window, then the edges."""
+    return extract_features(scan, window_points_xy(window, seq, len(scan.ranges_px)))
 
 
 def _paired_us(
@@ -113,7 +139,7 @@ def codec_section(
 ) -> dict[str, dict[str, float]]:
     """Per message type: bytes, decode/unpackb and encode/packb in µs, and their ratios."""
     section: dict[str, dict[str, float]] = {}
-    for type_name, msgs in sorted(pipeline_messages(methods, samples).items()):
+    for type_name, msgs in sorted(fig27_run(methods, samples).messages.items()):
         payloads = [encode(m) for m in msgs]
         plain = [msgpack.unpackb(b, raw=False) for b in payloads]
         dec, unp, dec_ratio = _paired_us(
@@ -130,3 +156,21 @@ def codec_section(
             "encode_ratio": enc_ratio,
         }
     return section
+
+
+def cli_section(runs: int = 10) -> dict[str, Any]:
+    """``dynobs --help`` (as ``python -m deploy --help``) in a fresh interpreter each time:
+    the median and the fastest of `runs` wall-clock times, and a bare ``python -c pass``
+    beside it (what any command pays before its first import)."""
+
+    def wall(argv: list[str]) -> list[float]:
+        times = []
+        for _ in range(runs):
+            t0 = time.perf_counter()
+            subprocess.run([sys.executable, *argv], check=True, capture_output=True)
+            times.append(time.perf_counter() - t0)
+        return times
+
+    helps, bare = wall(["-m", "deploy", "--help"]), wall(["-c", "pass"])
+    return {"help_s": round(statistics.median(helps), 3), "help_min_s": round(min(helps), 3),
+            "python_s": round(statistics.median(bare), 3), "runs": runs}

@@ -1,45 +1,192 @@
-"""Pipeline latency over Zenoh: scan published -> cmd_vel received, beside the raw hop.
+"""The graph over Zenoh beside the bare graph: latency, CPU per sample and memory per process.
 
-The whole graph runs as processes through :func:`deploy.launcher.run` (embedded router, every
-classifier, fusion, the avoidance controller) on a goal-driven scene, and a client in this
-process subscribes to ``sim/scan`` and ``control/cmd_vel``. End-to-end latency of sample t is
-the receive time of ``cmd_vel`` seq t minus the ``stamp`` of ``sim/scan`` seq t (set by the
-simulator as it publishes); same host, so one clock. In the same run, once every service is
-up, :func:`bench.hop.hop_latency_ms` measures the raw one-hop latency of a scan-sized
-payload through the same router (the launcher holds the simulator back until this client's
-liveliness token appears, so the hop is measured on the idle graph, in the same run), and
-``overhead_ratio = e2e_p50 / (hops * hop_p50)`` with ``hops = 5`` (sim -> map builder ->
-features -> classifier -> fusion -> controller).
+Real time, at 10 Hz on a goal-driven scene (fig27, the closed loop): first the real graph,
+``dynobs run --realtime --no-score`` as its own process (the launcher: router and
+supervisor) with every classifier, fusion and the avoidance controller; then, in the same
+bench run, the bare graph (:mod:`bench.bare`): the same processes, keys and payload sizes
+(each key's median size in the real run) with no work in them. For each:
 
-Lockstep throughput is the same graph in lockstep: samples per second between the first scan
+- ``e2e_p50_ms``/``e2e_p99_ms``: sample t's ``control/cmd_vel`` receive time minus the stamp
+  of ``sim/scan`` t (taken as the simulator publishes it), seen by a client in this process
+  (same host, so one clock);
+- ``cpu_ms_per_sample`` per process: utime + stime from ``/proc/<pid>/stat`` between two
+  samples of the steady state (after :data:`WARMUP` samples, until :data:`TAIL` before the
+  end), divided by the samples in between; ``rss_mb`` per process (``VmRSS`` at the end of
+  that window).
+
+The real graph's per-process CPU minus that service's in-process compute (timed on the same
+cores in one process, :func:`bench.codec.fig27_run`) is its overhead, which the targets
+compare with the bare graph's same process. After the window the real run swaps a classifier
+(``dynobs swap``) and times the command until the fused tracks show the new method.
+
+Lockstep throughput is the real graph in lockstep: samples per second between the first scan
 and the last command.
 """
 
 from __future__ import annotations
 
+import json
+import os
 import re
+import statistics
+import subprocess
+import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import msgpack
 import numpy as np
 
-from bench.hop import hop_latency_ms
-from deploy.launcher import run as launch
-from deploy.run_plan import RunOptions
+from bench.bare import read_header
+from deploy.graph import Graph, load_graph, resolve_key
 from protocol import keys
-from transport.session import TransportError, client_session
+from services.classifiers import registry
+from services.classifiers.node import INPUT_KEYS
+from transport.session import TransportError, alive_services, client_session, query_json
 
-HOPS = 5
 PIPELINE_SCENE = Path(__file__).resolve().parents[1] / "sim" / "scenarios" / "paper" / "fig27.toml"
+WARMUP = 20
+"""Samples before the CPU window opens (imports, JIT-free warm caches, first tracks)."""
+TAIL = 5
+"""The window closes this many samples before the last."""
+SWAP_SAMPLES = 40
+"""Samples the real-time run goes on after the window, for the swap."""
+LAUNCHER = "launcher"
+CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
 
 
 def _with_samples(scenario: Path, samples: int) -> str:
     return re.sub(r"(?m)^samples\s*=\s*\d+", f"samples = {samples}", scenario.read_text())
+
+
+def proc_cpu_s(pid: int) -> float:
+    """utime + stime of `pid` in seconds (nan when it is gone)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()
+    except OSError:
+        return float("nan")
+    return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS
+
+
+def proc_rss_mb(pid: int) -> float:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return float("nan")
+
+
+class _Probe:
+    """The bench's client: scan stamps, end-key arrivals, every key's sizes and stamps, and
+    a CPU snapshot of every process at two seqs of the steady state."""
+
+    def __init__(self, endpoint: str, end_key: str, window: tuple[int, int] | None,
+                 pids: Callable[[Any], dict[str, int]], bare: bool) -> None:
+        self.scan_stamp: dict[int, float] = {}
+        self.scan_at: dict[int, float] = {}
+        self.end_at: dict[int, float] = {}
+        self.stamps: dict[str, dict[int, float]] = {}
+        self.sizes: dict[str, list[int]] = {}
+        self.compute_ms: dict[str, list[float]] = {}
+        self.tracks_methods: list[tuple[float, tuple[str, ...]]] = []
+        self.snapshots: list[tuple[int, dict[str, float]]] = []
+        self.rss_mb: dict[str, float] = {}
+        self.pids: dict[str, int] = {}
+        self._bare, self._window, self._pids = bare, window, pids
+        self._lock = threading.Lock()
+        self._marks = [threading.Event(), threading.Event()]
+        self.session = _connect(endpoint)
+        self._declared = [
+            self.session.declare_subscriber(keys.scan(), self._on_scan),
+            self.session.declare_subscriber(end_key, self._on_end),
+            self.session.declare_subscriber(f"{keys.robot_prefix()}/**", self._on_any),
+        ]
+        self._watch = threading.Thread(target=self._snapshots, daemon=True)
+        if window is not None:
+            self._watch.start()
+
+    def _header(self, data: bytes) -> tuple[int, float, dict[str, Any]]:
+        if self._bare:
+            seq, stamp = read_header(data)
+            return seq, stamp, {}
+        msg = msgpack.unpackb(data, raw=False)
+        return int(msg["seq"]), float(msg["stamp"]), msg
+
+    def _on_scan(self, s: Any) -> None:
+        now = time.time()
+        seq, stamp, _ = self._header(s.payload.to_bytes())
+        with self._lock:
+            self.scan_stamp[seq], self.scan_at[seq] = stamp, now
+        if self._window is not None:
+            for mark, at in zip(self._marks, self._window, strict=True):
+                if seq >= at:
+                    mark.set()
+
+    def _on_end(self, s: Any) -> None:
+        now = time.time()
+        seq, _stamp, _ = self._header(s.payload.to_bytes())
+        with self._lock:
+            self.end_at.setdefault(seq, now)
+
+    def _on_any(self, s: Any) -> None:
+        data = s.payload.to_bytes()
+        key = str(s.key_expr)
+        seq, stamp, msg = self._header(data)
+        with self._lock:
+            self.sizes.setdefault(key, []).append(len(data))
+            self.stamps.setdefault(key, {}).setdefault(seq, stamp)
+            if "compute_ms" in msg:
+                self.compute_ms.setdefault(key, []).append(float(msg["compute_ms"]))
+            if msg.get("type") == "Tracks":
+                self.tracks_methods.append((time.monotonic(), tuple(msg["methods"])))
+
+    def _snapshots(self) -> None:
+        for i, mark in enumerate(self._marks):
+            mark.wait()
+            if i == 0:
+                self.pids = self._pids(self.session)
+            with self._lock:
+                seq = max(self.scan_stamp)
+            cpu = {name: proc_cpu_s(pid) for name, pid in self.pids.items()}
+            self.snapshots.append((seq, cpu))
+        self.rss_mb = {name: proc_rss_mb(pid) for name, pid in self.pids.items()}
+
+    def close(self) -> None:
+        for d in self._declared:
+            d.undeclare()
+        self.session.close()
+
+    def cpu_ms_per_sample(self) -> dict[str, float]:
+        if len(self.snapshots) < 2:
+            return {}
+        (a, ca), (b, cb) = self.snapshots
+        return {n: round((cb[n] - ca[n]) * 1000.0 / max(1, b - a), 3) for n in ca}
+
+
+def _connect(endpoint: str, timeout_s: float = 60.0) -> Any:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return client_session(endpoint)
+        except TransportError:
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"no router on {endpoint}") from None
+            time.sleep(0.2)
+
+
+def _status_pids(launcher_pid: int) -> Callable[[Any], dict[str, int]]:
+    def pids(session: Any) -> dict[str, int]:
+        found = {str(v["service"]): int(v["pid"])
+                 for v in query_json(session, keys.admin("*", "status"), 2.0).values()
+                 if isinstance(v, dict) and "pid" in v and "service" in v}
+        return {LAUNCHER: launcher_pid, **found}
+    return pids
 
 
 def run_graph(
@@ -50,122 +197,251 @@ def run_graph(
     methods: Sequence[str],
     scenario: Path = PIPELINE_SCENE,
     end_key: str | None = None,
-    before_start: Callable[[str], Any] | None = None,
+    window: tuple[int, int] | None = None,
+    during: Callable[[_Probe, str], Any] | None = None,
 ) -> dict[str, Any]:
-    """Run the graph once and time it, all in seconds of this host's clock, per seq:
-    ``scan_stamp`` (the simulator's stamp), ``scan_at`` (when this client got the scan) and
-    ``end_at`` (when it first got `end_key`, ``control/cmd_vel`` by default).
-
-    `before_start(endpoint)` runs once every service is up and before the first sample; its
-    result is returned under ``"before_start"``.
-    """
-
+    """Run the real graph once (``dynobs run --no-score`` as its own process) and time it,
+    in seconds of this host's clock, per seq: ``scan_stamp``, ``scan_at`` (when this client
+    got the scan), ``end_at`` (when it first got `end_key`, ``control/cmd_vel`` by default);
+    also every key's ``stamps`` and ``sizes``, and, with `window`, CPU and RSS per process.
+    `during(probe, endpoint)` runs once the window has closed, while the run goes on."""
     endpoint = f"tcp/127.0.0.1:{port}"
-    scan_stamp: dict[int, float] = {}
-    scan_at: dict[int, float] = {}
-    cmd_at: dict[int, float] = {}
-    stamps: dict[str, dict[int, float]] = {}
-    lock = threading.Lock()
-
-    def on_any(s: Any) -> None:
-        # Every message's own stamp (taken as its producer publishes it), per key and seq.
-        msg = msgpack.unpackb(s.payload.to_bytes(), raw=False)
-        if isinstance(msg, dict) and isinstance(msg.get("seq"), int):
-            with lock:
-                stamps.setdefault(str(s.key_expr), {}).setdefault(msg["seq"], msg["stamp"])
-
-    def on_scan(s: Any) -> None:
-        now = time.time()
-        msg = msgpack.unpackb(s.payload.to_bytes(), raw=False)
-        with lock:
-            scan_stamp[msg["seq"]] = msg["stamp"]
-            scan_at[msg["seq"]] = now
-
-    def on_cmd(s: Any) -> None:
-        now = time.time()
-        msg = msgpack.unpackb(s.payload.to_bytes(), raw=False)
-        with lock:
-            cmd_at.setdefault(msg["seq"], now)
-
-    extra: dict[str, Any] = {}
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / scenario.name
         path.write_text(_with_samples(scenario, samples))
-        opts = RunOptions(
-            scenario=path,
-            methods=list(methods),
-            realtime=realtime,
-            listen=endpoint,
-            wait_for=("bench",),
-            status_interval_s=10.0,
-            score=False,  # a recorder would be one more subscriber on every key
-        )
-        result: dict[str, int] = {}
-        runner = threading.Thread(target=lambda: result.setdefault("rc", launch(opts)))
-        runner.start()
-        session = None
-        deadline = time.monotonic() + 60.0
-        while session is None and time.monotonic() < deadline:
+        cmd = [sys.executable, "-m", "deploy", "run", str(path), "--listen", endpoint,
+               "--methods", ",".join(methods) or "none", "--wait-for", "bench", "--no-score",
+               "--realtime" if realtime else "--lockstep"]
+        with open(Path(tmp) / "run.log", "w") as log:
+            launcher = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+            probe = None
+            extra: dict[str, Any] = {}
             try:
-                session = client_session(endpoint)
-            except TransportError:
-                time.sleep(0.2)
-        if session is None:
-            runner.join()
-            raise RuntimeError(f"the launcher's router on {endpoint} never came up")
+                probe = _Probe(endpoint, end_key or keys.cmd_vel(), window,
+                               _status_pids(launcher.pid), bare=False)
+                token = probe.session.liveliness().declare_token(keys.alive("bench"))
+                if during is not None and window is not None:
+                    probe._marks[1].wait(timeout=samples * 0.2 + 120)
+                    probe._watch.join(timeout=10)
+                    extra["during"] = during(probe, endpoint)
+                rc = launcher.wait(timeout=samples * 0.2 + 180)
+                token.undeclare()
+            finally:
+                if launcher.poll() is None:
+                    launcher.terminate()
+                    launcher.wait(timeout=30)
+                if probe is not None:
+                    if probe._watch.is_alive():
+                        probe._watch.join(timeout=5)
+                    probe.close()
+            if rc != 0:
+                log.flush()
+                tail = (Path(tmp) / "run.log").read_text()[-3000:]
+                raise RuntimeError(f"the pipeline run failed (launcher exit {rc}):\n{tail}")
+    return {**_results(probe), **extra}
+
+
+def _results(probe: _Probe) -> dict[str, Any]:
+    return {
+        "scan_stamp": dict(probe.scan_stamp), "scan_at": dict(probe.scan_at),
+        "end_at": dict(probe.end_at), "stamps": {k: dict(v) for k, v in probe.stamps.items()},
+        "sizes": {k: int(statistics.median(v)) for k, v in probe.sizes.items()},
+        "compute_ms": {k: list(v) for k, v in probe.compute_ms.items()},
+        "cpu_ms_per_sample": probe.cpu_ms_per_sample(), "rss_mb": dict(probe.rss_mb),
+        "window": [s for s, _ in probe.snapshots],
+    }
+
+
+# ------------------------------------------------------------------------------ bare graph
+
+
+def bare_plan(graph: Graph, sizes: Mapping[str, int], *, period_s: float, samples: int
+              ) -> dict[str, dict[str, Any]]:
+    """Per service of the (expanded) graph: the keys it subscribes to, those it waits for
+    per seq (what the real service waits for), and each output with its recorded size."""
+    outputs = {s.name: [resolve_key(p.key) for p in s.outputs] for s in graph.services}
+    every_output = [k for ks in outputs.values() for k in ks]
+    plan: dict[str, dict[str, Any]] = {}
+    for s in graph.services:
+        classifier = s.name in graph.methods  # an expanded per-method service
+        if classifier:
+            inputs = registry.load(s.name).inputs
+            waits = [INPUT_KEYS[name][0](keys.DEFAULT_ROBOT) for name in sorted(inputs)]
+            subscribe = waits
+        else:
+            subscribe, waits = [], []
+            for port in s.inputs:
+                pattern = f"{keys.robot_prefix()}/{port.key}"
+                subscribe.append(pattern)
+                if not port.optional:
+                    waits += [k for k in every_output if _covers(pattern, k)]
+        plan[s.name] = {
+            "subscribe": subscribe,
+            "waits": waits,
+            "outputs": {k: int(sizes.get(k, 64)) for k in outputs[s.name]},
+            "source": {"period_s": period_s, "samples": samples}
+            if not classifier and all(p.optional for p in s.inputs) else None,
+        }
+    return plan
+
+
+def _covers(pattern: str, key: str) -> bool:
+    p, k = pattern.split("/"), key.split("/")
+    return len(p) == len(k) and all(a in ("*", b) for a, b in zip(p, k, strict=True))
+
+
+def run_bare(plan: Mapping[str, Mapping[str, Any]], samples: int, *, port: int,
+             window: tuple[int, int]) -> dict[str, Any]:
+    """The bare graph once: a router process, every service, the simulator last."""
+    endpoint = f"tcp/127.0.0.1:{port}"
+    children: dict[str, subprocess.Popen[bytes]] = {}
+    probe = None
+    with tempfile.TemporaryDirectory() as tmp:
+        plan_file = Path(tmp) / "plan.json"
+        plan_file.write_text(json.dumps(plan))
+
+        def start(name: str, *args: str) -> None:
+            children[name] = subprocess.Popen([sys.executable, "-m", "bench.bare", *args],
+                                              stdout=subprocess.DEVNULL)
+
         try:
-            session.declare_subscriber(keys.scan(), on_scan)
-            session.declare_subscriber(end_key or keys.cmd_vel(), on_cmd)
-            session.declare_subscriber(f"{keys.robot_prefix()}/**", on_any)
-            if before_start is not None:
-                extra["before_start"] = before_start(endpoint)
-            token = session.liveliness().declare_token(keys.alive("bench"))
-            runner.join()
-            token.undeclare()
+            start(LAUNCHER, "--router", endpoint)
+            probe = _Probe(endpoint, keys.cmd_vel(), window,
+                           lambda _s: {n: c.pid for n, c in children.items()}, bare=True)
+            sources = [n for n, p in plan.items() if p["source"]]
+            for name in [n for n in plan if n not in sources]:
+                start(name, "--plan", str(plan_file), "--service", name, "--connect", endpoint)
+            _wait_alive(probe.session, set(plan) - set(sources))
+            for name in sources:
+                start(name, "--plan", str(plan_file), "--service", name, "--connect", endpoint)
+            probe._marks[1].wait(timeout=samples * 0.2 + 60)
+            probe._watch.join(timeout=10)
+            last = samples - 1
+            deadline = time.monotonic() + 5.0
+            while last not in probe.end_at and time.monotonic() < deadline:
+                time.sleep(0.05)
         finally:
-            session.close()
-    if result.get("rc") != 0:
-        raise RuntimeError(f"the pipeline run failed (launcher exit {result.get('rc')})")
-    with lock:
-        extra["scan_stamp"] = dict(scan_stamp)
-        extra["scan_at"] = dict(scan_at)
-        extra["end_at"] = dict(cmd_at)
-        extra["stamps"] = {k: dict(v) for k, v in stamps.items()}
-    return extra
+            if probe is not None:
+                probe.close()
+            for child in reversed(children.values()):
+                child.terminate()
+            for child in children.values():
+                try:
+                    child.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    child.kill()
+    return _results(probe) if probe is not None else {}
 
 
-def realtime_section(methods: Sequence[str], *, samples: int, port: int) -> dict[str, Any]:
-    got = run_graph(
-        samples,
-        realtime=True,
-        port=port,
-        methods=methods,
-        before_start=lambda endpoint: hop_latency_ms(endpoint, count=300),
-    )
-    stamps, cmds = got["scan_stamp"], got["end_at"]
-    e2e = np.array([cmds[s] - stamps[s] for s in cmds if s in stamps]) * 1000.0
-    hop = np.array(got["before_start"])
-    e2e_p50 = float(np.percentile(e2e, 50)) if e2e.size else float("nan")
-    # Where the time goes: each stage's output stamp after its scan's, median over samples.
+def _wait_alive(session: Any, names: set[str], timeout_s: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not names <= alive_services(session, keys.DEFAULT_ROBOT, timeout_s=0.5):
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"bare graph: {sorted(names)} never all came up")
+        time.sleep(0.1)
+
+
+# ---------------------------------------------------------------------------- the sections
+
+
+def _e2e(got: Mapping[str, Any], samples: int) -> dict[str, Any]:
+    stamps, ends = got["scan_stamp"], got["end_at"]
+    e2e = np.array([ends[s] - stamps[s] for s in ends if s in stamps and s >= 0]) * 1000.0
+    cpu = got["cpu_ms_per_sample"]
+    return {
+        "e2e_p50_ms": round(float(np.percentile(e2e, 50)), 3) if e2e.size else float("nan"),
+        "e2e_p99_ms": round(float(np.percentile(e2e, 99)), 3) if e2e.size else float("nan"),
+        "dropped": int(samples - e2e.size),
+        "cpu_ms_per_sample": cpu,
+        "rss_mb": {k: round(v, 1) for k, v in got["rss_mb"].items()},
+        "rss_total_mb": round(sum(got["rss_mb"].values()), 1),
+        "window": got["window"],
+    }
+
+
+def _swap_effect(methods: Sequence[str]) -> Callable[[_Probe, str], Any] | None:
+    """``dynobs swap r1 A --to B`` (A the first method, B a registered one not running), timed
+    from the command's start until the fused tracks first list B."""
+    spare = [m for m in registry.available() if m not in methods]
+    if not methods or not spare:
+        return None
+    old, new = methods[0], spare[0]
+
+    def swap(probe: _Probe, endpoint: str) -> dict[str, Any]:
+        started = time.monotonic()
+        done = subprocess.run([sys.executable, "-m", "deploy", "swap", keys.DEFAULT_ROBOT, old,
+                               "--to", new, "--connect", endpoint], capture_output=True,
+                              text=True, timeout=30)
+        replied = time.monotonic()
+        deadline = replied + 5.0
+        seen = None
+        while seen is None and time.monotonic() < deadline:
+            seen = next((t for t, ms in list(probe.tracks_methods)
+                         if t >= started and new in ms), None)
+            time.sleep(0.01)
+        return {"from": old, "to": new, "exit": done.returncode,
+                "command_s": round(replied - started, 3),
+                "effect_s": round(seen - started, 3) if seen is not None else None}
+
+    return swap
+
+
+def realtime_section(methods: Sequence[str], *, samples: int, port: int,
+                     compute_ms: Mapping[str, float] | None = None,
+                     progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+    window = (WARMUP, samples - TAIL)
+    got = run_graph(samples + SWAP_SAMPLES, realtime=True, port=port, methods=methods,
+                    window=window, during=_swap_effect(methods))
+    graph = _e2e({**got, "end_at": {s: t for s, t in got["end_at"].items() if s < samples}},
+                 samples)
+    stamps = got["scan_stamp"]
     stages = {}
     for key, by_seq in sorted(got["stamps"].items()):
-        lag = [by_seq[q] - stamps[q] for q in by_seq if q in stamps and q >= 0]
+        lag = [by_seq[q] - stamps[q] for q in by_seq if q in stamps and 0 <= q < samples]
         if lag and key != keys.scan():
             stages[key.removeprefix(keys.robot_prefix() + "/")] = round(
-                float(np.percentile(lag, 50)) * 1000.0, 3
-            )
-    hop_p50 = float(np.percentile(hop, 50)) if hop.size else float("nan")
+                float(np.percentile(lag, 50)) * 1000.0, 3)
+    graph["stage_p50_ms"] = stages
+    graph["compute_p99_ms"] = {
+        key.split("/")[-2]: round(float(np.percentile(v, 99)), 3)
+        for key, v in got["compute_ms"].items() if v}
+    if progress:
+        progress("bare graph, same processes, keys and payload sizes")
+    g = load_graph().expand(methods)
+    plan = bare_plan(g, got["sizes"], period_s=0.1, samples=samples)
+    bare = _e2e(run_bare(plan, samples, port=port + 2, window=window), samples)
     return {
         "rate_hz": 10,
         "samples": samples,
-        "e2e_p50_ms": round(e2e_p50, 3),
-        "e2e_p99_ms": round(float(np.percentile(e2e, 99)), 3) if e2e.size else float("nan"),
-        "hop_p50_ms": round(hop_p50, 3),
-        "hops": HOPS,
-        "overhead_ratio": round(e2e_p50 / (HOPS * hop_p50), 2),
-        "dropped": int(samples - len(e2e)),
-        "stage_p50_ms": stages,
+        "graph": graph,
+        "bare": bare,
+        "per_process": _per_process(graph, bare, compute_ms or {}),
+        "swap": got.get("during"),
+        "payload_bytes": {k.removeprefix(keys.robot_prefix() + "/"): v
+                          for k, v in sorted(got["sizes"].items())},
     }
+
+
+def _per_process(graph: Mapping[str, Any], bare: Mapping[str, Any],
+                 compute_ms: Mapping[str, float]) -> dict[str, dict[str, float | None]]:
+    """Per process: CPU ms per sample in both graphs, the in-process compute, the overhead
+    (CPU minus compute) and its ratio to the bare graph's same process."""
+    out: dict[str, dict[str, float | None]] = {}
+    for name, cpu in graph["cpu_ms_per_sample"].items():
+        bare_cpu = bare["cpu_ms_per_sample"].get(name)
+        compute = compute_ms.get(name)
+        overhead = cpu - compute if compute is not None else None
+        out[name] = {
+            "cpu_ms": cpu,
+            "bare_cpu_ms": bare_cpu,
+            "compute_ms": round(compute, 3) if compute is not None else None,
+            "overhead_ms": round(overhead, 3) if overhead is not None else None,
+            "overhead_vs_bare": round(overhead / bare_cpu, 2)
+            if overhead is not None and bare_cpu else None,
+            "rss_mb": graph["rss_mb"].get(name),
+            "bare_rss_mb": bare["rss_mb"].get(name),
+        }
+    return out
 
 
 def lockstep_section(methods: Sequence[str], *, samples: int, port: int) -> dict[str, Any]:
@@ -182,12 +458,14 @@ def pipeline_section(
     *,
     port: int = 7460,
     samples: int = 300,
+    compute_ms: Mapping[str, float] | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
     """The ``pipeline`` part of ``dynobs bench``."""
     if progress:
         progress(f"realtime, {samples} samples at 10 Hz")
-    rt = realtime_section(methods, samples=samples, port=port)
+    rt = realtime_section(methods, samples=samples, port=port, compute_ms=compute_ms,
+                          progress=progress)
     if progress:
         progress("lockstep")
     ls = lockstep_section(methods, samples=min(samples, 200), port=port + 1)
