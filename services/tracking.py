@@ -8,7 +8,8 @@ Applications to Tracking*, §6.3.2) with acceleration std ``q`` px/sample².
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
+
+from services.scipy_parts import linear_sum_assignment
 
 F_CV = np.array([[1, 0, 1, 0], [0, 1, 0, 1], [0, 0, 1, 0], [0, 0, 0, 1]], dtype=float)
 H_POS = np.array([[1, 0, 0, 0], [0, 1, 0, 0]], dtype=float)

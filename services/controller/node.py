@@ -210,7 +210,11 @@ def _loop(
 
     while node.running:
         now = time.monotonic()
-        waits = [0.2, last_stop_at + period_s - now]
+        # Wake for the next stale-pose stop only when one can be due: the pose goes stale at
+        # pose_at + stale_after_s, and stops repeat once per period (not a 1 ms poll).
+        pose_seen = dog.pose_at if dog.pose_at is not None else dog.started_at
+        stop_due = max(pose_seen + dog.stale_after_s, last_stop_at + period_s)
+        waits = [0.2, stop_due - now]
         if st.held is not None:
             waits.append(st.held_at + ncfg.deadline_s - now)
         # receive() with a zero timeout returns without reading, hence the floor.

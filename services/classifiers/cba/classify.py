@@ -88,11 +88,9 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
 
 from services.classifiers.mba.pemd import PemdConfig, crossing_ratio, n_th_samples
+from services.scipy_parts import kd_tree
 from services.types import Label, PoseEstimate
 
 from .stats import ClusterStats, cluster_stats, regularised_covariance
@@ -277,7 +275,7 @@ def sample_components(
         return small
     else:
         if rng is None:
-            pairs = cKDTree(xy).query_pairs(link_px, output_type="ndarray")
+            pairs = kd_tree(xy).query_pairs(link_px, output_type="ndarray")
             i, j = pairs[:, 0], pairs[:, 1]
             keep = np.ones(len(i), dtype=bool)
         else:
@@ -288,6 +286,9 @@ def sample_components(
             reach = np.maximum(link_px, link_rad * 0.5 * (rng[i] + rng[j]))
             keep = np.einsum("ij,ij->i", gap, gap) <= reach * reach
         keep &= (t[i] == t[j]) & (np.abs(beams[i] - beams[j]) <= 1)
+        from scipy.sparse import csr_matrix  # only here: the large-window path
+        from scipy.sparse.csgraph import connected_components
+
         graph = csr_matrix((np.ones(int(keep.sum())), (i[keep], j[keep])), shape=(n, n))
         _, labels = connected_components(graph, directed=False)
         out: np.ndarray = labels.astype(np.intp)

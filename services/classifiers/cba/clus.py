@@ -29,7 +29,8 @@ from dataclasses import dataclass
 from typing import Literal, Protocol
 
 import numpy as np
-from scipy.spatial import cKDTree
+
+from services.scipy_parts import kd_tree
 
 
 @dataclass(frozen=True)
@@ -141,7 +142,7 @@ class KdTreeSearch:
         # overhead on rows of a dozen entries.
         self._flag: list[bool] = [False] * n
         self._remaining = n
-        tree = cKDTree(xy)
+        tree = kd_tree(xy)
         kk = min(k + 1, n)
         d, idx = tree.query(xy, k=kk)
         self._nd: list[list[float]] = np.asarray(d).reshape(n, kk).tolist()
@@ -195,7 +196,7 @@ class KdTreeSearch:
         m = self._sub_idx.size
         if m - self._remaining > m // 2:
             self._sub_idx = np.flatnonzero(~self._considered)
-            self._sub_tree = cKDTree(self._xy[self._sub_idx])
+            self._sub_tree = kd_tree(self._xy[self._sub_idx])
             m = self._sub_idx.size
         k = 16
         while True:

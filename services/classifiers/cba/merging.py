@@ -53,9 +53,11 @@ import math
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
-from scipy.spatial import cKDTree
+
+from services.scipy_parts import kd_tree
 
 from .stats import ClusterStats
 
@@ -315,7 +317,7 @@ def merge_compatible(
     time_counts: dict[int, dict[float, int]] = {}
     rows: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
     by_time: dict[int, TimeSlices] = {}
-    trees: dict[int, cKDTree] = {}
+    trees: dict[int, Any] = {}
     # Finite rows give no NaN distance and group times by equality, as _sync_whole needs.
     nan_free = bool(np.isfinite(xy).all()) and bool(np.isfinite(t).all())
 
@@ -379,7 +381,7 @@ def merge_compatible(
                 continue
             small, big = (a, b) if clusters[a].n <= clusters[b].n else (b, a)
             if big not in trees:
-                trees[big] = cKDTree(pts[big])
+                trees[big] = kd_tree(pts[big])
             d, _ = trees[big].query(pts[small], k=1)
             if split_compatible(float(np.min(d)), space(a), space(b), clusters[a], clusters[b],
                                 config):

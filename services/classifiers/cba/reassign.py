@@ -18,7 +18,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
+
+from services.scipy_parts import kd_tree
 
 from .stats import regularised_covariance
 
@@ -86,7 +87,7 @@ def reassign(
     n = len(xy)
     if n < 2:
         return labels
-    _, nn = cKDTree(xy).query(xy, k=2)
+    _, nn = kd_tree(xy).query(xy, k=2)
     nearest = nn[:, 1]
     k = int(labels.max()) + 1
     rows = np.arange(n)

@@ -158,7 +158,7 @@ def mean_nn_distance_px(xy: np.ndarray) -> float:
         d2 = dx + dy
         np.fill_diagonal(d2, np.inf)
         return float(np.mean(np.sqrt(d2.min(axis=1))))
-    from scipy.spatial import cKDTree
+    from services.scipy_parts import kd_tree
 
-    dist, _ = cKDTree(xy).query(xy, k=2)
+    dist, _ = kd_tree(xy).query(xy, k=2)
     return float(np.mean(dist[:, 1]))

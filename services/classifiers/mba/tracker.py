@@ -34,8 +34,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
+from services.scipy_parts import linear_sum_assignment
 from services.types import Segment
 
 
