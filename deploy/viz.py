@@ -24,7 +24,15 @@ on and off in Foxglove; every entity is in frame ``world`` (design §3's world f
   its velocity as an arrow of :data:`ARROW_SAMPLES` samples' displacement, id and state as text.
 
 Each update replaces the entity of the same id, so a stream's picture is always its latest
-message. Conversion is pure (:func:`entities_for` to plain :class:`Entity` values, then
+message. Beside the scene, the scan is sent as ``foxglove.LaserScan`` and the estimated pose as
+``foxglove.FrameTransforms`` (``world`` -> ``base_link``, :class:`FoxgloveFeed`,
+:mod:`deploy.foxglove_msgs`). Shapes are computed in px and sent in metres
+(``--px-per-m``, :mod:`protocol.units`, default 20 px per metre).
+
+The port serves both subprotocol names, ``foxglove.sdk.v1`` (Foxglove) and
+``foxglove.websocket.v1`` (``@foxglove/ws-protocol``, Lichtblick): :mod:`deploy.foxglove_ws`.
+
+Conversion is pure (:func:`entities_for` to plain :class:`Entity` values, then
 :func:`to_scene_update`); Zenoh callbacks only enqueue (``services.runtime.Node``), decoding
 and conversion run on the main loop. SIGINT/SIGTERM stop it cleanly: the token and the
 subscription are undeclared, the channels closed and the server stopped; the last line on
@@ -42,6 +50,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Literal
 
+from deploy.foxglove_msgs import WORLD_FRAME, laser_scan, tf_topic, transforms
 from protocol import (
     Features,
     GroundTruth,
@@ -53,6 +62,7 @@ from protocol import (
     Tracks,
     keys,
 )
+from protocol.units import DEFAULT_PX_PER_M, Units
 from transport.session import is_transport_error
 
 if TYPE_CHECKING:
@@ -68,7 +78,7 @@ HOST = "127.0.0.1"
 """The WebSocket server only listens on loopback: the viewer is for this host's Studio."""
 DEFAULT_PORT = 8765
 """Foxglove Studio's default WebSocket port."""
-FRAME = "world"
+FRAME = WORLD_FRAME
 ARROW_SAMPLES = 5.0
 """A track's arrow is its displacement over this many samples (one sample is too short)."""
 DEFAULT_ROBOT_RADIUS_PX = 5.0
@@ -250,7 +260,8 @@ def _timestamp(stamp_s: float) -> Any:
     return Timestamp(sec, min(int((stamp_s - sec) * 1e9), 999_999_999))
 
 
-def _fg_shape(shape: Shape) -> tuple[str, Any]:
+def _fg_shape(shape: Shape, k: float = 1.0) -> tuple[str, Any]:
+    """The Foxglove primitive of `shape`, its lengths multiplied by `k` (px -> m)."""
     from foxglove.messages import (
         ArrowPrimitive,
         Color,
@@ -268,40 +279,43 @@ def _fg_shape(shape: Shape) -> tuple[str, Any]:
 
     c = Color(r=shape.color.r, g=shape.color.g, b=shape.color.b, a=shape.color.a)
     half = shape.heading_rad / 2.0
-    pose = FgPose(position=Vector3(x=shape.x, y=shape.y, z=shape.z),
+    pose = FgPose(position=Vector3(x=k * shape.x, y=k * shape.y, z=k * shape.z),
                   orientation=Quaternion(x=0.0, y=0.0, z=math.sin(half), w=math.cos(half)))
-    s = shape.size_px
+    s = k * shape.size_px
     if shape.kind == "sphere":
         return "spheres", SpherePrimitive(pose=pose, size=Vector3(x=s, y=s, z=s), color=c)
     if shape.kind == "cube":
         return "cubes", CubePrimitive(pose=pose, size=Vector3(x=s, y=s, z=s), color=c)
     if shape.kind == "cylinder":
-        return "cylinders", CylinderPrimitive(pose=pose, size=Vector3(x=s, y=s, z=1.0),
+        return "cylinders", CylinderPrimitive(pose=pose, size=Vector3(x=s, y=s, z=k),
                                               bottom_scale=1.0, top_scale=1.0, color=c)
     if shape.kind == "arrow":
-        return "arrows", ArrowPrimitive(pose=pose, shaft_length=0.75 * s, shaft_diameter=0.8,
-                                        head_length=0.25 * s, head_diameter=2.0, color=c)
+        return "arrows", ArrowPrimitive(pose=pose, shaft_length=0.75 * s, shaft_diameter=0.8 * k,
+                                        head_length=0.25 * s, head_diameter=2.0 * k, color=c)
     if shape.kind == "line":
         line_type = (LinePrimitiveLineType.LineLoop if shape.loop
                      else LinePrimitiveLineType.LineStrip)
         # Thickness in screen pixels: a 1 px line stays visible at any zoom.
-        return "lines", LinePrimitive(type=line_type, thickness=s, scale_invariant=True,
-                                      points=[Point3(x=px, y=py, z=shape.z)
+        return "lines", LinePrimitive(type=line_type, thickness=shape.size_px,
+                                      scale_invariant=True,
+                                      points=[Point3(x=k * px, y=k * py, z=k * shape.z)
                                               for px, py in shape.points],
                                       color=c)
-    return "texts", TextPrimitive(pose=pose, billboard=True, font_size=s, scale_invariant=True,
+    return "texts", TextPrimitive(pose=pose, billboard=True, font_size=shape.size_px,
+                                  scale_invariant=True,
                                   color=c, text=shape.text)
 
 
-def to_scene_update(entities: Iterable[Entity]) -> SceneUpdate:
-    """Foxglove's ``SceneUpdate`` of `entities`, each in frame ``world``."""
+def to_scene_update(entities: Iterable[Entity], px_per_m: float = DEFAULT_PX_PER_M
+                    ) -> SceneUpdate:
+    """Foxglove's ``SceneUpdate`` of `entities`, each in frame ``world``, in metres."""
     from foxglove.messages import SceneEntity, SceneUpdate
 
     out = []
     for e in entities:
         parts: dict[str, list[Any]] = {}
         for shape in e.shapes:
-            field_name, primitive = _fg_shape(shape)
+            field_name, primitive = _fg_shape(shape, 1.0 / px_per_m)
             parts.setdefault(field_name, []).append(primitive)
         out.append(SceneEntity(
             timestamp=_timestamp(e.stamp_s), frame_id=FRAME, id=e.id,
@@ -321,47 +335,107 @@ def fixed_topics(robot: str) -> list[str]:
                                    keys.features(robot), keys.tracks(robot))]
 
 
-def run(conf: NodeConfig, port: int) -> int:
+class FoxgloveFeed:
+    """Decoded messages -> ``(topic, Foxglove message)`` pairs: the scene of
+    :func:`entities_for` on the message's topic, the scan as ``foxglove.LaserScan`` on it,
+    the estimated pose as ``foxglove.FrameTransforms`` on ``/dynobs/{robot}/tf``; in metres.
+    The live viewer and the recordings (:mod:`deploy.foxglove_channels`) share it."""
+
+    def __init__(self, units: Units | None = None) -> None:
+        self.units = units if units is not None else Units()
+        self.radius_px = DEFAULT_ROBOT_RADIUS_PX
+        """The robot radius the scene draws: the last scan's sensor radius."""
+
+    def messages(self, key: str, msg: Message) -> list[tuple[str, Any]]:
+        out: list[tuple[str, Any]] = []
+        if isinstance(msg, Scan):
+            if msg.sensor_radius > 0:
+                self.radius_px = float(msg.sensor_radius)
+            out.append((topic_for(key), laser_scan(msg, self.units)))
+        elif isinstance(msg, Pose):
+            out.append((tf_topic(key), transforms(msg, self.units)))
+        entities = entities_for(msg, self.radius_px)
+        if entities:
+            out.append((topic_for(key), to_scene_update(entities, self.units.px_per_m)))
+        return out
+
+
+def _channel_for(topic: str, message: Any) -> Any:
+    from foxglove.channels import FrameTransformsChannel, LaserScanChannel, SceneUpdateChannel
+    from foxglove.messages import FrameTransforms, LaserScan
+
+    if isinstance(message, LaserScan):
+        return LaserScanChannel(topic)
+    if isinstance(message, FrameTransforms):
+        return FrameTransformsChannel(topic)
+    return SceneUpdateChannel(topic)
+
+
+def _serve(conf: NodeConfig, port: int) -> tuple[Any, Any] | None:
+    """The SDK's server on a private port and the front on `port` (both subprotocols), or
+    None (logged) when `port` cannot be had."""
     import foxglove
+
+    from deploy.foxglove_ws import SubprotocolFront
+
+    try:
+        front = SubprotocolFront(HOST, port)
+    except OSError as exc:
+        log.error("cannot serve on %s:%d: %s", HOST, port, exc.strerror or exc)
+        return None
+    try:
+        server = foxglove.start_server(name=f"dynobs {conf.robot}", host=HOST, port=0)
+    except Exception as exc:  # the SDK raises its own error types
+        front.close()
+        log.error("cannot serve on %s:%d: %s", HOST, port, exc)
+        return None
+    front.forward_to(server.port)
+    return server, front
+
+
+def run(conf: NodeConfig, port: int, units: Units | None = None) -> int:
     from foxglove.channels import SceneUpdateChannel
 
     from services.runtime import Node
 
-    try:
-        server = foxglove.start_server(name=f"dynobs {conf.robot}", host=HOST, port=port)
-    except Exception as exc:  # the SDK raises its own error types for a taken port
-        log.error("cannot serve on %s:%d: %s", HOST, port, exc)
+    served = _serve(conf, port)
+    if served is None:
         return 2
-    log.info("foxglove server on ws://%s:%d", HOST, server.port)
+    server, front = served
+    log.info("foxglove server on ws://%s:%d", HOST, front.port)
     channels: dict[str, Any] = {t: SceneUpdateChannel(t) for t in fixed_topics(conf.robot)}
-    published = 0
-    radius_px = DEFAULT_ROBOT_RADIUS_PX
+    feed = FoxgloveFeed(units)
+    counts = {"scene_updates": 0, "scans": 0, "transforms": 0}
+    scene_topics = set(channels)
     try:
         with Node(SERVICE, conf) as node:
             node.subscribe(f"{keys.robot_prefix(conf.robot)}/**", None)
             node.announce()
-            node.set_status(port=server.port, scene_updates=0)
+            node.set_status(port=front.port, **counts)
             while node.running:
                 got = node.receive(timeout_s=0.5)
                 if got is None:
                     continue
-                if isinstance(got.msg, Scan) and got.msg.sensor_radius > 0:
-                    radius_px = float(got.msg.sensor_radius)
-                entities = entities_for(got.msg, radius_px)
-                if not entities:
-                    continue
-                topic = topic_for(got.key)
-                channel = channels.get(topic)
-                if channel is None:
-                    channel = channels[topic] = SceneUpdateChannel(topic)
-                channel.log(to_scene_update(entities))
-                published += 1
-                node.set_status(scene_updates=published)
+                for topic, message in feed.messages(got.key, got.msg):
+                    channel = channels.get(topic)
+                    if channel is None:
+                        channel = channels[topic] = _channel_for(topic, message)
+                    channel.log(message)
+                    kind = type(message).__name__
+                    what = {"LaserScan": "scans", "FrameTransforms": "transforms"}.get(
+                        kind, "scene_updates")
+                    counts[what] += 1
+                    if what == "scene_updates":
+                        scene_topics.add(topic)
+                node.set_status(**counts)
     finally:
         for channel in channels.values():
             channel.close()
+        front.close()
         server.stop()
-        log.info("published %d scene updates on %d topics", published, len(channels))
+        log.info("published %d scene updates on %d topics, %d scans, %d transforms",
+                 counts["scene_updates"], len(scene_topics), counts["scans"],
+                 counts["transforms"])
     return 0
 
 
@@ -371,6 +445,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m deploy.viz", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     add_node_arguments(parser)
+    parser.add_argument("--px-per-m", type=float, default=DEFAULT_PX_PER_M,
+                        help=f"the robot's scale: px per metre (default {DEFAULT_PX_PER_M:g})")
     parser.add_argument("--port", type=int, default=DEFAULT_PORT,
                         help=f"Foxglove WebSocket port on {HOST} (default {DEFAULT_PORT}; "
                              "0 = any free port)")
@@ -381,9 +457,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         keys.robot_prefix(args.robot)
     except ValueError as exc:
         parser.error(f"--robot: {exc}")
+    try:
+        units = Units(px_per_m=args.px_per_m)
+    except ValueError as exc:
+        parser.error(f"--px-per-m: {exc}")
     setup_logging(args.log_level)
     try:
-        return run(node_config_from_args(args), args.port)
+        return run(node_config_from_args(args), args.port, units)
     except Exception as exc:
         if not is_transport_error(exc):
             raise
