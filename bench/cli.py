@@ -87,7 +87,7 @@ def _realtime_targets(rt: dict[str, Any]) -> list[dict[str, Any]]:
         _target("realtime e2e p99", graph["e2e_p99_ms"], 15.0),
         _target("realtime dropped", graph["dropped"], 0),
     ]
-    slowest = max((v for m, v in graph["compute_p99_ms"].items() if m != "fused"), default=0.0)
+    slowest = max((v for m, v in graph["compute_p99_ms"].items() if m != "fusion"), default=0.0)
     out.append(_target("realtime e2e p99 vs bare p99 + slowest compute p99 + 3 ms",
                        graph["e2e_p99_ms"], bare["e2e_p99_ms"] + slowest + E2E_SLACK_MS))
     for name, p in rt["per_process"].items():

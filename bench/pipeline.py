@@ -14,10 +14,13 @@ bench run, the bare graph (:mod:`bench.bare`): the same processes, keys and payl
   end), divided by the samples in between; ``rss_mb`` per process (``VmRSS`` at the end of
   that window).
 
-The real graph's per-process CPU minus that service's in-process compute (timed on the same
-cores in one process, :func:`bench.codec.fig27_run`) is its overhead, which the targets
-compare with the bare graph's same process. After the window the real run swaps a classifier
-(``dynobs swap``) and times the command until the fused tracks show the new method.
+The real graph's per-process CPU minus that service's compute is its overhead, which the
+targets compare with the bare graph's same process. A classifier's and fusion's compute is
+what their nodes report (``compute_ms`` of each report and of the tracks, mean over the same
+window, so measured under the same load); the other services' comes from the same cores run
+in one process (:func:`bench.codec.fig27_run`), which a loaded machine flatters. After the
+window the real run swaps a classifier (``dynobs swap``) and times the command until the
+fused tracks show the new method.
 
 Lockstep throughput is the real graph in lockstep: samples per second between the first scan
 and the last command.
@@ -93,7 +96,7 @@ class _Probe:
         self.end_at: dict[int, float] = {}
         self.stamps: dict[str, dict[int, float]] = {}
         self.sizes: dict[str, list[int]] = {}
-        self.compute_ms: dict[str, list[float]] = {}
+        self.compute_ms: dict[str, dict[int, float]] = {}
         self.tracks_methods: list[tuple[float, tuple[str, ...]]] = []
         self.snapshots: list[tuple[int, dict[str, float]]] = []
         self.rss_mb: dict[str, float] = {}
@@ -142,7 +145,7 @@ class _Probe:
             self.sizes.setdefault(key, []).append(len(data))
             self.stamps.setdefault(key, {}).setdefault(seq, stamp)
             if "compute_ms" in msg:
-                self.compute_ms.setdefault(key, []).append(float(msg["compute_ms"]))
+                self.compute_ms.setdefault(key, {})[seq] = float(msg["compute_ms"])
             if msg.get("type") == "Tracks":
                 self.tracks_methods.append((time.monotonic(), tuple(msg["methods"])))
 
@@ -246,7 +249,7 @@ def _results(probe: _Probe) -> dict[str, Any]:
         "scan_stamp": dict(probe.scan_stamp), "scan_at": dict(probe.scan_at),
         "end_at": dict(probe.end_at), "stamps": {k: dict(v) for k, v in probe.stamps.items()},
         "sizes": {k: int(statistics.median(v)) for k, v in probe.sizes.items()},
-        "compute_ms": {k: list(v) for k, v in probe.compute_ms.items()},
+        "compute_ms": {k: dict(v) for k, v in probe.compute_ms.items()},
         "cpu_ms_per_sample": probe.cpu_ms_per_sample(), "rss_mb": dict(probe.rss_mb),
         "window": [s for s, _ in probe.snapshots],
     }
@@ -403,8 +406,15 @@ def realtime_section(methods: Sequence[str], *, samples: int, port: int,
                 float(np.percentile(lag, 50)) * 1000.0, 3)
     graph["stage_p50_ms"] = stages
     graph["compute_p99_ms"] = {
-        key.split("/")[-2]: round(float(np.percentile(v, 99)), 3)
+        _process_of(key): round(float(np.percentile(list(v.values()), 99)), 3)
         for key, v in got["compute_ms"].items() if v}
+    # A classifier's and fusion's compute as their nodes timed it, in the same run and window
+    # (so under the same load as their CPU); the other services' from the in-process run.
+    a, b = got["window"] if len(got["window"]) == 2 else (WARMUP, samples - TAIL)
+    reported = {_process_of(key): statistics.fmean(ms for q, ms in v.items() if a <= q < b)
+                for key, v in got["compute_ms"].items()
+                if any(a <= q < b for q in v)}
+    compute = {**(compute_ms or {}), **reported}
     if progress:
         progress("bare graph, same processes, keys and payload sizes")
     g = load_graph().expand(methods)
@@ -415,11 +425,18 @@ def realtime_section(methods: Sequence[str], *, samples: int, port: int,
         "samples": samples,
         "graph": graph,
         "bare": bare,
-        "per_process": _per_process(graph, bare, compute_ms or {}),
+        "per_process": _per_process(graph, bare, compute),
+        "compute_source": {n: "node" if n in reported else "in-process" for n in compute},
         "swap": got.get("during"),
         "payload_bytes": {k.removeprefix(keys.robot_prefix() + "/"): v
                           for k, v in sorted(got["sizes"].items())},
     }
+
+
+def _process_of(key: str) -> str:
+    """``dynobs/r1/perception/sta/objects`` -> ``sta``; the fused tracks -> ``fusion``."""
+    name = key.split("/")[-2]
+    return "fusion" if name == "fused" else name
 
 
 def _per_process(graph: Mapping[str, Any], bare: Mapping[str, Any],

@@ -61,7 +61,7 @@ def test_the_bare_graph_waits_for_what_each_service_waits_for() -> None:
 
 
 def test_realtime_runs_the_graph_and_the_bare_graph_side_by_side() -> None:
-    rt = realtime_section(["kf"], samples=30, port=PORT, compute_ms={"kf": 0.1})
+    rt = realtime_section(["kf"], samples=40, port=PORT, compute_ms={"kf": 0.1})
     graph, bare = rt["graph"], rt["bare"]
     processes = {"launcher", "simulator", "odometry", "features", "kf", "fusion", "controller"}
     for side in (graph, bare):
@@ -71,7 +71,10 @@ def test_realtime_runs_the_graph_and_the_bare_graph_side_by_side() -> None:
         assert set(side["rss_mb"]) == processes
         assert all(v > 0 for v in side["rss_mb"].values())
     assert set(rt["per_process"]) == processes
-    assert rt["per_process"]["kf"]["compute_ms"] == 0.1
+    # The classifier's and fusion's compute as their nodes timed it, in the same window; the
+    # rest (here only what the test passed) from the in-process run.
+    assert rt["compute_source"] == {"kf": "node", "fusion": "node"}
+    assert rt["per_process"]["kf"]["compute_ms"] is not None
     assert {"sim/scan", "map/points", "perception/kf/objects", "control/cmd_vel"} <= set(
         rt["payload_bytes"])
     swap = rt["swap"]
