@@ -35,6 +35,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "record": ("deploy.record", "record a robot's messages into an MCAP file"),
     "replay": ("deploy.replay", "publish an MCAP recording back onto Zenoh"),
     "render": ("deploy.render", "draw a recorded run (MCAP) as PNGs"),
+    "export": ("deploy.ros2_export", "convert a recording (MCAP) into a ROS 2 bag"),
     "launch": ("deploy.launch", "start this host's share of a launch file, or attach a service "
                "to a running pipeline"),
 }

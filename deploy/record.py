@@ -27,6 +27,11 @@ File format (shared with :mod:`deploy.replay` and :mod:`deploy.render`; docs/pro
   subscribed key expression, "started_utc": ISO 8601}``.
 - Admin and liveliness traffic (``dynobs/{robot}/admin/**``, ``dynobs/{robot}/alive/**``) is
   not recorded: it is the services' control plane, not the run.
+- Beside the raw channels, the Foxglove-schema channels of :mod:`deploy.foxglove_channels`
+  (``protobuf``: the viewer's scene, ``foxglove.LaserScan``, ``foxglove.FrameTransforms``,
+  in metres at ``--px-per-m``), so that Foxglove shows the run from the file; ``--raw-only``
+  leaves them out. :func:`read_recording` reads only the ``msgpack`` channels.
+- ``--ros2 OUT`` also writes a ROS 2 bag as the messages arrive (:mod:`deploy.ros2_export`).
 
 Choices of this module (docs/design.md is silent on them):
 
@@ -129,7 +134,7 @@ class McapLog:
     """
 
     def __init__(self, path: Path, robot: str = keys.DEFAULT_ROBOT,
-                 keyexpr: str | None = None) -> None:
+                 keyexpr: str | None = None, foxglove: Any = None) -> None:
         from mcap.writer import CompressionType, Writer
 
         self.path = Path(path)
@@ -152,6 +157,11 @@ class McapLog:
             self._stream.close()
             self._stream = None
             raise
+        self._foxglove: Any = None
+        if foxglove is not None:  # a protocol.units.Units: the Foxglove channels' scale
+            from deploy.foxglove_channels import McapFoxglove
+
+            self._foxglove = McapFoxglove(self._writer, foxglove)
 
     def __enter__(self) -> McapLog:
         return self
@@ -179,6 +189,8 @@ class McapLog:
         self._writer.add_message(channel_id=channel, log_time=int(log_ns), data=bytes(payload),
                                  publish_time=int(publish_ns), sequence=self.counts[key])
         self.counts[key] += 1
+        if self._foxglove is not None:
+            self._foxglove.write(key, payload, log_ns)
 
     def flush(self) -> None:
         """Hand what the writer has completed (whole chunks) to the OS (see CHUNK_BYTES)."""
@@ -221,7 +233,7 @@ def _salvage(path: Path, stream: IO[bytes]) -> list[RecordedMessage]:
     out: list[RecordedMessage] = []
     try:
         for record in StreamReader(stream, validate_crcs=True).records:
-            if isinstance(record, Channel):
+            if isinstance(record, Channel) and record.message_encoding == MESSAGE_ENCODING:
                 topics[record.id] = record.topic
             elif isinstance(record, Message) and record.channel_id in topics:
                 out.append(RecordedMessage(topics[record.channel_id], bytes(record.data),
@@ -264,6 +276,8 @@ def read_recording(path: Path) -> Iterator[RecordedMessage]:
             if reader.get_summary() is None:
                 raise RecordingError(f"{path}: MCAP file without a summary")
             for _schema, channel, message in reader.iter_messages(log_time_order=True):
+                if channel.message_encoding != MESSAGE_ENCODING:
+                    continue  # a Foxglove channel, not a Zenoh payload
                 yield RecordedMessage(channel.topic, bytes(message.data), int(message.log_time),
                                       int(message.publish_time))
         except RecordingError:
@@ -277,17 +291,20 @@ def read_recording(path: Path) -> Iterator[RecordedMessage]:
 
 def record(path: Path, connect: str, robot: str, keyexpr: str | None = None,
            duration_s: float | None = None, count: int | None = None,
-           stop: threading.Event | None = None, handle_signals: bool = True) -> dict[str, int]:
+           stop: threading.Event | None = None, handle_signals: bool = True,
+           foxglove: Any = None, also: Any = None) -> dict[str, int]:
     """Record into `path` until `stop` is set, SIGINT/SIGTERM (with `handle_signals`, in the
     main thread), `duration_s` passed or `count` messages were written; returns the messages
     written per key. ``OSError`` if `path` cannot be created, :class:`TransportError` if the
-    router cannot be reached (checked first: an existing file is then left alone)."""
+    router cannot be reached (checked first: an existing file is then left alone).
+    `foxglove` (a ``Units``) adds the Foxglove channels; `also` (a ``Ros2Bag``) gets every
+    message too."""
     stop = stop if stop is not None else threading.Event()
     expr = keyexpr if keyexpr is not None else f"{keys.robot_prefix(robot)}/**"
     settings = {"file": path, "keyexpr": expr, "duration_s": duration_s, "count": count}
     node = Node(SERVICE, NodeConfig(robot=robot, connect=(connect,)), config=settings,
                 handle_signals=handle_signals, never_drop=True)
-    with node, McapLog(path, robot, expr) as log:
+    with node, McapLog(path, robot, expr, foxglove) as log:
         written = 0
 
         def write(got: Received[bytes]) -> None:
@@ -296,6 +313,8 @@ def record(path: Path, connect: str, robot: str, keyexpr: str | None = None,
                 return
             publish_ns = got.stamp_ns if got.stamp_ns is not None else got.received_ns
             log.write(got.key, got.msg, got.received_ns, publish_ns)
+            if also is not None:
+                also.write(got.key, got.msg, got.received_ns, publish_ns)
             written += 1
 
         try:
@@ -356,15 +375,31 @@ def run_record(args: argparse.Namespace) -> int:
     if problem is not None:
         print(f"dynobs record: {problem}", file=sys.stderr)
         return 2
+    from deploy.ros2_bag import bag_summary, open_bag
+    from protocol.units import Units
+
+    try:
+        units = None if args.raw_only else Units(args.px_per_m, args.sample_period_s)
+    except ValueError as exc:
+        print(f"dynobs record: {exc}", file=sys.stderr)
+        return 2
+    bag = open_bag(args, args.robot)
+    if isinstance(bag, str):
+        print(f"dynobs record: --ros2: {bag}", file=sys.stderr)
+        return 2
     keyexpr = None
     if args.key is not None:
         keyexpr = keys.full_key(args.key, args.robot)
     try:
-        counts = record(path, args.connect, args.robot, keyexpr, args.duration_s, args.count)
+        counts = record(path, args.connect, args.robot, keyexpr, args.duration_s, args.count,
+                        foxglove=units, also=bag)
     except OSError as exc:
         print(f"dynobs record: cannot write {path}: {exc.strerror or exc}", file=sys.stderr)
         return 2
-    for line in summary_lines(path, counts):
+    finally:
+        if bag is not None:
+            bag.close()
+    for line in summary_lines(path, counts) + (bag_summary(bag) if bag is not None else []):
         print(line, file=sys.stderr)
     return 0
 
@@ -382,6 +417,11 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
                    help="record this key expression (absolute or relative to dynobs/{robot}/) "
                         "instead of dynobs/{robot}/**")
     p.add_argument("--duration-s", type=float, default=None, help="stop after S seconds")
+    p.add_argument("--raw-only", action="store_true",
+                   help="only the raw msgpack channels, no Foxglove-schema channels")
+    from deploy.ros2_bag import add_ros2_arguments
+
+    add_ros2_arguments(p)
     p.add_argument("--count", type=int, default=None, help="stop after N messages")
     p.set_defaults(func=_run_with_default_file)
 

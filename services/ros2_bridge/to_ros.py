@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from protocol import ObjectReport, Pose, Scan, Tracks
+from protocol import Message, ObjectReport, Pose, Scan, Tracks
 from protocol.units import Units, quaternion_z, stamp_parts
 from services.ros2_bridge import msgdefs
 
@@ -60,6 +60,28 @@ METHOD_SHAPES: dict[str, str] = {"sta": "SPHERE", "mba": "CUBE", "cba1": "CYLIND
 methods that share a shape."""
 DYNAMIC_RGBA = (0.84, 0.15, 0.16, 1.0)
 STATIC_RGBA = (0.12, 0.37, 0.75, 1.0)
+
+
+@dataclass(frozen=True)
+class Topics:
+    """The ROS 2 topics of a robot's dynobs outputs (docs/ros2.md has the list)."""
+
+    scan: str = "/scan"
+    """``sensor_msgs/LaserScan``: the scan, when dynobs is its source (a simulated run)."""
+    tf: str = "/tf"
+    """``tf2_msgs/TFMessage``: ``odom`` -> ``base_link``, when dynobs is the pose's source."""
+    odom: str = "/dynobs/odom"
+    """``nav_msgs/Odometry``: dynobs's pose estimate."""
+    prefix: str = "/dynobs"
+
+    def markers(self, method: str) -> str:
+        """``visualization_msgs/MarkerArray`` of one method, or of the fused tracks."""
+        return f"{self.prefix}/{'tracks' if method == 'fused' else method}/markers"
+
+    @property
+    def obstacles(self) -> str:
+        """``costmap_converter_msgs/ObstacleArrayMsg`` of the fused tracks."""
+        return f"{self.prefix}/obstacles"
 
 
 @dataclass(frozen=True)
@@ -278,3 +300,21 @@ class RosConverter:
                     covariance=cov6.reshape(36))))
         return t[msgdefs.OBSTACLE_ARRAY](header=self.header(msg.stamp, self.world_frame),
                                          obstacles=out)
+
+    def outputs(self, msg: Message, topics: Topics | None = None, scan: bool = True,
+                tf: bool = True) -> list[tuple[str, Any]]:
+        """``(topic, ROS message)`` for one decoded dynobs message: the scan (with `scan`),
+        the pose as odometry and (with `tf`) as ``/tf``, each method's markers, the tracks'
+        markers and obstacles; nothing for what ROS users do not get (points, features,
+        truth, velocity commands)."""
+        t = topics if topics is not None else Topics()
+        if isinstance(msg, Scan):
+            return [(t.scan, self.scan(msg))] if scan else []
+        if isinstance(msg, Pose):
+            return [(t.odom, self.odometry(msg)), *([(t.tf, self.tf(msg))] if tf else [])]
+        if isinstance(msg, ObjectReport):
+            return [(t.markers(msg.method), self.report_markers(msg))]
+        if isinstance(msg, Tracks):
+            return [(t.markers("fused"), self.track_markers(msg)),
+                    (t.obstacles, self.obstacles(msg))]
+        return []
