@@ -32,9 +32,10 @@ Choices of the launcher:
   real-time default (50 ms): fusion then always waits for every live classifier, so its
   output does not depend on process scheduling (design §2: lockstep and in-process results
   must be identical), and still answers before the simulator gives up on the sample.
-- A service's command line (:func:`deploy.run_plan.command_for`) is ``python -m MODULE``, the graph's
-  ``args``, then ``--set FIELD=VALUE`` for each of its ``run_params`` whose run setting
-  (:func:`deploy.run_plan.run_settings`) is not None, then its ``[params]`` of the graph, then those of the
+- A service's command line (:func:`deploy.run_plan.command_for`) is ``python -m MODULE``,
+  the graph's ``args``, then ``--set FIELD=VALUE`` for each of its ``run_params`` whose run
+  setting (:func:`deploy.run_plan.run_settings`) is not None, then its ``[params]`` of the
+  graph, then those of the
   launch file and ``--set SERVICE.FIELD=VALUE`` (the last ``--set`` of a field wins).
 
 Every process is owned by one :class:`deploy.supervisor.Supervisor` (design §11): a classifier
