@@ -1,0 +1,178 @@
+"""Where the scanner was at each scan of a bag: the odometry a bag source publishes (issue #11).
+
+The simulator publishes ``sim/odom`` as per-sample increments (forward step, turn; design §3's
+kinematics ``x += d cos(θ + dθ/2)``, ``y += d sin(θ + dθ/2)``, ``θ += dθ``). A bag source gives
+the same increments from one of these, chosen once per run (:func:`choose`):
+
+- ``topic``: a ``nav_msgs/Odometry`` topic (``--odom-topic``), its poses interpolated to each
+  scan's header stamp;
+- ``tf``: the ``/tf`` transform ``odom -> base_link`` (frames configurable), likewise;
+- ``scan-matching``: the scanner's own motion registered scan to scan (:class:`ScanMatcher`,
+  an addition for recordings without odometry, e.g. ``negative_2``);
+- ``stationary``: no odometry at all; every increment is 0, so the world frame is the laser
+  frame of the first scan (x forward, y left) and a position / ``px_per_m`` is metres in it.
+
+Increments are the motion from scan k-1 to scan k; scan 0's are 0 (design §3: sample 0 is the
+initial sensing). A pose's sideways motion has no place in the (forward, turn) model and is
+dropped: the forward step is the displacement projected on the mid-step heading. The laser's
+mounting offset on the base is not applied (the recordings at hand have a parked or
+scan-matched laser, where it does not matter).
+
+Pure numpy; :class:`ScanMatcher` uses ``small_gicp`` (PyPI), imported when it runs.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from services.types import ScanData
+
+OdomSource = Literal["auto", "topic", "tf", "scan-matching", "stationary"]
+ODOM_SOURCES: tuple[OdomSource, ...] = ("auto", "topic", "tf", "scan-matching", "stationary")
+
+__all__ = [
+    "ODOM_SOURCES",
+    "OdomSource",
+    "ScanMatchConfig",
+    "ScanMatcher",
+    "increments_from_poses",
+    "interpolate_poses",
+    "scan_points_m",
+]
+
+
+def _wrap(a: np.ndarray | float) -> np.ndarray:
+    return np.asarray((np.asarray(a) + math.pi) % (2.0 * math.pi) - math.pi)
+
+
+def interpolate_poses(table: np.ndarray, stamps_s: Sequence[float]) -> np.ndarray:
+    """(N, 3) ``[x, y, yaw]`` of a pose table ``[stamp, x, y, yaw]`` (sorted by stamp) at each
+    of `stamps_s`, linear in x, y and the unwrapped yaw; held constant before the first and
+    after the last row."""
+    t = np.asarray(table, dtype=np.float64).reshape(-1, 4)
+    if t.shape[0] == 0:
+        raise ValueError("pose table is empty")
+    s = np.asarray(stamps_s, dtype=np.float64)
+    yaw = np.unwrap(t[:, 3])
+    return np.column_stack([np.interp(s, t[:, 0], t[:, 1]), np.interp(s, t[:, 0], t[:, 2]),
+                            np.interp(s, t[:, 0], yaw)])
+
+
+def increments_from_poses(poses_m: np.ndarray, px_per_m: float) -> np.ndarray:
+    """(N, 2) ``[d_forward px, d_theta rad]`` per scan of (N, 3) poses ``[x m, y m, yaw]``;
+    row 0 is zeros (see the module docstring)."""
+    p = np.asarray(poses_m, dtype=np.float64).reshape(-1, 3)
+    out = np.zeros((p.shape[0], 2))
+    if p.shape[0] < 2:
+        return out
+    d_theta = _wrap(np.diff(p[:, 2]))
+    heading = p[:-1, 2] + 0.5 * d_theta
+    dx, dy = np.diff(p[:, 0]), np.diff(p[:, 1])
+    out[1:, 0] = (dx * np.cos(heading) + dy * np.sin(heading)) * px_per_m
+    out[1:, 1] = d_theta
+    return out
+
+
+def scan_points_m(scan: ScanData, px_per_m: float) -> np.ndarray:
+    """(M, 2) echoes of `scan` in its own frame, metres (no-echo beams left out)."""
+    echo = np.isfinite(scan.ranges_px)
+    r = scan.ranges_px[echo] / px_per_m
+    b = scan.bearings_rad[echo]
+    return np.column_stack([r * np.cos(b), r * np.sin(b)])
+
+
+@dataclass(frozen=True)
+class ScanMatchConfig:
+    """Scan-to-keyframe registration with small_gicp's point-to-point ICP (metres).
+
+    Not from the paper (it had wheel odometry); values for an indoor 2-D laser (decision:
+    docs/decisions/bag-scan-matching.md)."""
+
+    downsampling_m: float = 0.05
+    """Voxel size the clouds are thinned to before matching (one px at px_per_m 20)."""
+    max_correspondence_m: float = 0.5
+    """Farthest pair of points ICP may match."""
+    max_iterations: int = 50
+    keyframe_m: float = 0.3
+    """A scan becomes the new keyframe once the scanner moved this far from the last one."""
+    keyframe_rad: float = math.radians(10.0)
+    """... or turned this much."""
+    min_points: int = 20
+    """Fewer echoes than this: no match, the scanner is taken to keep its last velocity."""
+
+    def __post_init__(self) -> None:
+        for name in ("downsampling_m", "max_correspondence_m", "keyframe_m", "keyframe_rad"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name}: must be > 0, got {getattr(self, name)!r}")
+        if self.max_iterations < 1 or self.min_points < 3:
+            raise ValueError("max_iterations: must be >= 1; min_points: must be >= 3")
+
+
+def _se2(x: float, y: float, yaw: float) -> np.ndarray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0, x], [s, c, 0.0, y], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+
+
+def _xyyaw(T: np.ndarray) -> tuple[float, float, float]:
+    return float(T[0, 3]), float(T[1, 3]), math.atan2(float(T[1, 0]), float(T[0, 0]))
+
+
+class ScanMatcher:
+    """The scanner's pose at each scan from the scans alone (an addition for bags without
+    odometry): each scan is registered against the last keyframe, starting from the
+    constant-velocity guess; the keyframe moves on after ``keyframe_m``/``keyframe_rad``.
+
+    ``small_gicp`` works in 3-D: the points get z = 0 and the result is read back as x, y,
+    yaw. Deterministic (single-threaded).
+    """
+
+    def __init__(self, config: ScanMatchConfig | None = None) -> None:
+        self.config = config or ScanMatchConfig()
+        self.failed = 0
+        """Scans that could not be matched (too few points): their motion was extrapolated."""
+
+    def poses(self, scans: Sequence[ScanData], px_per_m: float) -> np.ndarray:
+        """(N, 3) ``[x m, y m, yaw]`` of each scan in the frame of the first."""
+        import small_gicp
+
+        cfg = self.config
+        out = np.zeros((len(scans), 3))
+        if not scans:
+            return out
+        world = np.eye(4)            # T_world_scan of the latest scan
+        velocity = np.eye(4)         # T_prev_cur of the latest step
+        key_cloud = self._cloud(scans[0], px_per_m)
+        key_pose = np.eye(4)         # T_world_key
+        for k in range(1, len(scans)):
+            cloud = self._cloud(scans[k], px_per_m)
+            guess = world @ velocity
+            if cloud.shape[0] < cfg.min_points or key_cloud.shape[0] < cfg.min_points:
+                self.failed += 1
+                current = guess
+            else:
+                result = small_gicp.align(
+                    key_cloud, cloud, np.linalg.inv(key_pose) @ guess,
+                    registration_type="ICP",
+                    downsampling_resolution=cfg.downsampling_m,
+                    max_correspondence_distance=cfg.max_correspondence_m,
+                    max_iterations=cfg.max_iterations, num_threads=1,
+                )
+                x, y, yaw = _xyyaw(np.asarray(result.T_target_source))
+                current = key_pose @ _se2(x, y, yaw)
+            velocity = np.linalg.inv(world) @ current
+            world = current
+            out[k] = _xyyaw(world)
+            kx, ky, kyaw = _xyyaw(np.linalg.inv(key_pose) @ world)
+            if math.hypot(kx, ky) > cfg.keyframe_m or abs(kyaw) > cfg.keyframe_rad:
+                key_pose, key_cloud = world, cloud
+        return out
+
+    @staticmethod
+    def _cloud(scan: ScanData, px_per_m: float) -> np.ndarray:
+        xy = scan_points_m(scan, px_per_m)
+        return np.column_stack([xy, np.zeros(xy.shape[0])])
