@@ -53,6 +53,7 @@ from services.types import Detection, Observation, PoseEstimate, ScanData
 
 from .carry import CarryConfig, DynamicCarrier
 from .fuzzy import FuzzyClass, FuzzyConfig, classify_ranges, comparable
+from .laser import LaserConfig, adapt_observation
 from .network import NumpyNet
 from .postprocess import (
     adjacent_table,
@@ -102,6 +103,8 @@ class StaConfig:
     window as DatasetConfig.neighbour_window."""
     carry: CarryConfig = field(default_factory=CarryConfig)
     """Following a perceived dynamic object from sensor to sensor (:mod:`.carry`)."""
+    laser: LaserConfig = field(default_factory=LaserConfig)
+    """An addition for laser scans (:mod:`.laser`): every beam a sensor, or virtual sonars."""
 
     def __post_init__(self) -> None:
         if not 0 < self.decision_threshold < 1:
@@ -214,6 +217,7 @@ class StaClassifier(Classifier):
         self._prob[mask] = 0.0
 
     def classify(self, obs: Observation) -> list[Detection]:
+        obs = adapt_observation(obs, self.config.laser)  # a laser scan (.laser)
         scan, pose = obs.scan, obs.pose
         ranges = np.asarray(scan.ranges_px, dtype=float)
         if len(ranges) != self._n_beams:
