@@ -21,7 +21,7 @@ Scoring (:mod:`sim.label_scoring`, metres in the scanner's frame at each scan):
   alarms). Where nothing moves (``negative_2``) every dynamic output is a false alarm.
 
 The JSON (``--json``) holds no timings, so two runs write identical files; the table adds
-ms per scan. STA's reading of a laser (virtual sonars, ``services/classifiers/sta/laser.py``)
+ms per scan. STA's reading of a laser (every beam a sensor, ``services/classifiers/sta/laser.py``)
 is named in the table and the JSON.
 """
 
@@ -211,8 +211,8 @@ def sta_reading() -> str:
     from services.classifiers.sta.laser import LaserConfig
 
     cfg = LaserConfig()
-    return (f"{cfg.mode} ({cfg.sector_deg:g} deg sectors, minimum range)"
-            if cfg.mode == "virtual-sonars" else "every beam")
+    return (f"virtual sonars ({cfg.sector_deg:g} deg sectors, minimum range)"
+            if cfg.mode == "virtual-sonars" else "every beam a sensor")
 
 
 def eval_doc(playback: BagPlayback, labels_path: Path | None, metrics: Mapping[str, Any],

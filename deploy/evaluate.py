@@ -284,6 +284,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         "--listen", default=None, metavar="ENDPOINT",
         help="--pipeline: the embedded router's endpoint (default the launcher's)",
     )
+    from deploy.bag_eval import add_bag_eval_arguments
+
+    add_bag_eval_arguments(parser)  # --bag RAW [--labels LABELS]: a real recording (issue #11)
     parser.set_defaults(func=run)
     return parser
 
@@ -310,6 +313,10 @@ def _scenarios(args: argparse.Namespace) -> list[Scenario]:
 
 def run(args: argparse.Namespace) -> int:
     """Carry out ``dynobs eval``; returns the process exit code."""
+    if getattr(args, "bag", None) is not None:
+        from deploy.bag_eval import run_bag_eval
+
+        return run_bag_eval(args)
     try:
         if args.listen is not None and not args.pipeline:
             raise EvalError("--listen: only applies to --pipeline")

@@ -52,7 +52,8 @@ from typing import Literal
 import numpy as np
 
 from services import tracking
-from services.types import Detection, Label
+from services.background import BackgroundConfig, BackgroundModel
+from services.types import Detection, Label, PoseEstimate, ScanData
 
 VoteRule = Literal["evidence", "majority", "weighted", "any", "unanimous"]
 VOTE_RULES: tuple[VoteRule, ...] = ("evidence", "majority", "weighted", "any", "unanimous")
@@ -119,6 +120,10 @@ class FusionConfig:
     """Consecutive decisions needed to flip a track's label under the per-sample rules
     (``majority``, ``weighted``, ``any``, ``unanimous``); the ``evidence`` rule's memory is
     its decayed log-odds instead (``evidence_decay``, ``evidence_cap``)."""
+    background: BackgroundConfig = field(default_factory=BackgroundConfig)
+    """An addition for real scans of a parked scanner (:mod:`services.background`): when
+    enabled and :meth:`Fusion.update` gets the scan, a candidate on the background is voted
+    static (its log-odds set to ``-evidence_cap``). Off by default; bag runs turn it on."""
 
     def __post_init__(self) -> None:
         if self.vote_rule not in VOTE_RULES:
@@ -297,6 +302,7 @@ class Fusion:
         self.config = config or FusionConfig()
         self._tracks: list[_Track] = []
         self._next_id = 1
+        self._background = BackgroundModel(self.config.background)
 
     def set_rule(self, rule: VoteRule) -> None:
         """Change the vote rule from the next sample on (the admin queryable calls this)."""
@@ -307,6 +313,7 @@ class Fusion:
     def reset(self) -> None:
         self._tracks = []
         self._next_id = 1
+        self._background.reset()
 
     def _weights(self, methods: Sequence[str], omega_rad: float) -> dict[str, float]:
         cfg = self.config
@@ -320,9 +327,11 @@ class Fusion:
         return out
 
     def update(
-        self, reports: Mapping[str, Sequence[Detection]], omega_rad: float = 0.0
+        self, reports: Mapping[str, Sequence[Detection]], omega_rad: float = 0.0,
+        *, scan: ScanData | None = None, pose: PoseEstimate | None = None,
     ) -> list[FusedTrack]:
-        """Fuse one sample. `reports` holds exactly the methods that answered for it."""
+        """Fuse one sample. `reports` holds exactly the methods that answered for it; `scan`
+        and `pose` (this sample's) feed the background model when it is enabled."""
         cfg = self.config
         methods = sorted(reports)
         weights = self._weights(methods, omega_rad)
@@ -337,6 +346,12 @@ class Fusion:
                                bias=cfg.evidence_bias)
             score = log_odds(votes, table, cfg.evidence_bias, cfg.default_evidence)
             decided.append(_Decision(center, votes, label, conf, score))
+        if cfg.background.enabled and scan is not None:
+            self._background.add(scan, pose)
+            on_bg = self._background.on_background(np.array([d.center for d in decided]))
+            for d, static in zip(decided, on_bg, strict=True):
+                if static:
+                    d.label, d.confidence, d.score = "static", 1.0, -cfg.evidence_cap
 
         self._predict()
         pairs = self._assign([d.center for d in decided])

@@ -1,23 +1,27 @@
-"""STA on a laser scanner: virtual sonars (an addition of dynobs, issue #11).
+"""STA on a laser scanner: every beam a sensor, or virtual sonars (an addition, issue #11).
 
 STA (paper §2.1) is defined for the ring of 24 sonars, 15° apart: each sensor's sequence of
 fuzzy range classes, its VOC, Table I's neighbour sensor "m = n + 1 if n < 11 else n - 1", the
-rear-sensor rule. A laser has hundreds of single rays over 180–270°, so a person covers tens
-of beams and every beam would be its own "sensor" with sequences a few beams wide, which is
-not what the network was trained on.
+rear-sensor rule. A laser has hundreds of single rays over 180–270°: a person covers tens of
+beams, and no beam has a cone.
 
-What STA does with a laser (decision: docs/decisions/sta-laser-virtual-sonars.md): the laser is
-read as **virtual sonars**, one per 15° sector centred where the paper's ring has its sensors
-(bearing ``(k - 11) * 15°``), each reading the *minimum* range over the beams in its sector
-(what a sonar's echo is: the nearest reflector in its cone), with a cone as wide as the
-sector. Sectors the laser covers less than half of are left out, so a 270° laser gives 18
-virtual sonars and a 180° one 12 (plus the two half-covered end sectors). STA then runs on
-them unchanged: the network, Table I, the rear rule, the carrying; its detections are located
-with the feature extractor on the virtual scan, as on the ring.
+What STA does with a laser (decision: docs/decisions/sta-laser-beams.md): by default
+(``mode = "beams"``) **every beam is a sensor**, each a single ray (cone 0): STA's per-sensor
+machinery runs unchanged on it — the fuzzy classes, the sequence and its VOC, the network,
+Table I with the adjacent beam towards the heading as sensor m (by bearing, as on the ring),
+the rear-sensor rule for beams looking more than 90° off the heading, the carrying from beam
+to beam — and the dynamic beams go through the feature extractor for the objects.
 
-``mode = "beams"`` runs STA on every laser beam instead (the classifier as it was, kept for
-comparison); a scan with a cone (a sonar ring) or no more beams than ``sonar_count`` is
-never changed.
+``mode = "virtual-sonars"`` reads the laser as **virtual sonars** instead, one per 15° sector
+centred where the paper's ring has its sensors (bearing ``(k - 11) * 15°``), each reading the
+*minimum* range over the beams of its sector (what a sonar's echo is: the nearest reflector in
+its cone), with a cone as wide as the sector; sectors the laser covers less than half of are
+left out (a 270° laser gives 18 or 19). It is the closest thing to the paper's ring, but it is
+blind wherever a near edge shares a sector with the walker: on ``positive_1``, where the
+person walks through a doorway 1 m from the scanner, the door frame is every sector's minimum
+and STA found the person in 0 of 182 labelled scans, against 168 of 182 on every beam.
+
+A scan with a cone (a sonar ring) or no more beams than ``sonar_count`` is never changed.
 """
 
 from __future__ import annotations
@@ -38,8 +42,9 @@ __all__ = ["LaserConfig", "adapt_observation", "virtual_sonars"]
 class LaserConfig:
     """How STA reads a laser scan (see the module docstring)."""
 
-    mode: Literal["virtual-sonars", "beams"] = "virtual-sonars"
-    """``virtual-sonars``: the minimum over each 15° sector; ``beams``: every beam."""
+    mode: Literal["beams", "virtual-sonars"] = "beams"
+    """``beams``: every beam is a sensor; ``virtual-sonars``: the minimum over each 15°
+    sector (decision: docs/decisions/sta-laser-beams.md)."""
     sector_deg: float = 15.0
     """Width and spacing of a virtual sonar (the paper's ring spacing, §2.1)."""
     sonar_count: int = 24
@@ -100,8 +105,8 @@ def virtual_sonars(scan: ScanData, config: LaserConfig = LaserConfig()) -> ScanD
 
 
 def adapt_observation(obs: Observation, config: LaserConfig = LaserConfig()) -> Observation:
-    """`obs` with its laser scan read as virtual sonars (in ``virtual-sonars`` mode); a
-    sonar ring, or ``beams`` mode, passes through unchanged."""
+    """`obs` with its laser scan read as virtual sonars (in ``virtual-sonars`` mode); in
+    ``beams`` mode, and for a sonar ring, `obs` itself."""
     if config.mode == "beams" or not is_laser(obs.scan, config):
         return obs
     return replace(obs, scan=virtual_sonars(obs.scan, config))
