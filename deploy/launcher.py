@@ -141,10 +141,15 @@ def report_end(
     supervisor.report_exits()
 
 
-def _prepare(opts: RunOptions) -> tuple[Scenario, list[str], Graph] | RunOutcome:
+def _prepare(opts: RunOptions) -> tuple[Scenario | None, list[str], Graph] | RunOutcome:
     """The scenario, the methods and the graph to run, or the exit-2 outcome saying why."""
     from sim.scenario import ScenarioError, load_scenario
 
+    if opts.bag is not None:  # a recording as the sensor, no scenario (deploy/bag_run.py)
+        from deploy.bag_run import prepare_bag
+
+        bag = prepare_bag(opts)
+        return RunOutcome(bag) if isinstance(bag, int) else bag
     if not opts.scenario.is_file():
         warn(f"error: scenario {opts.scenario} not found")
         return RunOutcome(2)
@@ -198,7 +203,8 @@ def execute(opts: RunOptions) -> RunOutcome:
     if isinstance(prepared, RunOutcome):
         return prepared
     scenario, methods, g = prepared
-    say(f"dynobs run: {opts.scenario.name}, methods {', '.join(methods) or 'none'}, "
+    source = opts.bag.path.name if opts.bag else opts.scenario.name
+    say(f"dynobs run: {source}, methods {', '.join(methods) or 'none'}, "
         f"{'realtime' if opts.realtime else 'lockstep'}, "
         f"{'closed' if any(s.name == 'controller' for s in g.services) else 'open'} loop, "
         f"router {opts.listen}")
@@ -216,7 +222,7 @@ def execute(opts: RunOptions) -> RunOutcome:
             observers = observer_specs(opts)
             sup.start_all(observers)
             want = set(opts.wait_for) | {o.name for o in observers}
-            if opts.score:
+            if opts.score and scenario is not None:
                 recorder = _scoring_recorder(opts, scenario, g)
                 want.add(RECORDER)
             sup.start_all(services[:-1])
@@ -293,6 +299,9 @@ def add_parser(subparsers: Any) -> None:
                    help="the viewer's WebSocket port (default 8765; 0 = any free port)")
     p.add_argument("--no-score", dest="score", action="store_false",
                    help="no recorder, no score table at the end")
+    from services.bag.node import add_bag_arguments
+
+    add_bag_arguments(p)  # --bag PATH and what to play of it (issue #11)
     p.add_argument("--set", dest="set", action="append", default=[],
                    metavar="SERVICE.FIELD=VALUE",
                    help="a config field of one service, e.g. features.min_beams=3, "
@@ -328,6 +337,7 @@ def run_from_args(args: argparse.Namespace) -> int:
             viz=args.viz,
             viz_port=args.viz_port,
             params=parse_service_sets(args.set),
+            bag=_bag_config(args),
         )
     except ValueError as exc:
         say(f"error: {exc}", sys.stderr)
@@ -335,6 +345,15 @@ def run_from_args(args: argparse.Namespace) -> int:
     if len(scenarios) == 1:
         return run(opts)
     return run_many(opts, scenarios)
+
+
+def _bag_config(args: argparse.Namespace) -> Any:
+    """``--bag`` and its options as a BagConfig, or None without ``--bag``."""
+    if args.bag is None:
+        return None
+    from services.bag.node import bag_config_from_args
+
+    return bag_config_from_args(args)
 
 
 def record_path_for(record: Path, scenario: Path) -> Path:

@@ -25,6 +25,7 @@ from services.params import to_set_args
 from transport.config import DEFAULT_ROUTER_ENDPOINT
 
 if TYPE_CHECKING:
+    from services.bag.source import BagConfig
     from sim.scenario import Scenario
 
 SIMULATOR = "simulator"
@@ -115,6 +116,8 @@ class RunOptions:
     params: dict[str, dict[str, Any]] = field(default_factory=dict)
     """Service id -> config field -> value, merged over the graph's ``[params]`` (a launch
     file's ``[params.SERVICE]``, ``dynobs run --set SERVICE.FIELD=VALUE``)."""
+    bag: BagConfig | None = None
+    """Play this recording instead of simulating `scenario` (``--bag``; deploy/bag_run.py)."""
 
     def __post_init__(self) -> None:
         for name, table in self.params.items():

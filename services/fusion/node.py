@@ -24,6 +24,9 @@ Choices of this adapter (the paper has no fusion; design §1 and §5 fix only th
 - A report or pose with seq 0 once at least ``restart_after_seq`` samples were fused starts
   a new run: the tracks are reset. Below that, a seq-0 report is indistinguishable from a
   very late one (a classifier's first call may be slow while it warms up) and is dropped.
+- With the background model on (``FusionConfig.background.enabled``, bag runs of a parked
+  scanner) the node also reads ``sim/scan`` and hands each seq's scan and pose to
+  :meth:`Fusion.update`.
 - The vote rule can be read and changed at runtime on ``admin/fusion/rule``: a query with
   the payload (or parameter ``rule``) ``majority|evidence|weighted|any|unanimous`` sets it from the
   next fused seq on; the reply is ``{"ok": bool, "rule": current, ...}``. No payload only
@@ -41,9 +44,9 @@ from typing import Any, Generic, TypeVar, cast
 
 import zenoh
 
-from protocol import ObjectReport, Pose, Track, Tracks, keys
+from protocol import ObjectReport, Pose, Scan, Track, Tracks, keys
 from services.classifiers import registry
-from services.convert import reported_to_detection
+from services.convert import pose_to_estimate, reported_to_detection, scan_to_data
 from services.fusion.core import VOTE_RULES, FusedTrack, Fusion, FusionConfig, VoteRule
 from services.params import add_set_argument, apply_or_exit, override_with_node, published
 from services.runtime import (
@@ -264,6 +267,8 @@ def run(fusion_config: FusionConfig, node_config: FusionNodeConfig, conf: NodeCo
         reports_key = keys.perception("*", robot)
         node.subscribe(reports_key, ObjectReport)
         node.subscribe(keys.pose(robot), Pose)
+        if fusion_config.background.enabled:  # the background model reads the scans
+            node.subscribe(keys.scan(robot), Scan)
         out = node.publisher(keys.tracks(robot))
         node.add_admin("rule", rule)
         watcher = node.session.liveliness().declare_subscriber(
@@ -290,6 +295,8 @@ def _loop(
     robot = node.robot
     published_by: set[str] = set()
     omega_of: dict[int, float] = {}
+    scene_of: dict[int, Any] = {}
+    """seq -> (Scan, Pose) parts for the background model (only when it is enabled)."""
     counts = {"complete": 0, "deadline": 0, "superseded": 0}
     mismatched = resets = 0
     expected: set[str] = set()
@@ -316,6 +323,7 @@ def _loop(
             fusion.reset()
         gather.reset()
         omega_of.clear()
+        scene_of.clear()
         resets += 1
 
     publish_status()
@@ -329,6 +337,10 @@ def _loop(
                        and gather.last_fused >= node_config.restart_after_seq)
             if restart:
                 new_run()
+            if isinstance(msg, Pose | Scan) and fusion.config.background.enabled:
+                scene_of.setdefault(msg.seq, {})[type(msg).__name__] = msg
+                while len(scene_of) > node_config.pose_memory:
+                    del scene_of[min(scene_of)]
             if isinstance(msg, Pose):
                 omega_of[msg.seq] = float(msg.omega_rad)
                 while len(omega_of) > node_config.pose_memory:
@@ -347,9 +359,13 @@ def _loop(
         for ready in gather.release(expected, time.monotonic()):
             detections = {m: [reported_to_detection(o) for o in r.objects]
                           for m, r in ready.reports.items()}
+            scene = scene_of.pop(ready.seq, {})
+            scan = scan_to_data(scene["Scan"]) if "Scan" in scene else None
+            pose = pose_to_estimate(scene["Pose"]) if "Pose" in scene else None
             with lock:
                 started = time.perf_counter()
-                fused = fusion.update(detections, omega_of.get(ready.seq, 0.0))
+                fused = fusion.update(detections, omega_of.get(ready.seq, 0.0), scan=scan,
+                                      pose=pose)
                 ms = (time.perf_counter() - started) * 1000.0
             out.put(tracks_message(fused, ready.reports, robot, ready.seq, time.time(), ms))
             counts[ready.why] += 1
