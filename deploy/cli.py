@@ -36,6 +36,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("deploy.replay", "publish an MCAP recording back onto Zenoh"),
     "render": ("deploy.render", "draw a recorded run (MCAP) as PNGs"),
     "export": ("deploy.ros2_export", "convert a recording (MCAP) into a ROS 2 bag"),
+    "ros2": ("deploy.ros2_cli", "ROS 2: the bridge over rmw_zenoh (dynobs ros2 bridge)"),
     "launch": ("deploy.launch", "start this host's share of a launch file, or attach a service "
                "to a running pipeline"),
 }
