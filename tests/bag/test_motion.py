@@ -1,0 +1,47 @@
+"""Odometry increments and scan matching (services/bag/motion.py)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from services.bag.motion import ScanMatcher, increments_from_poses, interpolate_poses
+from services.types import ScanData
+
+
+def test_increments_follow_design_kinematics() -> None:
+    poses = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 0.0, math.pi / 2]])
+    inc = increments_from_poses(poses, px_per_m=20)
+    np.testing.assert_allclose(inc, [[0, 0], [20, 0], [0, math.pi / 2]], atol=1e-12)
+
+
+def test_interpolation_at_scan_stamps() -> None:
+    table = np.array([[0.0, 0.0, 0.0, 0.0], [1.0, 2.0, 0.0, 0.2]])
+    np.testing.assert_allclose(interpolate_poses(table, [0.5, 2.0]),
+                               [[1.0, 0.0, 0.1], [2.0, 0.0, 0.2]])
+
+
+def room_scan(x: float, y: float, yaw: float) -> ScanData:
+    """A laser at (x, y, yaw) m in a 6 x 4 m room with a pillar, 20 px/m."""
+    b = np.radians(np.arange(-135.0, 135.0, 0.5))
+    walls = [((-2, -2), (4, -2)), ((4, -2), (4, 2)), ((4, 2), (-2, 2)), ((-2, 2), (-2, -2)),
+             ((1, 0.5), (1.5, 0.5)), ((1.5, 0.5), (1.5, 1.0))]
+    ranges = np.full(b.shape, np.inf)
+    for k, a in enumerate(b + yaw):
+        d = np.array([math.cos(a), math.sin(a)])
+        for (x0, y0), (x1, y1) in walls:
+            e = np.array([x1 - x0, y1 - y0])
+            m = np.array([[d[0], -e[0]], [d[1], -e[1]]])
+            if abs(np.linalg.det(m)) < 1e-12:
+                continue
+            t, u = np.linalg.solve(m, [x0 - x, y0 - y])
+            if t > 0 and 0 <= u <= 1:
+                ranges[k] = min(ranges[k], t * 20)
+    return ScanData(ranges, b, 0.0, 200.0, 0.0)
+
+
+def test_scan_matching_recovers_the_motion() -> None:
+    truth = [(0.05 * k, 0.01 * k, math.radians(1.0) * k) for k in range(8)]
+    poses = ScanMatcher().poses([room_scan(*p) for p in truth], px_per_m=20)
+    np.testing.assert_allclose(poses, np.array(truth), atol=0.02)
