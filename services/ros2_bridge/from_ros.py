@@ -1,11 +1,12 @@
 """A ROS 2 robot's ``sensor_msgs/LaserScan`` and ``nav_msgs/Odometry`` as dynobs's ``Scan`` and
 ``Odometry``: metres in, px inside (``px_per_m``, :mod:`protocol.units`).
 
-- Each LaserScan is one sample: ``seq`` counts scans from 0, ``stamp`` is its header stamp.
-  Ranges × ``px_per_m``; NaN, ±inf, ranges ≤ 0, below ``range_min`` or above ``range_max``
-  become ``inf`` (no echo); bearings are ``angle_min + i · angle_increment`` (the laser's own
-  frame, taken as the robot's: x forward, y left); cone 0 (a ray); sensor radius 0 (ranges
-  from the laser itself); ``max_range`` is ``range_max`` × ``px_per_m``.
+- Each LaserScan is one sample: ``seq`` counts scans from 0, ``stamp`` is its header stamp,
+  and it is converted exactly as a bag's scans are (:mod:`services.bag.scan`, issue #11):
+  ranges × ``px_per_m``, no echo (NaN, ±inf, ≤ 0, outside ``range_min``..``range_max``) as
+  ``inf``, bearings ``angle_min + i · angle_increment`` in the laser's frame (taken as the
+  robot's: x forward, y left), cone 0, sensor radius 0; ranges and angles that disagree are
+  refused.
 - The odometry of a sample is the motion of the robot's ``nav_msgs/Odometry`` pose (at the
   scan's stamp, :class:`RosInput`) from the previous scan to this one, as design §3's
   increments: ``dθ`` the change of yaw, ``d`` the displacement projected on the heading
@@ -28,6 +29,8 @@ import numpy as np
 
 from protocol import Odometry, Scan
 from protocol.units import Units, yaw_of
+from services.bag.scan import LaserGeometry, laser_to_scan_data
+from services.convert import data_to_scan
 from services.ros2_bridge.to_ros import Origin
 
 
@@ -40,25 +43,15 @@ def _wrap(angle: float) -> float:
 
 
 def scan_from_ros(msg: Any, robot: str, seq: int, units: Units) -> Scan:
-    """A LaserScan as a ``Scan``; ValueError naming what makes it unusable."""
-    ranges_m = np.asarray(msg.ranges, dtype=np.float64)
-    n = ranges_m.size
-    if n == 0:
-        raise ValueError("LaserScan with no ranges")
-    for name in ("angle_min", "angle_increment", "range_min", "range_max"):
-        if not math.isfinite(float(getattr(msg, name))):
-            raise ValueError(f"LaserScan {name} is not finite: {getattr(msg, name)}")
-    if n > 1 and float(msg.angle_increment) == 0.0:
-        raise ValueError(f"LaserScan of {n} ranges with angle_increment 0")
-    if not float(msg.range_max) > 0.0:
-        raise ValueError(f"LaserScan range_max must be > 0, got {msg.range_max}")
-    valid = (np.isfinite(ranges_m) & (ranges_m > 0.0) & (ranges_m >= float(msg.range_min))
-             & (ranges_m <= float(msg.range_max)))
-    ranges_px = np.where(valid, ranges_m * units.px_per_m, np.inf)
-    bearings = float(msg.angle_min) + float(msg.angle_increment) * np.arange(n)
-    return Scan(robot=robot, seq=seq, stamp=max(_stamp_s(msg.header), 0.0), ranges=ranges_px,
-                bearings_rad=bearings, cone_rad=0.0,
-                max_range=units.px(float(msg.range_max)), sensor_radius=0.0)
+    """A LaserScan as a ``Scan``, converted as a bag's scans are
+    (:func:`services.bag.scan.laser_to_scan_data`); ValueError naming what makes it
+    unusable."""
+    geometry = LaserGeometry(angle_min=float(msg.angle_min), angle_max=float(msg.angle_max),
+                             angle_increment=float(msg.angle_increment),
+                             range_min=float(msg.range_min), range_max=float(msg.range_max))
+    data = laser_to_scan_data(np.asarray(msg.ranges, dtype=np.float64), geometry,
+                              units.px_per_m)
+    return data_to_scan(data, robot, seq, max(_stamp_s(msg.header), 0.0))
 
 
 def pose_from_ros(msg: Any) -> tuple[float, float, float]:
