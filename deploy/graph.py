@@ -101,6 +101,9 @@ class ServiceSpec:
     """Skipped (with a warning) when `module` is not installed."""
     needs_goal: bool = False
     """Started only for a goal-driven scenario (a scripted robot has nothing to steer to)."""
+    opt_in: bool = False
+    """Started only when asked for (``dynobs run --with NAME``, or listed on a launch file's
+    host), e.g. the ROS 2 bridge."""
     restart: bool = False
     """``restart = "always"``: the supervisor restarts it when it dies (design §11); otherwise
     ("never", the default) its death is reported, and ends the run if it is on the spine."""
@@ -254,7 +257,7 @@ def _port(raw: Any, where: str) -> Port:
 
 _SERVICE_FIELDS = {
     "name", "module", "inputs", "outputs", "args", "doc", "per_method", "optional", "needs_goal",
-    "restart", "run_params",
+    "restart", "run_params", "opt_in",
 }
 
 
@@ -332,7 +335,7 @@ def parse_graph(data: Mapping[str, Any], source: str = "<memory>") -> Graph:
         args = raw.get("args", [])
         if not isinstance(args, list) or not all(isinstance(a, str) for a in args):
             raise GraphError(f"{where}.args: expected a list of strings")
-        for flag in ("per_method", "optional", "needs_goal"):
+        for flag in ("per_method", "optional", "needs_goal", "opt_in"):
             if not isinstance(raw.get(flag, False), bool):
                 raise GraphError(f"{where}.{flag}: must be true or false")
         restart = raw.get("restart", "never")
@@ -354,6 +357,7 @@ def parse_graph(data: Mapping[str, Any], source: str = "<memory>") -> Graph:
                 per_method=raw.get("per_method", False),
                 optional=raw.get("optional", False),
                 needs_goal=raw.get("needs_goal", False),
+                opt_in=raw.get("opt_in", False),
                 restart=restart == "always",
                 run_params=_run_params(raw.get("run_params", {}), f"{where}.run_params"),
             )

@@ -195,6 +195,18 @@ def _until_done(sup: Supervisor, session: Any, opts: RunOptions,
         time.sleep(0.2)
 
 
+def _linger(sup: Supervisor) -> None:
+    """``--viz-linger``: the run is done; everything stays up (the viewer shows the last
+    sample, status still answers) until Ctrl-C, which then ends the run normally."""
+    say("run done; the viewer stays up until Ctrl-C (--viz-linger)")
+    try:
+        while True:
+            sup.poll()
+            time.sleep(0.5)
+    except KeyboardInterrupt:
+        say("stopping")
+
+
 def execute(opts: RunOptions) -> RunOutcome:
     """:func:`run`, also returning the recording (for ``dynobs eval --pipeline``)."""
     from deploy.recorder import SERVICE as RECORDER
@@ -231,6 +243,8 @@ def execute(opts: RunOptions) -> RunOutcome:
             sup.start(services[-1])
             _until_done(sup, session, opts, recorder)
             finished = True
+            if opts.viz and opts.viz_linger:
+                _linger(sup)
             if opts.realtime:
                 time.sleep(0.5)  # the last sample through the pipeline before the counts
             final = query_json(session, keys.admin("*", "status", opts.robot), 1.0)
@@ -297,6 +311,12 @@ def add_parser(subparsers: Any) -> None:
                         "(python -m deploy.viz)")
     p.add_argument("--viz-port", type=int, default=8765, metavar="PORT",
                    help="the viewer's WebSocket port (default 8765; 0 = any free port)")
+    p.add_argument("--viz-linger", action="store_true",
+                   help="with --viz: after the run keep the viewer up until Ctrl-C")
+    p.add_argument("--with", dest="with_services", action="append", default=[],
+                   metavar="SERVICE",
+                   help="also start this opt-in service of the graph, e.g. ros2: the ROS 2 "
+                        "bridge (docs/ros2.md) (repeatable)")
     p.add_argument("--no-score", dest="score", action="store_false",
                    help="no recorder, no score table at the end")
     from services.bag.node import add_bag_arguments
@@ -336,6 +356,8 @@ def run_from_args(args: argparse.Namespace) -> int:
             record=args.record,
             viz=args.viz,
             viz_port=args.viz_port,
+            viz_linger=args.viz_linger,
+            with_services=tuple(args.with_services),
             params=parse_service_sets(args.set),
             bag=_bag_config(args),
         )

@@ -113,6 +113,10 @@ class RunOptions:
     waited for like `wait_for` so it shows sample 0, and stopped with SIGINT after the run."""
     viz_port: int = 8765
     """The viewer's WebSocket port (0 = any free one; the viewer logs which)."""
+    viz_linger: bool = False
+    """After the run the viewer (and the services) stay up until Ctrl-C (``--viz-linger``)."""
+    with_services: tuple[str, ...] = ()
+    """Opt-in services of the graph to start too (``--with ros2``: the ROS 2 bridge)."""
     params: dict[str, dict[str, Any]] = field(default_factory=dict)
     """Service id -> config field -> value, merged over the graph's ``[params]`` (a launch
     file's ``[params.SERVICE]``, ``dynobs run --set SERVICE.FIELD=VALUE``)."""
@@ -154,6 +158,11 @@ def plan(
     if "simulator" in opts.exclude:
         raise ValueError("exclude: the simulator cannot be left out")
     drop = list(opts.exclude)
+    unknown_with = sorted(set(opts.with_services) - names)
+    if unknown_with:
+        raise ValueError(f"with: no such service(s) {unknown_with} in {g.source}")
+    drop += [s.name for s in g.services
+             if s.opt_in and s.name not in opts.with_services and s.name not in drop]
     if scenario is not None and scenario.robot.goal is None:
         # The controller refuses a scenario without a goal; the script moves the robot.
         drop += [s.name for s in g.services if s.needs_goal and s.name not in drop]
