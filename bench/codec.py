@@ -58,7 +58,7 @@ class Fig27Run:
     """Every message the graph publishes, by type."""
     compute_ms: dict[str, float]
     """Per service (``simulator``, ``odometry``, ``features``, each method, ``fusion``,
-    ``controller``): the mean time its core takes per sample, in ms."""
+    ``controller``): the mean CPU time its core takes per sample, in ms."""
 
 
 def fig27_run(methods: Sequence[str], samples: int = 60, scenario: Path = SCENE) -> Fig27Run:
@@ -77,9 +77,10 @@ def fig27_run(methods: Sequence[str], samples: int = 60, scenario: Path = SCENE)
         out.setdefault(msg.TYPE, []).append(msg)
 
     def timed(service: str, fn: Callable[..., Any], *args: Any) -> Any:
-        t0 = time.perf_counter()
+        # CPU seconds, as /proc/<pid>/stat counts a process's: comparable with the services'.
+        t0 = time.process_time()
         result = fn(*args)
-        spent[service] = spent.get(service, 0.0) + time.perf_counter() - t0
+        spent[service] = spent.get(service, 0.0) + time.process_time() - t0
         return result
 
     command = None

@@ -14,11 +14,11 @@ bench run, the bare graph (:mod:`bench.bare`): the same processes, keys and payl
   end), divided by the samples in between; ``rss_mb`` per process (``VmRSS`` at the end of
   that window).
 
-The real graph's per-process CPU minus that service's compute is its overhead, which the
-targets compare with the bare graph's same process. A classifier's and fusion's compute is
-what their nodes report (``compute_ms`` of each report and of the tracks, mean over the same
-window, so measured under the same load); the other services' comes from the same cores run
-in one process (:func:`bench.codec.fig27_run`), which a loaded machine flatters. After the
+The real graph's per-process CPU minus that service's in-process compute (the same cores on
+the same scene in one process, :func:`bench.codec.fig27_run`, timed in CPU seconds like the
+processes) is its overhead, which the targets compare with the bare graph's same process.
+(The ``compute_ms`` the nodes report is wall-clock time, which on a loaded machine includes
+time other processes ran: it goes into ``compute_p99_ms``, the latency it adds.) After the
 window the real run swaps a classifier (``dynobs swap``) and times the command until the
 fused tracks show the new method.
 
@@ -37,7 +37,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -258,10 +258,13 @@ def _results(probe: _Probe) -> dict[str, Any]:
 # ------------------------------------------------------------------------------ bare graph
 
 
-def bare_plan(graph: Graph, sizes: Mapping[str, int], *, period_s: float, samples: int
-              ) -> dict[str, dict[str, Any]]:
-    """Per service of the (expanded) graph: the keys it subscribes to, those it waits for
-    per seq (what the real service waits for), and each output with its recorded size."""
+def bare_plan(graph: Graph, sizes: Mapping[str, int], *, period_s: float, samples: int,
+              only: Collection[str] | None = None) -> dict[str, dict[str, Any]]:
+    """Per service of the (expanded) graph, or of those in `only` (the ones the real run
+    started): the keys it subscribes to, those it waits for per seq (what the real service
+    waits for), and each output with its recorded size."""
+    if only is not None:
+        graph = graph.without(s.name for s in graph.services if s.name not in only)
     outputs = {s.name: [resolve_key(p.key) for p in s.outputs] for s in graph.services}
     every_output = [k for ks in outputs.values() for k in ks]
     plan: dict[str, dict[str, Any]] = {}
@@ -362,15 +365,19 @@ def _e2e(got: Mapping[str, Any], samples: int) -> dict[str, Any]:
     }
 
 
-def _swap_effect(methods: Sequence[str]) -> Callable[[_Probe, str], Any] | None:
-    """``dynobs swap r1 A --to B`` (A the first method, B a registered one not running), timed
-    from the command's start until the fused tracks first list B."""
+def _swap_effect(methods: Sequence[str], after_seq: int) -> Callable[[_Probe, str], Any] | None:
+    """``dynobs swap r1 A --to B`` (A the first method, B a registered one not running) once
+    the scan of `after_seq` is out, timed from the command's start until the fused tracks
+    first list B."""
     spare = [m for m in registry.available() if m not in methods]
     if not methods or not spare:
         return None
     old, new = methods[0], spare[0]
 
     def swap(probe: _Probe, endpoint: str) -> dict[str, Any]:
+        deadline = time.monotonic() + 30.0
+        while max(probe.scan_stamp, default=-1) < after_seq and time.monotonic() < deadline:
+            time.sleep(0.01)
         started = time.monotonic()
         done = subprocess.run([sys.executable, "-m", "deploy", "swap", keys.DEFAULT_ROBOT, old,
                                "--to", new, "--connect", endpoint], capture_output=True,
@@ -394,7 +401,7 @@ def realtime_section(methods: Sequence[str], *, samples: int, port: int,
                      progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     window = (WARMUP, samples - TAIL)
     got = run_graph(samples + SWAP_SAMPLES, realtime=True, port=port, methods=methods,
-                    window=window, during=_swap_effect(methods))
+                    window=window, during=_swap_effect(methods, after_seq=samples))
     graph = _e2e({**got, "end_at": {s: t for s, t in got["end_at"].items() if s < samples}},
                  samples)
     stamps = got["scan_stamp"]
@@ -405,20 +412,16 @@ def realtime_section(methods: Sequence[str], *, samples: int, port: int,
             stages[key.removeprefix(keys.robot_prefix() + "/")] = round(
                 float(np.percentile(lag, 50)) * 1000.0, 3)
     graph["stage_p50_ms"] = stages
-    graph["compute_p99_ms"] = {
-        _process_of(key): round(float(np.percentile(list(v.values()), 99)), 3)
-        for key, v in got["compute_ms"].items() if v}
-    # A classifier's and fusion's compute as their nodes timed it, in the same run and window
-    # (so under the same load as their CPU); the other services' from the in-process run.
-    a, b = got["window"] if len(got["window"]) == 2 else (WARMUP, samples - TAIL)
-    reported = {_process_of(key): statistics.fmean(ms for q, ms in v.items() if a <= q < b)
-                for key, v in got["compute_ms"].items()
-                if any(a <= q < b for q in v)}
-    compute = {**(compute_ms or {}), **reported}
+    before_swap = {_process_of(key): [ms for q, ms in v.items() if 0 <= q < samples]
+                   for key, v in got["compute_ms"].items()}
+    graph["compute_p99_ms"] = {name: round(float(np.percentile(v, 99)), 3)
+                               for name, v in before_swap.items() if v}
+    compute = dict(compute_ms or {})
     if progress:
         progress("bare graph, same processes, keys and payload sizes")
     g = load_graph().expand(methods)
-    plan = bare_plan(g, got["sizes"], period_s=0.1, samples=samples)
+    ran = set(graph["cpu_ms_per_sample"]) - {LAUNCHER}  # the processes of the real run
+    plan = bare_plan(g, got["sizes"], period_s=0.1, samples=samples, only=ran or None)
     bare = _e2e(run_bare(plan, samples, port=port + 2, window=window), samples)
     return {
         "rate_hz": 10,
@@ -426,7 +429,6 @@ def realtime_section(methods: Sequence[str], *, samples: int, port: int,
         "graph": graph,
         "bare": bare,
         "per_process": _per_process(graph, bare, compute),
-        "compute_source": {n: "node" if n in reported else "in-process" for n in compute},
         "swap": got.get("during"),
         "payload_bytes": {k.removeprefix(keys.robot_prefix() + "/"): v
                           for k, v in sorted(got["sizes"].items())},

@@ -46,8 +46,9 @@ def test_bench_json_has_the_documented_shape(tmp_path: Path) -> None:
 def test_the_bare_graph_waits_for_what_each_service_waits_for() -> None:
     graph = load_graph().expand(["sta", "kf"])
     sizes = {keys.scan(): 561, keys.tracks(): 987}
-    plan = bare_plan(graph, sizes, period_s=0.1, samples=10)
-    assert set(plan) == {s.name for s in graph.services}
+    ran = {"simulator", "odometry", "features", "sta", "kf", "fusion", "controller"}
+    plan = bare_plan(graph, sizes, period_s=0.1, samples=10, only=ran)
+    assert set(plan) == ran  # the processes the real run started, no other
     assert plan["simulator"]["source"] == {"period_s": 0.1, "samples": 10}
     assert [n for n, p in plan.items() if p["source"]] == ["simulator"]
     assert set(plan["sta"]["waits"]) == {keys.scan(), keys.pose()}
@@ -71,10 +72,9 @@ def test_realtime_runs_the_graph_and_the_bare_graph_side_by_side() -> None:
         assert set(side["rss_mb"]) == processes
         assert all(v > 0 for v in side["rss_mb"].values())
     assert set(rt["per_process"]) == processes
-    # The classifier's and fusion's compute as their nodes timed it, in the same window; the
-    # rest (here only what the test passed) from the in-process run.
-    assert rt["compute_source"] == {"kf": "node", "fusion": "node"}
-    assert rt["per_process"]["kf"]["compute_ms"] is not None
+    assert rt["per_process"]["kf"]["compute_ms"] == 0.1  # the in-process figure passed in
+    assert rt["per_process"]["kf"]["overhead_ms"] is not None
+    assert set(rt["graph"]["compute_p99_ms"]) == {"kf", "fusion"}  # as the nodes report it
     assert {"sim/scan", "map/points", "perception/kf/objects", "control/cmd_vel"} <= set(
         rt["payload_bytes"])
     swap = rt["swap"]
