@@ -38,6 +38,7 @@ from deploy.graph import DEFAULT_GRAPH, ServiceSpec, load_graph
 from deploy.launch_file import CLASSIFIER_PREFIX
 from deploy.run_plan import check_classifier
 from protocol import keys
+from transport.auth import Identity
 from transport.session import client_session
 
 
@@ -52,8 +53,9 @@ class AddRequest:
 
 
 def resolve(what: str, connect: str, robot: str, graph_path: Path = DEFAULT_GRAPH,
-            scenario: Path | None = None) -> AddRequest:
-    """The command for ``--add WHAT``; ValueError naming what is wrong."""
+            scenario: Path | None = None, secure: Path | None = None) -> AddRequest:
+    """The command for ``--add WHAT``; ValueError naming what is wrong. `secure`: the
+    service authenticates as itself from that secrets directory (docs/security.md)."""
     keys.robot_prefix(robot)
     graph = load_graph(graph_path)
     if what.startswith(CLASSIFIER_PREFIX):
@@ -81,7 +83,8 @@ def resolve(what: str, connect: str, robot: str, graph_path: Path = DEFAULT_GRAP
         extra = spec.command_args(**values)
     except KeyError as exc:
         raise ValueError(f"--add {what}: its arguments need --{exc.args[0]}") from exc
-    argv = (sys.executable, "-m", spec.module, "--connect", connect, "--robot", robot, *extra)
+    argv = (sys.executable, "-m", spec.module, "--connect", connect, "--robot", robot,
+            *(("--secure", str(secure)) if secure is not None else ()), *extra)
     return AddRequest(spec, argv)
 
 
@@ -118,10 +121,11 @@ def stop_process(proc: subprocess.Popen[Any], grace_s: float) -> bool:
 
 def launch_add(request: AddRequest, connect: str, robot: str, detach: bool = False,
                log_file: Path | None = None, start_timeout_s: float = 60.0,
-               grace_s: float = 5.0) -> int:
-    """Start `request`'s service; see the module doc for the exit status."""
+               grace_s: float = 5.0, identity: Identity | None = None) -> int:
+    """Start `request`'s service; see the module doc for the exit status. `identity`: who
+    this command is on a secured router (an operator, to see the tokens)."""
     name = request.spec.name
-    session = client_session(connect)
+    session = client_session(connect, identity=identity)
     proc: subprocess.Popen[Any] | None = None
     log: IO[str] | None = None
     old_term = None

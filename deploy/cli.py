@@ -39,6 +39,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "ros2": ("deploy.ros2_cli", "ROS 2: the bridge over rmw_zenoh (dynobs ros2 bridge)"),
     "launch": ("deploy.launch", "start this host's share of a launch file, or attach a service "
                "to a running pipeline"),
+    "secrets": ("deploy.secrets", "make the identities of a secured deployment"),
 }
 """Command -> (the module that defines it, its one-line help for ``dynobs --help``).
 ``tests/deploy/test_cli.py`` checks each line against the module's own parser."""
@@ -74,8 +75,8 @@ def format_message(key: str, payload: bytes) -> str:
 def echo(args: argparse.Namespace) -> int:
     import queue
 
+    from deploy.secure import operator_session
     from protocol import keys
-    from transport.session import client_session
 
     expr = keys.full_key(args.keyexpr, args.robot)
     inbox: queue.Queue[tuple[str, bytes]] = queue.Queue(maxsize=10_000)
@@ -85,7 +86,7 @@ def echo(args: argparse.Namespace) -> int:
         with contextlib.suppress(queue.Full):
             inbox.put_nowait((str(sample.key_expr), sample.payload.to_bytes()))
 
-    session = client_session(args.connect)
+    session = operator_session(args, args.robot, "echo")
     try:
         session.declare_subscriber(expr, on_sample)
         shown = 0
@@ -128,10 +129,11 @@ def _service_of_admin_key(key: str) -> str:
 
 
 def status(args: argparse.Namespace) -> int:
+    from deploy.secure import operator_session
     from protocol import keys
-    from transport.session import alive_services, client_session, query_json
+    from transport.session import alive_services, query_json
 
-    session = client_session(args.connect)
+    session = operator_session(args, args.robot, "status")
     try:
         names = alive_services(session, args.robot, timeout_s=args.timeout_s)
         replies = query_json(session, keys.admin("*", "status", args.robot), args.timeout_s)
@@ -175,6 +177,7 @@ def status(args: argparse.Namespace) -> int:
 
 
 def _add_echo(sub: Any) -> None:
+    from deploy.secure import add_secure_arguments
     from protocol import keys
     from transport.config import DEFAULT_ROUTER_ENDPOINT
 
@@ -183,10 +186,12 @@ def _add_echo(sub: Any) -> None:
     p.add_argument("--connect", default=DEFAULT_ROUTER_ENDPOINT, metavar="ENDPOINT")
     p.add_argument("--robot", default=keys.DEFAULT_ROBOT)
     p.add_argument("--count", type=int, default=None, help="stop after N messages")
+    add_secure_arguments(p)
     p.set_defaults(func=echo)
 
 
 def _add_status(sub: Any) -> None:
+    from deploy.secure import add_secure_arguments
     from protocol import keys
     from transport.config import DEFAULT_ROUTER_ENDPOINT
 
@@ -197,6 +202,7 @@ def _add_status(sub: Any) -> None:
     p.add_argument("--json", action="store_true")
     p.add_argument("--config", action="store_true",
                    help="also each service's effective config, by its --set names")
+    add_secure_arguments(p)
     p.set_defaults(func=status)
 
 
@@ -280,9 +286,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(func(args) or 0)
     except Exception as exc:
-        from transport.session import is_transport_error
+        from transport.session import CredentialsRefused, is_transport_error
 
         if not is_transport_error(exc):
             raise
         print(f"dynobs {args.command}: {exc}", file=sys.stderr)
-        return 1
+        return 2 if isinstance(exc, CredentialsRefused) else 1  # --secure: bad credentials

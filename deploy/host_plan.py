@@ -24,6 +24,7 @@ from deploy.launch_file import (
     proto_port,
 )
 from deploy.run_plan import RunOptions, check_classifier, command_for, connect_endpoint, plan
+from deploy.secure import secure_host_router
 from deploy.tls import TlsError, check_files
 from sim.scenario import load_scenario
 from transport.config import TlsFiles, host_router
@@ -66,10 +67,11 @@ class HostPlan:
 
 def plan_host(launch: LaunchFile, host: str | None = None, scenario: Path | None = None,
               connect: Sequence[str] = (), graph_path: Path = DEFAULT_GRAPH,
-              check_methods: bool = True) -> HostPlan:
+              check_methods: bool = True, secure: Path | None = None) -> HostPlan:
     """Host `host`'s share of `launch`; `scenario` overrides the file's, `connect` adds
     router endpoints. `check_methods`: build this host's classifiers once (a missing weight
-    file fails here, not as a dead process); the other hosts' are only named here."""
+    file fails here, not as a dead process); the other hosts' are only named here.
+    `secure`: the secrets directory of a secured launch (deploy/secure.py; SecretsError)."""
     spec = launch.host(host)
     extra = tuple(check_endpoint(e, "--connect", "endpoint") for e in connect)
     tls_files: TlsFiles | None = None
@@ -115,6 +117,7 @@ def plan_host(launch: LaunchFile, host: str | None = None, scenario: Path | None
         with_services=opted,
         score=launch.score,
         params={name: dict(table) for name, table in launch.params.items()},
+        secure=secure,
     )
     try:
         g, warnings = plan(graph, opts, list(launch.methods), scene)
@@ -130,5 +133,9 @@ def plan_host(launch: LaunchFile, host: str | None = None, scenario: Path | None
     local = tuple(s for s in g.services if s.name in spec.service_names)
     connect_to = tuple(dict.fromkeys((*spec.connect, *extra)))
     listen = (*spec.listen, launch.tls.local) if launch.tls is not None else spec.listen
-    return HostPlan(launch, spec, g, local, opts,
-                    host_router(listen, connect_to, tls=tls_files), tuple(warnings))
+    router = host_router(listen, connect_to, tls=tls_files)
+    if secure is not None:  # identities and the graph's access control (docs/security.md)
+        router = secure_host_router(router, opts, g, spec.name, [s.name for s in local],
+                                    [h.name for h in launch.hosts if h is not spec],
+                                    launch.tls is not None)
+    return HostPlan(launch, spec, g, local, opts, router, tuple(warnings))

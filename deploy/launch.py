@@ -53,6 +53,7 @@ from deploy.host_plan import HostPlan, plan_host
 from deploy.launch_file import LAUNCHER_PREFIX, SIMULATOR, load_launch
 from deploy.launcher import report_end
 from deploy.run_plan import process_specs, scored_methods
+from deploy.secure import UNSECURED, add_secure_arguments, identity_from, secured_note
 from deploy.status import status_line
 from deploy.supervisor import ServiceFailed, Supervisor, say, warn
 from protocol import keys
@@ -231,7 +232,8 @@ def _recorder_for(plan_: HostPlan) -> Recorder | None:
     scene = load_scenario(plan_.opts.scenario)
     accumulator = RunAccumulator(scene.name, scene.samples, tuple(scored_methods(plan_.graph)),
                                  float(scene.robot.radius))
-    recorder = Recorder(accumulator, plan_.local_endpoint, plan_.launch.robot)
+    recorder = Recorder(accumulator, plan_.local_endpoint, plan_.launch.robot,
+                        secrets=plan_.opts.secure)
     recorder.__enter__()
     return recorder
 
@@ -243,7 +245,9 @@ def _banner(plan_: HostPlan) -> str:
             f"({', '.join(s.name for s in plan_.local)}), "
             f"{'realtime' if launch.realtime else 'lockstep'}, router listening on "
             f"{', '.join(plan_.router['listen/endpoints'])}, connecting to {peers}"
-            + (" (mutual TLS)" if launch.tls is not None else ""))
+            + (" (mutual TLS)" if launch.tls is not None else "")
+            + ", " + (secured_note(plan_.opts.secure) if plan_.opts.secure is not None
+                      else UNSECURED))
 
 
 def launch_host(plan_: HostPlan, start_timeout_s: float = 60.0, peer_timeout_s: float = 600.0,
@@ -334,7 +338,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             launch = load_launch(args.launch_file, args.graph)
             host_plan = plan_host(launch, args.host, args.scenario, args.connect or (),
-                                  args.graph)
+                                  args.graph, secure=args.secure)
         except Exception as exc:
             warn(f"dynobs launch: {exc}")
             return 2
@@ -355,13 +359,18 @@ def run(args: argparse.Namespace) -> int:
         return 2
     connect = connects[0]
     robot = args.robot or keys.DEFAULT_ROBOT
+    if args.secure is not None and not args.secure.is_dir():
+        warn(f"dynobs launch --add: --secure {args.secure}: give the secrets directory (the "
+             "service authenticates as itself from it)")
+        return 2
+    identity = identity_from(args, robot, "launch")  # the operator: sees the tokens
     try:
-        request = resolve(args.add, connect, robot, args.graph, args.scenario)
+        request = resolve(args.add, connect, robot, args.graph, args.scenario, args.secure)
     except Exception as exc:
         warn(f"dynobs launch: {type(exc).__name__}: {exc}")
         return 2
-    return launch_add(request, connect, robot, detach=args.detach,
-                      log_file=args.log, start_timeout_s=args.start_timeout_s)
+    return launch_add(request, connect, robot, detach=args.detach, log_file=args.log,
+                      start_timeout_s=args.start_timeout_s, identity=identity)
 
 
 def add_parser(subparsers: Any) -> None:
@@ -394,6 +403,7 @@ def add_parser(subparsers: Any) -> None:
                    help="with --make-certs: the hosts and the addresses the others reach "
                         "them at (subjectAltName); a bare NAME takes LAUNCH.toml's address")
     p.add_argument("--graph", type=Path, default=DEFAULT_GRAPH)
+    add_secure_arguments(p)  # a launch file: the secrets DIR; --add: also its operator
     p.add_argument("--start-timeout-s", type=float, default=60.0,
                    help="how long this host's services may take to come up")
     p.add_argument("--peer-timeout-s", type=float, default=600.0,

@@ -73,6 +73,7 @@ from deploy.run_plan import (
     process_specs,
     scored_methods,
 )
+from deploy.secure import UNSECURED, run_router, secured_note
 from deploy.status import counts_table, status_line
 from deploy.supervisor import (
     ServiceFailed,
@@ -82,7 +83,7 @@ from deploy.supervisor import (
 )
 from protocol import keys
 from transport.config import DEFAULT_ROUTER_ENDPOINT
-from transport.session import alive_services, query_json, router_session
+from transport.session import alive_services, open_session, query_json
 
 if TYPE_CHECKING:
     from deploy.recorder import Recorder
@@ -170,7 +171,8 @@ def _scoring_recorder(opts: RunOptions, scenario: Scenario, g: Graph) -> Recorde
 
     accumulator = RunAccumulator(scenario.name, scenario.samples, tuple(scored_methods(g)),
                                  float(scenario.robot.radius))
-    recorder = Recorder(accumulator, connect_endpoint(opts.listen), opts.robot)
+    recorder = Recorder(accumulator, connect_endpoint(opts.listen), opts.robot,
+                        secrets=opts.secure)
     recorder.__enter__()
     return recorder
 
@@ -215,12 +217,18 @@ def execute(opts: RunOptions) -> RunOutcome:
     if isinstance(prepared, RunOutcome):
         return prepared
     scenario, methods, g = prepared
+    try:
+        router = run_router(opts, g)  # plain, or secured by --secure DIR (docs/security.md)
+    except ValueError as exc:  # transport.auth.SecretsError: a missing identity, a bad file
+        warn(f"error: {exc}")
+        return RunOutcome(2)
     source = opts.bag.path.name if opts.bag else opts.scenario.name
     say(f"dynobs run: {source}, methods {', '.join(methods) or 'none'}, "
         f"{'realtime' if opts.realtime else 'lockstep'}, "
         f"{'closed' if any(s.name == 'controller' for s in g.services) else 'open'} loop, "
-        f"router {opts.listen}")
-    session = router_session(opts.listen)
+        f"router {opts.listen}, "
+        f"{secured_note(opts.secure) if opts.secure is not None else UNSECURED}")
+    session = open_session(router)
     sup = Supervisor(lambda: alive_services(session, opts.robot, timeout_s=0.5),
                      width=max(len(s.name) for s in g.services))
     interrupted = finished = False
@@ -327,6 +335,9 @@ def add_parser(subparsers: Any) -> None:
                    help="a config field of one service, e.g. features.min_beams=3, "
                         "mba.pemd.crossing_px=12, fusion.node.deadline_s=0.2 (repeatable; "
                         "after the graph's [params])")
+    p.add_argument("--secure", type=Path, default=None, metavar="DIR",
+                   help="identities and default-deny access control from this secrets "
+                        "directory (dynobs secrets init DIR; docs/security.md)")
     p.set_defaults(func=run_from_args)
 
 
@@ -360,6 +371,7 @@ def run_from_args(args: argparse.Namespace) -> int:
             with_services=tuple(args.with_services),
             params=parse_service_sets(args.set),
             bag=_bag_config(args),
+            secure=args.secure,
         )
     except ValueError as exc:
         say(f"error: {exc}", sys.stderr)

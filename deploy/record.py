@@ -64,6 +64,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import IO, Any
 
+from deploy.secure import add_secure_arguments, identity_from
 from protocol import keys
 from services.runtime import Node, NodeConfig, Received
 from transport.config import DEFAULT_ROUTER_ENDPOINT
@@ -292,17 +293,19 @@ def read_recording(path: Path) -> Iterator[RecordedMessage]:
 def record(path: Path, connect: str, robot: str, keyexpr: str | None = None,
            duration_s: float | None = None, count: int | None = None,
            stop: threading.Event | None = None, handle_signals: bool = True,
-           foxglove: Any = None, also: Any = None) -> dict[str, int]:
+           foxglove: Any = None, also: Any = None, secrets: Path | None = None,
+           identity: str | None = None) -> dict[str, int]:
     """Record into `path` until `stop` is set, SIGINT/SIGTERM (with `handle_signals`, in the
     main thread), `duration_s` passed or `count` messages were written; returns the messages
     written per key. ``OSError`` if `path` cannot be created, :class:`TransportError` if the
     router cannot be reached (checked first: an existing file is then left alone).
     `foxglove` (a ``Units``) adds the Foxglove channels; `also` (a ``Ros2Bag``) gets every
-    message too."""
+    message too. `secrets`/`identity`: authenticate as that identity (--secure)."""
     stop = stop if stop is not None else threading.Event()
     expr = keyexpr if keyexpr is not None else f"{keys.robot_prefix(robot)}/**"
     settings = {"file": path, "keyexpr": expr, "duration_s": duration_s, "count": count}
-    node = Node(SERVICE, NodeConfig(robot=robot, connect=(connect,)), config=settings,
+    conf = NodeConfig(robot=robot, connect=(connect,), secrets=secrets, identity=identity)
+    node = Node(SERVICE, conf, config=settings,
                 handle_signals=handle_signals, never_drop=True)
     with node, McapLog(path, robot, expr, foxglove) as log:
         written = 0
@@ -390,9 +393,12 @@ def run_record(args: argparse.Namespace) -> int:
     keyexpr = None
     if args.key is not None:
         keyexpr = keys.full_key(args.key, args.robot)
+    ident = identity_from(args, args.robot, "record")  # --secure: exit 2 if unusable
     try:
         counts = record(path, args.connect, args.robot, keyexpr, args.duration_s, args.count,
-                        foxglove=units, also=bag)
+                        foxglove=units, also=bag,
+                        secrets=ident.path if ident is not None else None,
+                        identity=ident.name if ident is not None else None)
     except OSError as exc:
         print(f"dynobs record: cannot write {path}: {exc.strerror or exc}", file=sys.stderr)
         return 2
@@ -423,6 +429,7 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
 
     add_ros2_arguments(p)
     p.add_argument("--count", type=int, default=None, help="stop after N messages")
+    add_secure_arguments(p)
     p.set_defaults(func=_run_with_default_file)
 
 

@@ -38,6 +38,7 @@ import math
 import time
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from types import TracebackType
 from typing import Any
 
@@ -49,6 +50,7 @@ from services.convert import reported_to_detection, track_to_detection, truth_fr
 from services.runtime import Node, NodeConfig
 from services.types import Detection
 from sim.geometry import signed_distance_circle, signed_distance_polygon
+from transport.auth import OBSERVER
 
 SERVICE = "recorder"
 """The recorder's liveliness name: ``alive/recorder``; pass it to the launcher's wait_for."""
@@ -232,7 +234,9 @@ class Recorder:
         endpoint: str,
         robot: str = keys.DEFAULT_ROBOT,
         service: str = SERVICE,
+        secrets: Path | None = None,
     ) -> None:
+        """`secrets`: authenticate as the observer of that secrets directory (--secure)."""
         keys.alive(service, robot)  # a bad name fails here, not after the session opened
         self.accumulator = accumulator
         self.endpoint = endpoint
@@ -240,7 +244,9 @@ class Recorder:
         self.service = service
         settings = {"scenario": accumulator.scenario, "samples": accumulator.samples,
                     "methods": accumulator.methods}
-        self._node = Node(service, NodeConfig(robot=robot, connect=(endpoint,)),
+        conf = NodeConfig(robot=robot, connect=(endpoint,), secrets=secrets,
+                          identity=OBSERVER if secrets is not None else None)
+        self._node = Node(service, conf,
                           config=settings, handle_signals=False, never_drop=True)
 
     def __enter__(self) -> Recorder:

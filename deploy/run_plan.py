@@ -122,6 +122,10 @@ class RunOptions:
     file's ``[params.SERVICE]``, ``dynobs run --set SERVICE.FIELD=VALUE``)."""
     bag: BagConfig | None = None
     """Play this recording instead of simulating `scenario` (``--bag``; deploy/bag_run.py)."""
+    secure: Path | None = None
+    """``--secure DIR``: a secrets directory (``dynobs secrets init``); the router admits only
+    its identities and applies the graph's access control, each service authenticates as
+    itself (deploy/secure.py, docs/security.md). None: the unsecured default."""
 
     def __post_init__(self) -> None:
         for name, table in self.params.items():
@@ -204,6 +208,8 @@ def run_settings(opts: RunOptions, g: Graph) -> dict[str, Any]:
 def command_for(spec: ServiceSpec, opts: RunOptions, g: Graph) -> list[str]:
     """How `spec` is started in a run of `g` with `opts` (see the module docstring)."""
     argv = [sys.executable, "-m", spec.module, "--connect", opts.listen, "--robot", opts.robot]
+    if opts.secure is not None:  # each service authenticates as itself (docs/security.md)
+        argv += ["--secure", str(opts.secure)]
     argv += spec.command_args(scenario=str(opts.scenario))
     settings = run_settings(opts, g)
     argv += to_set_args({name: settings[setting] for name, setting in spec.run_params
@@ -267,7 +273,9 @@ def observer_specs(opts: RunOptions) -> list[ProcessSpec]:
     """``--record`` and ``--viz``: processes outside the graph, stopped first with SIGINT so
     that the file is finished and the last sample shown."""
     endpoint = connect_endpoint(opts.listen)
-    common = ("--connect", endpoint, "--robot", opts.robot)
+    common: tuple[str, ...] = ("--connect", endpoint, "--robot", opts.robot)
+    if opts.secure is not None:
+        common += ("--secure", str(opts.secure), "--identity", "observer")
     specs = []
     if opts.record is not None:
         from deploy.record import SERVICE as RECORD

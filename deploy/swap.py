@@ -23,9 +23,9 @@ import time
 from pathlib import Path
 from typing import Any
 
+from deploy.secure import add_secure_arguments, operator_session
 from protocol import keys
 from transport.config import DEFAULT_ROUTER_ENDPOINT
-from transport.session import client_session
 
 SWAP_TIMEOUT_S = 15.0
 """Building a classifier may import torch and read weights on a busy host."""
@@ -89,9 +89,12 @@ def token_gone(session: Any, robot: str, service: str, timeout_s: float) -> bool
         time.sleep(0.1)
 
 
-def _no_reply(what: str, robot: str, service: str, connect: str) -> int:
+def _no_reply(what: str, robot: str, service: str, connect: str, secure: bool = False) -> int:
+    # Under --secure the router drops a control query of an identity that may not send it.
+    hint = ("; under --secure only an operator identity may swap or stop, the router drops "
+            "the query of any other") if secure else ""
     print(f"dynobs {what}: no service {service!r} of robot {robot} answers at {connect} "
-          f"(is it running? see dynobs status {robot})", file=sys.stderr)
+          f"(is it running? see dynobs status {robot}{hint})", file=sys.stderr)
     return 1
 
 
@@ -99,14 +102,14 @@ def run_swap(args: argparse.Namespace) -> int:
     if args.to is None and args.weights is None:
         print("dynobs swap: give --to METHOD and/or --weights FILE", file=sys.stderr)
         return 2
-    session = client_session(args.connect)
+    session = operator_session(args, args.robot, "swap")
     try:
         replies = request_swap(session, args.robot, args.method, args.to, args.weights,
                                args.timeout_s)
     finally:
         session.close()
     if not replies:
-        return _no_reply("swap", args.robot, args.method, args.connect)
+        return _no_reply("swap", args.robot, args.method, args.connect, args.secure is not None)
     failed = False
     for reply in replies.values():
         if reply.get("ok"):
@@ -122,11 +125,12 @@ def run_swap(args: argparse.Namespace) -> int:
 
 
 def run_stop(args: argparse.Namespace) -> int:
-    session = client_session(args.connect)
+    session = operator_session(args, args.robot, "stop")
     try:
         replies = request_stop(session, args.robot, args.service, args.timeout_s)
         if not replies:
-            return _no_reply("stop", args.robot, args.service, args.connect)
+            return _no_reply("stop", args.robot, args.service, args.connect,
+                             args.secure is not None)
         errors = [r["error"] for r in replies.values() if "error" in r]
         for error in errors:
             print(f"dynobs stop: {args.service}: {error}", file=sys.stderr)
@@ -154,6 +158,7 @@ def add_parser(subparsers: Any) -> None:
                    help="call load_weights(FILE) on the (new) classifier")
     p.add_argument("--connect", default=DEFAULT_ROUTER_ENDPOINT, metavar="ENDPOINT")
     p.add_argument("--timeout-s", type=float, default=SWAP_TIMEOUT_S)
+    add_secure_arguments(p)
     p.set_defaults(func=run_swap)
 
     p = subparsers.add_parser("stop", help="ask a running service to exit cleanly",
@@ -163,4 +168,5 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("service", help="service name (a classifier's current method)")
     p.add_argument("--connect", default=DEFAULT_ROUTER_ENDPOINT, metavar="ENDPOINT")
     p.add_argument("--timeout-s", type=float, default=5.0)
+    add_secure_arguments(p)
     p.set_defaults(func=run_stop)

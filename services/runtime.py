@@ -56,6 +56,7 @@ import numpy as np
 import zenoh
 
 from protocol import Message, ProtocolError, decode, encode, keys
+from transport.auth import load_identity
 from transport.config import DEFAULT_LEASE_MS, DEFAULT_ROUTER_ENDPOINT, Mode, profile
 from transport.session import open_session
 
@@ -80,6 +81,11 @@ class NodeConfig:
     """Transport lease; a dead process is noticed after about this long."""
     inbox_size: int = 4096
     """Samples buffered between Zenoh's threads and the node loop; overflow is counted."""
+    secrets: Path | None = None
+    """``--secure``: a secrets directory or one identity file (transport.auth); the session
+    authenticates as :attr:`identity`. None: an unsecured session (docs/security.md)."""
+    identity: str | None = None
+    """The identity's name under `secrets`; None = the node's service name."""
 
     def __post_init__(self) -> None:
         keys.robot_prefix(self.robot)  # raises ValueError naming the robot id
@@ -92,8 +98,14 @@ class NodeConfig:
         if self.inbox_size <= 0:
             raise ValueError(f"inbox_size: must be positive, got {self.inbox_size}")
 
-    def zenoh_fragments(self) -> dict[str, Any]:
-        return profile(self.mode, self.connect, self.listen, self.lease_ms)
+    def zenoh_fragments(self, service: str | None = None) -> dict[str, Any]:
+        """The session's fragments; under `secrets`, with the credentials of
+        :attr:`identity` (default `service`) of :attr:`robot` (SecretsError if missing)."""
+        frag = profile(self.mode, self.connect, self.listen, self.lease_ms)
+        if self.secrets is not None:
+            name = self.identity or service
+            frag.update(load_identity(self.secrets, self.robot, name).client_fragments())
+        return frag
 
 
 def add_node_arguments(parser: argparse.ArgumentParser) -> None:
@@ -110,6 +122,19 @@ def add_node_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--robot", default=keys.DEFAULT_ROBOT, help="robot id (default r1)")
     parser.add_argument("--lease-ms", type=int, default=DEFAULT_LEASE_MS)
     parser.add_argument("--log-level", default="INFO")
+    parser.add_argument("--secure", type=_existing_path, default=None, metavar="DIR",
+                        help="authenticate with an identity of this secrets directory (or "
+                             "this identity file); docs/security.md")
+    parser.add_argument("--identity", default=None, metavar="NAME",
+                        help="with --secure: the identity's name (default: the service's)")
+
+
+def _existing_path(text: str) -> Path:
+    path = Path(text).expanduser()
+    if not path.exists():
+        raise argparse.ArgumentTypeError(f"no secrets directory or identity file {path} "
+                                         "(dynobs secrets init DIR makes one)")
+    return path
 
 
 def node_config_from_args(args: argparse.Namespace) -> NodeConfig:
@@ -122,6 +147,8 @@ def node_config_from_args(args: argparse.Namespace) -> NodeConfig:
         connect=connect,
         listen=tuple(args.listen or ()),
         lease_ms=args.lease_ms,
+        secrets=getattr(args, "secure", None),
+        identity=getattr(args, "identity", None),
     )
 
 
@@ -378,7 +405,7 @@ class Node:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 self._old_handlers[sig] = signal.signal(sig, self._on_signal)
         try:
-            self.session = open_session(self.conf.zenoh_fragments())
+            self.session = open_session(self.conf.zenoh_fragments(self.service))
             self._started = time.monotonic()
             self.add_admin("status", lambda _req: self.status())
             self.add_admin("config", lambda _req: self._config_json)

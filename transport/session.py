@@ -13,17 +13,59 @@ instead of a traceback::
 from __future__ import annotations
 
 import json
+import re
+import socket
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import zenoh
 
 from protocol import keys
+from transport.auth import USER_KEY
 from transport.config import DEFAULT_LEASE_MS, profile, to_zenoh
+
+if TYPE_CHECKING:
+    from transport.auth import Identity
 
 
 class TransportError(RuntimeError):
     """A Zenoh session could not be opened; the message names the endpoints."""
+
+
+class CredentialsRefused(TransportError):
+    """A router that is up refused this session's identity (``--secure``): a wrong password,
+    or an identity the router's secrets directory does not hold (docs/security.md)."""
+
+
+_TCP_LIKE = re.compile(r"^(tcp|tls)/(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.\-]+):(\d+)")
+
+
+def _reachable(endpoint: str, timeout_s: float = 1.0) -> bool:
+    """Whether something accepts TCP connections at `endpoint` (tcp/ or tls/ only)."""
+    m = _TCP_LIKE.match(endpoint)
+    if m is None:
+        return False
+    try:
+        with socket.create_connection((m.group(2).strip("[]"), int(m.group(3))), timeout_s):
+            return True
+    except OSError:
+        return False
+
+
+def _refusal(fragments: Mapping[str, Any]) -> str | None:
+    """Why a router that is up refused a client of `fragments`, or None when none is up."""
+    if fragments.get("mode") != "client":
+        return None
+    up = [e for e in fragments.get("connect/endpoints") or [] if _reachable(e)]
+    if not up:
+        return None
+    user = fragments.get(USER_KEY)
+    if user is None:
+        return (f"the router at {', '.join(up)} is up but refused the session: a secured "
+                "router admits only identities of its secrets directory (give --secure)")
+    return (f"the router at {', '.join(up)} refused identity {user}: a wrong password, or "
+            "an identity its secrets directory does not hold (was it made after the router "
+            "started, or for another directory?)")
 
 
 def _where(fragments: Mapping[str, Any]) -> str:
@@ -43,13 +85,22 @@ def open_session(fragments: Mapping[str, Any]) -> Any:
     try:
         return zenoh.open(to_zenoh(fragments))
     except zenoh.ZError as exc:
-        raise TransportError(f"cannot open a Zenoh session ({_where(fragments)}): {exc}") from exc
+        refusal = _refusal(fragments)
+        if refusal is not None and USER_KEY in fragments:
+            raise CredentialsRefused(f"cannot open a Zenoh session: {refusal}") from exc
+        why = refusal or str(exc)
+        raise TransportError(f"cannot open a Zenoh session ({_where(fragments)}): {why}") from exc
 
 
-def client_session(connect: str | Sequence[str], lease_ms: int = DEFAULT_LEASE_MS) -> Any:
-    """A client of the router(s) at `connect`: what every operator command opens."""
+def client_session(connect: str | Sequence[str], lease_ms: int = DEFAULT_LEASE_MS,
+                   identity: Identity | None = None) -> Any:
+    """A client of the router(s) at `connect`: what every operator command opens; with
+    `identity`, authenticated as it (a secured router, docs/security.md)."""
     endpoints = [connect] if isinstance(connect, str) else list(connect)
-    return open_session(profile("client", connect=endpoints, lease_ms=lease_ms))
+    fragments = profile("client", connect=endpoints, lease_ms=lease_ms)
+    if identity is not None:
+        fragments.update(identity.client_fragments())
+    return open_session(fragments)
 
 
 def router_session(listen: str | Sequence[str], lease_ms: int = DEFAULT_LEASE_MS) -> Any:

@@ -49,6 +49,11 @@ Choices of this adapter:
   installed it, and the loop is the only place where that happens between samples.
 - Swapping to a method whose token ``alive/{new}`` is already present is refused: two
   processes publishing ``perception/{new}/objects`` would double its votes in fusion.
+- Under ``--secure DIR`` (docs/security.md) each Node authenticates as the method it runs:
+  the new Node of a swap to OTHER opens its session with OTHER's identity from DIR, which
+  the router's access control lets declare ``alive/OTHER`` and put
+  ``perception/OTHER/objects`` (and nothing of the old method). Without OTHER's identity in
+  DIR (or with ``--secure FILE``, one identity) the swap is refused like any other failure.
 """
 
 from __future__ import annotations
@@ -61,7 +66,7 @@ import signal
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -193,7 +198,10 @@ class _Attachment:
         self.method = classifier.name
         self.needed = check_inputs(classifier)
         self.conf = conf
-        self.node = Node(self.method, conf, config=settings(classifier), handle_signals=False)
+        # Under --secure the session authenticates as the method it runs (never another
+        # --identity): each method's identity may declare only its own token and keys.
+        self.node = Node(self.method, replace(conf, identity=None), config=settings(classifier),
+                         handle_signals=False)
         self.part_of: dict[str, str] = {}
         self.joiner: SeqJoiner[Message] = SeqJoiner(self.needed)
         self.last_seq: int | None = None
