@@ -50,8 +50,8 @@ def add_parser(subparsers: Any) -> None:
     )
     p.add_argument("--port", type=int, default=7460,
                    help="loopback port of the bench router (and the next two)")
-    p.add_argument("--pipeline-samples", type=int, default=300,
-                   help="samples of the real-time runs at 10 Hz (default 300)")
+    p.add_argument("--pipeline-samples", type=int, default=None,
+                   help="samples of fig27 for the runs over Zenoh (default its own 130)")
     p.set_defaults(func=run)
 
 
@@ -144,12 +144,22 @@ def run(args: argparse.Namespace) -> int:
     report["cli"] = cli_section(runs=3 if args.quick else 10)
     if not args.no_pipeline:
         from bench.codec import fig27_run
-        from bench.pipeline import pipeline_section
+        from bench.pipeline import per_process, pipeline_section, scene_samples
 
-        compute = fig27_run(four, samples=args.pipeline_samples).compute_ms
+        samples = args.pipeline_samples or scene_samples()
+        before = fig27_run(four, samples=samples).compute_ms
         say(f"pipeline over Zenoh ({', '.join(four)}, fusion, controller) and the bare graph")
         report["pipeline"] = pipeline_section(four, port=args.port, progress=say,
-                                              samples=args.pipeline_samples, compute_ms=compute)
+                                              samples=samples, compute_ms=before)
+        # The in-process compute once more after the runs: the mean of both is what the
+        # overheads subtract, their difference says how much the machine's load moved.
+        after = fig27_run(four, samples=samples).compute_ms
+        rt = report["pipeline"]["realtime"]
+        rt["per_process"] = per_process(rt["graph"], rt["bare"], {
+            k: (before[k] + after[k]) / 2.0 for k in before})
+        for name, p in rt["per_process"].items():
+            if name in before:
+                p["compute_spread_ms"] = round(abs(before[name] - after[name]), 3)
     report["targets"] = _targets(report)
     _print(report)
     if args.json:

@@ -1,9 +1,10 @@
 """The graph over Zenoh beside the bare graph: latency, CPU per sample and memory per process.
 
-Real time, at 10 Hz on a goal-driven scene (fig27, the closed loop): first the real graph,
-``dynobs run --realtime --no-score`` as its own process (the launcher: router and
-supervisor) with every classifier, fusion and the avoidance controller; then, in the same
-bench run, the bare graph (:mod:`bench.bare`): the same processes, keys and payload sizes
+Real time, at 10 Hz on a goal-driven scene (fig27, the closed loop, its own 130 samples:
+after them the robot is at its goal and sees nothing): first the real graph, ``dynobs run
+--realtime --no-score`` as its own process (the launcher: router and supervisor) with
+every classifier, fusion and the avoidance controller; then, in the same bench run, the bare
+graph (:mod:`bench.bare`): the same processes, keys and payload sizes
 (each key's median size in the real run) with no work in them. For each:
 
 - ``e2e_p50_ms``/``e2e_p99_ms``: sample t's ``control/cmd_vel`` receive time minus the stamp
@@ -60,6 +61,13 @@ SWAP_SAMPLES = 40
 """Samples the real-time run goes on after the window, for the swap."""
 LAUNCHER = "launcher"
 CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
+
+
+def scene_samples(scenario: Path = PIPELINE_SCENE) -> int:
+    """The scene's own sample count."""
+    from sim.scenario import load_scenario
+
+    return int(load_scenario(scenario).samples)
 
 
 def _with_samples(scenario: Path, samples: int) -> str:
@@ -428,7 +436,7 @@ def realtime_section(methods: Sequence[str], *, samples: int, port: int,
         "samples": samples,
         "graph": graph,
         "bare": bare,
-        "per_process": _per_process(graph, bare, compute),
+        "per_process": per_process(graph, bare, compute),
         "swap": got.get("during"),
         "payload_bytes": {k.removeprefix(keys.robot_prefix() + "/"): v
                           for k, v in sorted(got["sizes"].items())},
@@ -441,7 +449,7 @@ def _process_of(key: str) -> str:
     return "fusion" if name == "fused" else name
 
 
-def _per_process(graph: Mapping[str, Any], bare: Mapping[str, Any],
+def per_process(graph: Mapping[str, Any], bare: Mapping[str, Any],
                  compute_ms: Mapping[str, float]) -> dict[str, dict[str, float | None]]:
     """Per process: CPU ms per sample in both graphs, the in-process compute, the overhead
     (CPU minus compute) and its ratio to the bare graph's same process."""
@@ -476,16 +484,19 @@ def pipeline_section(
     methods: Sequence[str],
     *,
     port: int = 7460,
-    samples: int = 300,
+    samples: int | None = None,
     compute_ms: Mapping[str, float] | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
-    """The ``pipeline`` part of ``dynobs bench``."""
+    """The ``pipeline`` part of ``dynobs bench``: `samples` of fig27 (default its own 130;
+    past them the robot is at its goal and sees nothing, which measures an idle graph)."""
+    if samples is None:
+        samples = scene_samples()
     if progress:
         progress(f"realtime, {samples} samples at 10 Hz")
     rt = realtime_section(methods, samples=samples, port=port, compute_ms=compute_ms,
                           progress=progress)
     if progress:
         progress("lockstep")
-    ls = lockstep_section(methods, samples=min(samples, 200), port=port + 1)
+    ls = lockstep_section(methods, samples=samples, port=port + 1)
     return {"realtime": rt, "lockstep": ls}
