@@ -22,7 +22,14 @@ from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Circle, Patch  # noqa: E402
 from matplotlib.patches import Polygon as PolygonPatch  # noqa: E402
 
-from protocol import GroundTruth, ObjectReport, PointWindow, Pose, Tracks  # noqa: E402
+from deploy.drawing_parts import (  # noqa: E402
+    describe_method,
+    draw_scan,
+    draw_score,
+    follow,
+    reach_px,
+)
+from protocol import GroundTruth, ObjectReport, PointWindow, Pose, Scan, Tracks  # noqa: E402
 from protocol.messages import TruthObject  # noqa: E402
 
 ARROW_SAMPLES = 5.0
@@ -71,6 +78,8 @@ class SampleFrame:
     reports: dict[str, ObjectReport] = field(default_factory=dict)
     """By method name (``perception/{method}/objects``)."""
     tracks: Tracks | None = None
+    scan: Scan | None = None
+    """The sensor's ranges at this seq (drawn as cones or rays from the robot)."""
 
 
 
@@ -103,6 +112,30 @@ def _truth_object(ax: Axes, obj: TruthObject) -> tuple[float, float] | None:
     ax.annotate(obj.id, (float(cx), float(cy)), fontsize=6, color="#404040", ha="center",
                 va="center", zorder=2)
     return float(cx), float(cy)
+
+
+def _draw_tracks(ax: Axes, tracks: Tracks) -> Any:
+    """Fusion's tracks: a ring per track coloured by label, its id, and an arrow for a
+    dynamic one; the legend handle."""
+    for t in tracks.tracks:
+        color = label_color(t.label)
+        ax.plot(t.position[0], t.position[1], linestyle="", marker="o", markersize=13,
+                markerfacecolor="none", markeredgecolor=color, markeredgewidth=1.6,
+                zorder=7)
+        ax.annotate(str(t.id), (t.position[0], t.position[1]), xytext=(6, 6),
+                    textcoords="offset points", fontsize=6, color=color, zorder=8)
+    # A velocity arrow only where fusion says the object moves: a static track's filtered
+    # velocity is noise, and drawing it would claim a motion the decision denies.
+    moving = [t for t in tracks.tracks if t.label == "dynamic"]
+    if moving:
+        pos = np.asarray([t.position for t in moving], dtype=float)
+        vel = np.asarray([t.velocity for t in moving], dtype=float)
+        ax.quiver(pos[:, 0], pos[:, 1], ARROW_SAMPLES * vel[:, 0],
+                  ARROW_SAMPLES * vel[:, 1], color=DYNAMIC_COLOR, angles="xy",
+                  scale_units="xy", scale=1.0, width=0.004, zorder=8)
+    return Line2D([], [], linestyle="", marker="o", markersize=9, markerfacecolor="none",
+                  markeredgecolor="black", label=f"fused track ({len(tracks.tracks)}; arrow = "
+                                                 f"{ARROW_SAMPLES:g} samples)")
 
 
 def draw_sample(ax: Axes, frame: SampleFrame, title: str,
@@ -141,6 +174,12 @@ def draw_sample(ax: Axes, frame: SampleFrame, title: str,
         x, y, th = frame.truth.robot_pose
         _robot_disc(ax, x, y, th, robot_radius_px, "--", "#606060")
         handles.append(Line2D([], [], color="#606060", linestyle="--", label="robot (truth)"))
+    robot = ((frame.pose.x, frame.pose.y, frame.pose.theta_rad) if frame.pose is not None
+             else frame.truth.robot_pose if frame.truth is not None else None)
+    if frame.scan is not None and robot is not None:
+        scan_handle = draw_scan(ax, frame.scan, *robot)
+        if scan_handle is not None:
+            handles.append(scan_handle)
     markers = method_markers(frame.reports)
     for method in method_order(frame.reports):
         report = frame.reports[method]
@@ -154,28 +193,16 @@ def draw_sample(ax: Axes, frame: SampleFrame, title: str,
                     markeredgewidth=0.4, alpha=0.85, zorder=6)
         handles.append(Line2D([], [], linestyle="", marker=markers[method],
                               markerfacecolor="white", markeredgecolor="black",
-                              label=f"{method} ({len(report.objects)})"))
+                              label=f"{method} ({len(report.objects)}): "
+                                    f"{describe_method(method)}"))
     if frame.tracks is not None and frame.tracks.tracks:
-        for t in frame.tracks.tracks:
-            color = label_color(t.label)
-            ax.plot(t.position[0], t.position[1], linestyle="", marker="o", markersize=13,
-                    markerfacecolor="none", markeredgecolor=color, markeredgewidth=1.6,
-                    zorder=7)
-            ax.annotate(str(t.id), (t.position[0], t.position[1]), xytext=(6, 6),
-                        textcoords="offset points", fontsize=6, color=color, zorder=8)
-        pos = np.asarray([t.position for t in frame.tracks.tracks], dtype=float)
-        vel = np.asarray([t.velocity for t in frame.tracks.tracks], dtype=float)
-        ax.quiver(pos[:, 0], pos[:, 1], ARROW_SAMPLES * vel[:, 0], ARROW_SAMPLES * vel[:, 1],
-                  color=[label_color(t.label) for t in frame.tracks.tracks],
-                  angles="xy", scale_units="xy", scale=1.0, width=0.004, zorder=8)
-        handles.append(Line2D([], [], linestyle="", marker="o", markersize=9,
-                              markerfacecolor="none", markeredgecolor="black",
-                              label=f"fused track ({len(frame.tracks.tracks)}; arrow = "
-                                    f"{ARROW_SAMPLES:g} samples)"))
+        handles.append(_draw_tracks(ax, frame.tracks))
     if frame.reports or (frame.tracks is not None and frame.tracks.tracks):
         handles.append(Patch(color=DYNAMIC_COLOR, label="dynamic"))
         handles.append(Patch(color=STATIC_COLOR, label="static"))
     _finish_axes(ax, title, handles)
+    if robot is not None:  # the picture follows the robot, its sensor's reach around it
+        follow(ax, robot[0], robot[1], reach_px(frame.scan))
     return [h.get_label() for h in handles]
 
 
@@ -258,12 +285,19 @@ def draw_summary(ax: Axes, frames: Sequence[SampleFrame], title: str) -> list[st
     return [h.get_label() for h in handles]
 
 
+def sample_title(scenario: str, seq: int, sample_period_s: float) -> str:
+    """``fig18 - sample 12, t = 1.2 s``: the scenario and the time of the picture."""
+    return f"{scenario} - sample {seq}, t = {seq * sample_period_s:.1f} s"
+
+
 def plot_sample(path: Path, frame: SampleFrame, scenario: str,
-                robot_radius_px: float = DEFAULT_ROBOT_RADIUS_PX) -> Path:
+                robot_radius_px: float = DEFAULT_ROBOT_RADIUS_PX,
+                sample_period_s: float = 0.1) -> Path:
     """Write :func:`draw_sample`'s picture of `frame` to `path` (PNG)."""
     fig, ax = plt.subplots(figsize=(8.0, 6.0))
     try:
-        draw_sample(ax, frame, f"{scenario}/{frame.seq}", robot_radius_px)
+        draw_sample(ax, frame, sample_title(scenario, frame.seq, sample_period_s),
+                    robot_radius_px)
         fig.tight_layout()
         fig.savefig(path, dpi=110)
     finally:
@@ -271,13 +305,17 @@ def plot_sample(path: Path, frame: SampleFrame, scenario: str,
     return path
 
 
-def plot_summary(path: Path, frames: Sequence[SampleFrame], scenario: str) -> Path:
-    """Write :func:`draw_summary`'s picture of the run to `path` (PNG)."""
+def plot_summary(path: Path, frames: Sequence[SampleFrame], scenario: str,
+                 score: Sequence[str] = (), sample_period_s: float = 0.1) -> Path:
+    """Write :func:`draw_summary`'s picture of the run to `path` (PNG), with the `score`
+    table (:func:`deploy.drawing_parts.score_lines`) beside it."""
     fig, ax = plt.subplots(figsize=(8.0, 6.0))
     try:
-        draw_summary(ax, frames, f"{scenario}/summary ({len(frames)} samples)")
+        draw_summary(ax, frames, f"{scenario} - whole run, {len(frames)} samples "
+                                 f"({len(frames) * sample_period_s:.1f} s)")
+        draw_score(ax, score)
         fig.tight_layout()
-        fig.savefig(path, dpi=110)
+        fig.savefig(path, dpi=110, bbox_inches="tight")  # the score box sits outside the axes
     finally:
         plt.close(fig)
     return path

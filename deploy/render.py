@@ -11,12 +11,18 @@ decided at that sample (design §1 data flow, §4 keys):
 - every classifier's detections (``perception/{method}/objects``): one marker shape per
   method, red for ``dynamic``, blue for ``static``;
 - fusion's tracks (``perception/fused/tracks``): a ring per track, coloured by label, with
-  its velocity drawn as the displacement over :data:`ARROW_SAMPLES` samples.
+  its velocity drawn as the displacement over :data:`ARROW_SAMPLES` samples for a dynamic
+  track only (a static one's filtered velocity is noise the decision denies);
+- the sensor (``sim/scan``): each beam with an echo as its cone (a sonar) or ray (a laser)
+  from its sensor on the rim to the echo (:mod:`deploy.drawing_parts`).
 
-Axes are world px with equal aspect (design §3); the title is ``scenario/seq``. Without
-``--seq``/``--every`` the last sample is drawn. A summary PNG of the whole run,
-``{scenario}-summary.png``, is always written: the true and estimated robot paths, each
-obstacle's true path, and every position where fusion reported a dynamic track.
+Axes are world px with equal aspect (design §3), centred on the robot (its estimate, else its
+true pose) and spanning its sensor's reach: the framing follows the robot. The title says the
+scenario, the sample and its time (``--sample-period-s``, default 0.1 s); the legend says what
+each method's marker is. Without ``--seq``/``--every`` the last sample is drawn. A summary PNG
+of the whole run, ``{scenario}-summary.png``, is always written: the true and estimated robot
+paths, each obstacle's true path, every position where fusion reported a dynamic track, and
+the design §7 score of every method and ``fused`` against the recorded ground truth.
 
 Reading goes through :func:`deploy.record.read_recording` and decoding through the one codec
 (:func:`protocol.decode`); the drawing functions (:func:`draw_sample`, :func:`draw_summary`)
@@ -135,10 +141,8 @@ def collect(messages: Iterable[tuple[str, bytes]], robot: str) -> Collected:
         except ProtocolError as exc:
             out.bad.append(f"{key} seq {_seq_of(payload)}: {exc}")
             continue
-        if name == "scan":
-            if msg.sensor_radius > 0:
-                out.robot_radius_px = float(msg.sensor_radius)
-            continue
+        if name == "scan" and msg.sensor_radius > 0:
+            out.robot_radius_px = float(msg.sensor_radius)
         if (key, msg.seq) in seen:
             out.duplicates += 1
             continue
@@ -183,6 +187,33 @@ def _metadata_scenario(path: Path) -> str | None:
     return None
 
 
+def score_of(got: Collected, scenario: str) -> list[str]:
+    """The design §7 score of the recorded run (every method, then ``fused``), as the
+    summary's table; empty without ground truth."""
+    from deploy.drawing import method_order
+    from deploy.drawing_parts import score_lines
+    from deploy.recorder import RunAccumulator
+    from deploy.results import FUSED
+
+    frames = [f for f in got.frames.values() if f.truth is not None]
+    if not frames:
+        return []
+    methods = method_order({m for f in got.frames.values() for m in f.reports})
+    fused = any(f.tracks is not None for f in got.frames.values())
+    acc = RunAccumulator(scenario, max(got.frames) + 1,
+                         (*methods, *([FUSED] if fused else [])), got.robot_radius_px)
+    for f in got.frames.values():
+        if f.truth is not None:
+            acc.add_truth(f.truth)
+        for method, report in f.reports.items():
+            acc.add_report(method, report)
+        if f.tracks is not None:
+            acc.add_tracks(f.tracks)
+    result = acc.result()
+    scores = {m: s.overall.as_dict() for m, s in result.score().items()}
+    return score_lines(scores, result.collisions, result.min_clearance_px)
+
+
 def _safe_name(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.\-]+", "_", text) or "run"
 
@@ -200,6 +231,10 @@ def render(args: argparse.Namespace) -> int:
     err = sys.stderr
     if args.every is not None and args.every < 1:
         print(f"dynobs render: --every must be >= 1, got {args.every}", file=err)
+        return 2
+    if not (args.sample_period_s > 0 and args.sample_period_s < float("inf")):
+        print(f"dynobs render: --sample-period-s must be > 0, got {args.sample_period_s}",
+              file=err)
         return 2
     if not path.exists():
         print(f"dynobs render: {path}: no such file", file=err)
@@ -258,10 +293,10 @@ def render(args: argparse.Namespace) -> int:
     written: list[Path] = []
     for s in seqs:
         written.append(plot_sample(out_dir / f"{stem}-seq{s:05d}.png", got.frames[s], scenario,
-                                   got.robot_radius_px))
+                                   got.robot_radius_px, args.sample_period_s))
     if got.frames:
         written.append(plot_summary(out_dir / f"{stem}-summary.png", list(got.frames.values()),
-                                    scenario))
+                                    scenario, score_of(got, scenario), args.sample_period_s))
     for p in written:
         print(p)
     tail = f", {len(got.bad)} bad messages skipped" if got.bad else ""
@@ -286,4 +321,6 @@ def add_parser(subparsers: Any) -> None:
                    help="the robot to draw (default: the only one recorded)")
     p.add_argument("--scenario", default=None,
                    help="name in the titles (default: from the recording, else the file name)")
+    p.add_argument("--sample-period-s", type=float, default=0.1, metavar="S",
+                   help="seconds per sample, for the time in the titles (default 0.1)")
     p.set_defaults(func=render)

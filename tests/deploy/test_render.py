@@ -294,3 +294,111 @@ def test_two_robots_need_a_choice(tmp_path: Path, capsys: pytest.CaptureFixture[
 def test_bad_every(recording: Path, capsys: pytest.CaptureFixture[str]) -> None:
     code, _, err = _render(capsys, str(recording), "--every", "0")
     assert code == 2 and "--every must be >= 1, got 0" in err
+
+
+# ---------------------------------------------------------------------------- pictures (issue #15)
+
+
+def test_a_sample_picture_has_time_cones_method_legend_and_follows_the_robot(
+        messages: list[tuple[str, bytes]]) -> None:
+    from matplotlib.collections import PatchCollection
+    from matplotlib.quiver import Quiver
+
+    from deploy.drawing import sample_title
+    from deploy.drawing_parts import METHOD_NAMES, reach_px
+
+    assert sample_title("fig3b", 16, 0.1) == "fig3b - sample 16, t = 1.6 s"
+    got = collect(messages, "r1")
+    frame = got.frames[SAMPLES - 1]
+    assert frame.scan is not None and frame.pose is not None and frame.tracks is not None
+    fig, ax = plt.subplots()
+    try:
+        legend = draw_sample(ax, frame, sample_title("fig3b", frame.seq, 0.1))
+        assert ax.get_title() == "fig3b - sample 16, t = 1.6 s"
+        for method in ("sta", "mba", "cba1", "cba2"):
+            n = len(frame.reports[method].objects)
+            assert f"{method} ({n}): {METHOD_NAMES[method]}" in legend
+        # The sonar ring: one cone per beam with an echo, from the rim to the echo.
+        echoes = int(np.isfinite(frame.scan.ranges).sum())
+        cones = [c for c in ax.collections if isinstance(c, PatchCollection)]
+        assert len(cones) == 1 and len(cones[0].get_paths()) == echoes > 0
+        assert f"sonar cone to its echo ({echoes} of 24 beams)" in legend
+        # Centred on the estimated robot, its sonar's reach to every side.
+        half = reach_px(frame.scan)
+        assert np.mean(ax.get_xlim()) == pytest.approx(frame.pose.x)
+        assert np.mean(ax.get_ylim()) == pytest.approx(frame.pose.y)
+        assert np.diff(ax.get_xlim())[0] == pytest.approx(2 * half)
+        # Arrows only for the dynamic tracks.
+        arrows = [c for c in ax.collections if isinstance(c, Quiver)]
+        dynamic = sum(t.label == "dynamic" for t in frame.tracks.tracks)
+        assert sum(q.N for q in arrows) == dynamic
+    finally:
+        plt.close(fig)
+
+
+def test_static_tracks_get_no_velocity_arrow() -> None:
+    from matplotlib.quiver import Quiver
+
+    from protocol import Track, Tracks
+
+    cov = tuple(tuple(float(i == j) for j in range(4)) for i in range(4))
+
+    def track(i: int, label: str) -> Track:
+        return Track(id=i, label=label, confidence=0.9, votes={}, position=(10.0 * i, 0.0),
+                     velocity=(2.0, 1.0), covariance=cov, state="confirmed")
+
+    frame = SampleFrame(seq=3, tracks=Tracks(robot="r1", seq=3, stamp=0.3, tracks=(
+        track(1, "static"), track(2, "dynamic"), track(3, "static"))))
+    fig, ax = plt.subplots()
+    try:
+        draw_sample(ax, frame, "x")
+        arrows = [c for c in ax.collections if isinstance(c, Quiver)]
+        assert [q.N for q in arrows] == [1]
+        assert arrows[0].X[0] == pytest.approx(20.0)  # the dynamic track's
+    finally:
+        plt.close(fig)
+    only_static = SampleFrame(seq=3, tracks=Tracks(robot="r1", seq=3, stamp=0.3, tracks=(
+        track(1, "static"),)))
+    fig, ax = plt.subplots()
+    try:
+        draw_sample(ax, only_static, "x")
+        assert not [c for c in ax.collections if isinstance(c, Quiver)]
+    finally:
+        plt.close(fig)
+
+
+def test_the_summary_carries_the_score(messages: list[tuple[str, bytes]], tmp_path: Path
+                                       ) -> None:
+    from deploy.drawing import plot_summary
+    from deploy.drawing_parts import draw_score
+    from deploy.render import score_of
+    from deploy.results import eval_json
+
+    got = collect(messages, "r1")
+    lines = score_of(got, "fig3b")
+    assert lines[0].split() == ["method", "tp", "fp", "fn", "prec", "rec", "f1", "ttd"]
+    rows = {ln.split()[0]: ln.split() for ln in lines[1:-1]}
+    assert list(rows) == ["sta", "mba", "cba1", "cba2", *sorted(set(rows) - {
+        "sta", "mba", "cba1", "cba2", "fused"}), "fused"]
+    assert lines[-1].endswith("px") and "collisions" in lines[-1]
+    # The same numbers as the run's own scoring (deploy.results, design §7).
+    from deploy.recorder import RunAccumulator
+    from deploy.results import FUSED
+
+    acc = RunAccumulator("fig3b", SAMPLES, tuple(rows), got.robot_radius_px)
+    for f in got.frames.values():
+        acc.add_truth(f.truth)  # type: ignore[arg-type]
+        for m, r in f.reports.items():
+            acc.add_report(m, r)
+        acc.add_tracks(f.tracks)  # type: ignore[arg-type]
+    doc = eval_json([acc.result()], list(rows))
+    for method in rows:
+        assert float(rows[method][6]) == pytest.approx(doc["summary"][method]["f1"], abs=0.0051)
+    assert FUSED in rows
+    fig, ax = plt.subplots()
+    try:
+        draw_score(ax, lines)
+        assert any(t.get_text().startswith("score (design §7)\nmethod") for t in ax.texts)
+    finally:
+        plt.close(fig)
+    _png_ok(plot_summary(tmp_path / "s.png", list(got.frames.values()), "fig3b", lines))
