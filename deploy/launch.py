@@ -397,8 +397,8 @@ def add_parser(subparsers: Any) -> None:
                         "--add: for graph services whose arguments name {scenario}")
     p.add_argument("--make-certs", type=Path, default=None, metavar="DIR",
                    help="make a CA and a certificate per host in DIR for a launch file's "
-                        "[tls] table (with openssl), then exit; hosts from LAUNCH.toml or "
-                        "--hosts")
+                        "[tls] table (with the cryptography package), then exit; hosts "
+                        "from LAUNCH.toml or --hosts")
     p.add_argument("--hosts", default=None, metavar="NAME[=ADDRESS],...",
                    help="with --make-certs: the hosts and the addresses the others reach "
                         "them at (subjectAltName); a bare NAME takes LAUNCH.toml's address")

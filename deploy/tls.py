@@ -4,9 +4,10 @@ A launch file with a ``[tls]`` table (``docs/deploy.md``, "Secure links (TLS)") 
 hosts' routers over ``tls/`` endpoints with mutual authentication: each router presents its
 host's certificate, signed by the launch's own CA, both when it listens and when it connects,
 and accepts only peers whose certificate chains to that CA. :func:`make_certs` creates such
-a CA and one certificate per host with ``openssl`` (a subprocess: no Python crypto package is
-needed); :func:`check_files` is what a launcher runs before it starts anything, so a missing
-or unreadable file is reported by name instead of failing inside ``zenoh.open``.
+a CA and one certificate per host with the ``cryptography`` package (a maintained library; no
+``openssl`` command is needed); :func:`check_files` is what a launcher runs before it starts
+anything, so a missing or unreadable file is reported by name instead of failing inside
+``zenoh.open``.
 
 Keys are EC P-256 (PKCS#8 PEM, which Zenoh's rustls reads). A host certificate carries the
 host's addresses as subjectAltName, because the connecting router checks that the name it
@@ -17,33 +18,40 @@ TLS client (it connects).
 
 from __future__ import annotations
 
+import datetime as dt
 import ipaddress
 import os
 import re
-import secrets
-import shutil
 import stat
-import subprocess
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
+
+from cryptography import x509
+from cryptography.hazmat.primitives import hashes, serialization
+from cryptography.hazmat.primitives.asymmetric import ec
+from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from transport.config import TlsFiles
 
-OPENSSL = "openssl"
+CA_NAME = "dynobs launch CA"
 CA_CERT = "ca.pem"
 CA_KEY = "ca.key"
 CA_DAYS = 3650
 """The CA outlives the host certificates: re-issuing a host's does not touch the others."""
 HOST_DAYS = 825
 """Host certificates last about two years (the longest span common TLS clients accept)."""
-_CURVE = "prime256v1"
+_CURVE = ec.SECP256R1()
+"""EC P-256 (prime256v1), which Zenoh's rustls accepts."""
+_BACKDATE = dt.timedelta(minutes=5)
+"""Certificates are valid from a little before now: a host whose clock is slightly behind
+accepts them at once."""
 _NAME = re.compile(r"^[A-Za-z0-9_\-]+$")
 """A host name as a launch file allows it (it becomes a file name here)."""
 
 
 class TlsError(ValueError):
-    """A certificate file that cannot be used, or a failed ``openssl`` run: says which."""
+    """A certificate file that cannot be used, or a CA that cannot sign: says which."""
 
 
 def host_cert(directory: Path, host: str) -> Path:
@@ -109,55 +117,100 @@ def parse_hosts(items: Sequence[str], known: Mapping[str, Sequence[str]] | None 
     return hosts
 
 
-def _san(addresses: Sequence[str]) -> str:
-    entries: list[str] = []
+def _san(addresses: Sequence[str]) -> list[x509.GeneralName]:
+    """Each address as an IP subjectAltName, or as a DNS name when it is not an IP."""
+    entries: list[x509.GeneralName] = []
     for a in dict.fromkeys(addresses):
         bare = a.strip("[]")
         try:
-            ipaddress.ip_address(bare)
+            entries.append(x509.IPAddress(ipaddress.ip_address(bare)))
         except ValueError:
-            entries.append(f"DNS:{a}")
-        else:
-            entries.append(f"IP:{bare}")
-    return ",".join(entries)
+            entries.append(x509.DNSName(a))
+    return entries
 
 
-def _openssl(args: Sequence[str], cwd: Path) -> None:
-    exe = shutil.which(OPENSSL)
-    if exe is None:
-        raise TlsError(f"{OPENSSL} is not installed (it makes the certificates)")
-    proc = subprocess.run([exe, *args], cwd=cwd, capture_output=True, text=True, timeout=60)
-    if proc.returncode != 0:
-        raise TlsError(f"openssl {args[0]} failed: {proc.stderr.strip() or proc.stdout}")
+def _write_key(path: Path, key: ec.EllipticCurvePrivateKey) -> None:
+    """`key` as unencrypted PKCS#8 PEM into a new file, mode 0600 from its creation."""
+    pem = key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+                            serialization.NoEncryption())
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "wb") as out:
+        out.write(pem)
+    path.chmod(0o600)
 
 
-# A config of our own, so the system's openssl.cnf (its default extensions, its
-# distinguished-name prompts) cannot change what we issue.
-_CNF = """\
-[req]
-distinguished_name = dn
-prompt = no
-[dn]
-CN = {cn}
-[ca_ext]
-basicConstraints = critical,CA:TRUE,pathlen:0
-keyUsage = critical,keyCertSign,cRLSign
-subjectKeyIdentifier = hash
-"""
-_HOST_EXT = """\
-[host_ext]
-basicConstraints = critical,CA:FALSE
-keyUsage = critical,digitalSignature
-extendedKeyUsage = serverAuth,clientAuth
-subjectAltName = {san}
-subjectKeyIdentifier = hash
-authorityKeyIdentifier = keyid
-"""
+def _write_cert(path: Path, cert: x509.Certificate) -> None:
+    path.write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+    path.chmod(0o644)  # certificates are public; only the keys stay 0600
+
+
+def _name(common_name: str) -> x509.Name:
+    return x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, common_name)])
+
+
+def _make_ca(ca_cert: Path, ca_key: Path) -> None:
+    key = ec.generate_private_key(_CURVE)
+    now = dt.datetime.now(dt.UTC)
+    ski = x509.SubjectKeyIdentifier.from_public_key(key.public_key())
+    cert = (x509.CertificateBuilder()
+            .subject_name(_name(CA_NAME)).issuer_name(_name(CA_NAME))
+            .public_key(key.public_key())
+            .serial_number(x509.random_serial_number())
+            .not_valid_before(now - _BACKDATE).not_valid_after(now + dt.timedelta(CA_DAYS))
+            .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+            .add_extension(x509.KeyUsage(digital_signature=False, content_commitment=False,
+                                         key_encipherment=False, data_encipherment=False,
+                                         key_agreement=False, key_cert_sign=True, crl_sign=True,
+                                         encipher_only=False, decipher_only=False),
+                           critical=True)
+            .add_extension(ski, critical=False)
+            .sign(key, hashes.SHA256()))
+    _write_key(ca_key, key)
+    _write_cert(ca_cert, cert)
+
+
+def _load_ca(ca_cert: Path, ca_key: Path) -> tuple[x509.Certificate, Any]:
+    try:
+        cert = x509.load_pem_x509_certificate(ca_cert.read_bytes())
+        key = serialization.load_pem_private_key(ca_key.read_bytes(), password=None)
+    except (OSError, ValueError, TypeError) as exc:
+        raise TlsError(f"cannot use the CA in {ca_cert.parent}: {exc}") from exc
+    return cert, key
+
+
+def _make_host(cert_path: Path, key_path: Path, name: str, addresses: Sequence[str],
+               ca: x509.Certificate, ca_key: Any) -> None:
+    key = ec.generate_private_key(_CURVE)
+    now = dt.datetime.now(dt.UTC)
+    ca_ski = ca.extensions.get_extension_for_class(x509.SubjectKeyIdentifier).value
+    cert = (x509.CertificateBuilder()
+            .subject_name(_name(name)).issuer_name(ca.subject)
+            .public_key(key.public_key())
+            .serial_number(x509.random_serial_number())
+            .not_valid_before(now - _BACKDATE).not_valid_after(now + dt.timedelta(HOST_DAYS))
+            .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+            .add_extension(x509.KeyUsage(digital_signature=True, content_commitment=False,
+                                         key_encipherment=False, data_encipherment=False,
+                                         key_agreement=False, key_cert_sign=False,
+                                         crl_sign=False, encipher_only=False,
+                                         decipher_only=False), critical=True)
+            .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH,
+                                                  ExtendedKeyUsageOID.CLIENT_AUTH]),
+                           critical=False)
+            .add_extension(x509.SubjectAlternativeName(_san(addresses)), critical=False)
+            .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()),
+                           critical=False)
+            .add_extension(x509.AuthorityKeyIdentifier.from_issuer_subject_key_identifier(
+                ca_ski), critical=False)
+            .sign(ca_key, hashes.SHA256()))
+    _write_key(key_path, key)
+    _write_cert(cert_path, cert)
 
 
 def make_certs(directory: Path, hosts: Mapping[str, Sequence[str]]) -> list[Path]:
     """A CA (``ca.pem``, ``ca.key``) and ``{host}.pem``/``{host}.key`` per host in
-    `directory`, each host's addresses as subjectAltName; the files written.
+    `directory`, each host's addresses as subjectAltName and its name as common name (the
+    name a secured router admits it by, docs/security.md); the files written.
 
     An existing CA (both files) is reused, so a host can be added later; an existing host
     certificate is never overwritten (TlsError naming it). Private keys are mode 0600.
@@ -175,33 +228,12 @@ def make_certs(directory: Path, hosts: Mapping[str, Sequence[str]]) -> list[Path
         raise TlsError(f"{missing} is missing but its pair exists; remove both to make a "
                        "new CA")
     written: list[Path] = []
-    old_umask = os.umask(0o077)  # keys are created private, never briefly world-readable
-    try:
-        with tempfile.TemporaryDirectory(prefix="dynobs-tls-") as tmp_name:
-            tmp = Path(tmp_name)
-            if not ca_cert.exists():
-                (tmp / "ca.cnf").write_text(_CNF.format(cn="dynobs launch CA"))
-                _openssl(["req", "-x509", "-config", "ca.cnf", "-extensions", "ca_ext",
-                          "-newkey", "ec", "-pkeyopt", f"ec_paramgen_curve:{_CURVE}",
-                          "-nodes", "-keyout", str(ca_key), "-out", str(ca_cert),
-                          "-days", str(CA_DAYS), "-sha256"], tmp)
-                written += [ca_cert, ca_key]
-            for name, addresses in hosts.items():
-                cert, key = host_cert(directory, name), host_key(directory, name)
-                cnf = tmp / f"{name}.cnf"
-                cnf.write_text(_CNF.format(cn=name) + _HOST_EXT.format(san=_san(addresses)))
-                _openssl(["req", "-new", "-config", cnf.name, "-newkey", "ec", "-pkeyopt",
-                          f"ec_paramgen_curve:{_CURVE}", "-nodes", "-keyout", str(key),
-                          "-out", f"{name}.csr"], tmp)
-                _openssl(["x509", "-req", "-in", f"{name}.csr", "-CA", str(ca_cert),
-                          "-CAkey", str(ca_key), "-set_serial",
-                          f"0x{secrets.token_hex(16)}", "-days", str(HOST_DAYS), "-sha256",
-                          "-extfile", cnf.name, "-extensions", "host_ext", "-out", str(cert)],
-                         tmp)
-                written += [cert, key]
-    finally:
-        os.umask(old_umask)
-    for path in written:
-        # Certificates are public; only the keys stay 0600.
-        path.chmod(0o600 if path.suffix == ".key" else 0o644)
+    if not ca_cert.exists():
+        _make_ca(ca_cert, ca_key)
+        written += [ca_cert, ca_key]
+    ca, signing_key = _load_ca(ca_cert, ca_key)
+    for name, addresses in hosts.items():
+        cert, key = host_cert(directory, name), host_key(directory, name)
+        _make_host(cert, key, name, addresses, ca, signing_key)
+        written += [cert, key]
     return written
