@@ -196,3 +196,32 @@ def test_foxglove_client_lists_channels_and_decodes_scene_and_scan() -> None:
             assert r == pytest.approx((10.0 + k + 5.0) / 20.0), k
         else:
             assert r == "Infinity", k
+
+
+def test_viz_linger_keeps_the_viewer_up_after_the_run_until_ctrl_c() -> None:
+    """``dynobs run --viz --viz-linger``: the run finishes, the viewer keeps serving (its
+    token stays, a client still gets the server's hello) until SIGINT, then exit 0."""
+    port = 27706
+    with process(["-m", "deploy", "run", "sim/scenarios/paper/fig7.toml", "--methods", "mba",
+                  "--no-score", "--viz", "--viz-port", "0", "--viz-linger",
+                  "--listen", endpoint(port)]) as proc:
+        lines = _lines(proc)
+        seen: list[str] = []
+        ws_port = int(_wait_line(lines, r"foxglove server on ws://127\.0\.0\.1:(\d+)", seen,
+                                 120.0).group(1))
+        _wait_line(lines, r"fig7: 12 samples published", seen, 120.0)
+        _wait_line(lines, r"run done; the viewer stays up until Ctrl-C", seen, 60.0)
+        assert proc.poll() is None
+        from tests.deploy.test_viz import _next_json, _WebSocket
+
+        ws = _WebSocket(ws_port, protocol="foxglove.websocket.v1")
+        try:
+            assert "101" in ws.status, ws.status
+            assert _next_json(ws.frames(), "serverInfo")["name"] == "dynobs r1"
+        finally:
+            ws.close()
+        assert proc.poll() is None  # still up
+        proc.send_signal(signal.SIGINT)
+        _wait_line(lines, r"viz \| INFO dynobs\.viz: published \d+ scene updates", seen, 60.0)
+        code = proc.wait(timeout=60.0)
+    assert code == 0, "".join(seen)
