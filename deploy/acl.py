@@ -161,3 +161,31 @@ def access_control(secrets: Secrets, graph: Graph,
             add({"id": f"{robot}.routers", "cert_common_names": names}, router_grants(robot))
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}
+
+
+PLACEHOLDER = "METHOD"
+"""The method name :func:`permission_table` expands the per-method service with."""
+
+
+def permission_table(graph: Graph, robot: str = keys.DEFAULT_ROBOT) -> list[str]:
+    """What each identity may do, as the Markdown table of docs/security.md (keys relative
+    to ``dynobs/{robot}/``; a classifier as ``{method}``)."""
+    g = graph.expand([PLACEHOLDER])
+    prefix = keys.robot_prefix(robot) + "/"
+
+    def cell(granted: Sequence[Grant], message: str) -> str:
+        found = [k.removeprefix(prefix).replace(PLACEHOLDER, "{method}") for gr in granted
+                 if message in gr.messages and "ingress" in gr.flows for k in gr.key_exprs]
+        return ", ".join(f"`{k}`" for k in found) or "—"
+
+    rows = [("identity", "put", "subscribe", "declare token", "serve", "query"),
+            ("---",) * 6]
+    named: list[tuple[str, list[Grant]]] = [
+        (s.name.replace(PLACEHOLDER, "{method}"), service_grants(s, g, robot))
+        for s in g.services]
+    named += [("observer", observer_grants(robot)),
+              ("operator", observer_grants(robot, operator=True))]
+    for name, granted in named:
+        rows.append((f"`{name}`", *(cell(granted, m) for m in (
+            "put", "declare_subscriber", "liveliness_token", "declare_queryable", "query"))))
+    return ["| " + " | ".join(row) + " |" for row in rows]

@@ -25,7 +25,7 @@ import pytest
 import zenoh
 
 from deploy import cli
-from deploy.acl import access_control, grants, robot_graph
+from deploy.acl import access_control, grants, permission_table, robot_graph
 from deploy.graph import load_graph, resolve_key
 from deploy.run_plan import RunOptions
 from deploy.secrets import load_secrets
@@ -204,6 +204,13 @@ def test_the_acl_is_default_deny_and_follows_the_graph(site: Site) -> None:
     subscribed = {k for gr in features if "declare_subscriber" in gr.messages
                   and "ingress" in gr.flows for k in gr.key_exprs}
     assert subscribed == {resolve_key(p.key, "r1") for p in g.service("features").inputs}
+
+
+def test_docs_security_lists_what_each_identity_may_do() -> None:
+    doc = (REPO / "docs/security.md").read_text().splitlines()
+    table = permission_table(load_graph())
+    start = doc.index(table[0])
+    assert doc[start:start + len(table)] == table
 
 
 def _includes(rule_key: str, key: str) -> bool:
