@@ -159,7 +159,7 @@ def run(args: argparse.Namespace) -> int:
             k: (before[k] + after[k]) / 2.0 for k in before})
         for name, p in rt["per_process"].items():
             if name in before:
-                p["compute_spread_ms"] = round(abs(before[name] - after[name]), 3)
+                p["in_process_spread_ms"] = round(abs(before[name] - after[name]), 3)
     report["targets"] = _targets(report)
     _print(report)
     if args.json:
@@ -199,10 +199,12 @@ def _print(report: dict[str, Any]) -> None:
         print(f"realtime e2e p50/p99 {g['e2e_p50_ms']}/{g['e2e_p99_ms']} ms, bare graph "
               f"{b['e2e_p50_ms']}/{b['e2e_p99_ms']} ms; RSS {g['rss_total_mb']} MB, bare "
               f"{b['rss_total_mb']} MB")
-        print("{:<11} {:>8} {:>8} {:>8} {:>9} {:>6} {:>7} {:>7}".format(
-            "process", "cpu ms", "compute", "overhead", "bare cpu", "ratio", "rss MB", "bare"))
+        print("{:<11} {:>8} {:>8} {:>8} {:>8} {:>9} {:>6} {:>7} {:>7}".format(
+            "process", "cpu ms", "compute", "in-proc", "overhead", "bare cpu", "ratio",
+            "rss MB", "bare"))
         for name, p in rt["per_process"].items():
             print(f"{name:<11} {p['cpu_ms']:>8} {_cell(p['compute_ms'])} "
+                  f"{_cell(p['in_process_compute_ms'])} "
                   f"{_cell(p['overhead_ms'])} {_cell(p['bare_cpu_ms'], 9)} "
                   f"{_cell(p['overhead_vs_bare'], 6)} {_cell(p['rss_mb'], 7)} "
                   f"{_cell(p['bare_rss_mb'], 7)}")

@@ -15,9 +15,11 @@ graph (:mod:`bench.bare`): the same processes, keys and payload sizes
   end), divided by the samples in between; ``rss_mb`` per process (``VmRSS`` at the end of
   that window).
 
-The real graph's per-process CPU minus that service's in-process compute (the same cores on
-the same scene in one process, :func:`bench.codec.fig27_run`, timed in CPU seconds like the
-processes) is its overhead, which the targets compare with the bare graph's same process.
+The real graph's per-process CPU minus that service's compute is its overhead, which the
+targets compare with the bare graph's same process. The compute is what the node itself spent
+in its core in CPU seconds over the same window (every node publishes ``compute_cpu_s`` in
+its status: the same load, the same process); the in-process run of the same cores
+(:func:`bench.codec.fig27_run`, also CPU seconds) is listed beside it.
 (The ``compute_ms`` the nodes report is wall-clock time, which on a loaded machine includes
 time other processes ran: it goes into ``compute_p99_ms``, the latency it adds.) After the
 window the real run swaps a classifier (``dynobs swap``) and times the command until the
@@ -109,6 +111,7 @@ class _Probe:
         self.snapshots: list[tuple[int, dict[str, float]]] = []
         self.rss_mb: dict[str, float] = {}
         self.pids: dict[str, int] = {}
+        self.core_cpu: list[dict[str, float]] = []
         self._bare, self._window, self._pids = bare, window, pids
         self._lock = threading.Lock()
         self._marks = [threading.Event(), threading.Event()]
@@ -162,6 +165,8 @@ class _Probe:
             mark.wait()
             if i == 0:
                 self.pids = self._pids(self.session)
+            if not self._bare:  # each node's own CPU seconds in its core, read just before
+                self.core_cpu.append(_core_cpu_s(self.session))
             with self._lock:
                 seq = max(self.scan_stamp)
             cpu = {name: proc_cpu_s(pid) for name, pid in self.pids.items()}
@@ -179,6 +184,16 @@ class _Probe:
         (a, ca), (b, cb) = self.snapshots
         return {n: round((cb[n] - ca[n]) * 1000.0 / max(1, b - a), 3) for n in ca}
 
+    def core_ms_per_sample(self) -> dict[str, float]:
+        """Per service, the CPU ms per sample its node spent in its core over the window
+        (``compute_cpu_s`` of its status)."""
+        if len(self.snapshots) < 2 or len(self.core_cpu) < 2:
+            return {}
+        (a, _), (b, _) = self.snapshots
+        first, last = self.core_cpu
+        return {n: round((last[n] - first[n]) * 1000.0 / max(1, b - a), 3)
+                for n in first if n in last}
+
 
 def _connect(endpoint: str, timeout_s: float = 60.0) -> Any:
     deadline = time.monotonic() + timeout_s
@@ -189,6 +204,12 @@ def _connect(endpoint: str, timeout_s: float = 60.0) -> Any:
             if time.monotonic() > deadline:
                 raise RuntimeError(f"no router on {endpoint}") from None
             time.sleep(0.2)
+
+
+def _core_cpu_s(session: Any) -> dict[str, float]:
+    return {str(v["service"]): float(v["compute_cpu_s"])
+            for v in query_json(session, keys.admin("*", "status"), 2.0).values()
+            if isinstance(v, dict) and "compute_cpu_s" in v and "service" in v}
 
 
 def _status_pids(launcher_pid: int) -> Callable[[Any], dict[str, int]]:
@@ -259,6 +280,7 @@ def _results(probe: _Probe) -> dict[str, Any]:
         "sizes": {k: int(statistics.median(v)) for k, v in probe.sizes.items()},
         "compute_ms": {k: dict(v) for k, v in probe.compute_ms.items()},
         "cpu_ms_per_sample": probe.cpu_ms_per_sample(), "rss_mb": dict(probe.rss_mb),
+        "core_ms_per_sample": probe.core_ms_per_sample(),
         "window": [s for s, _ in probe.snapshots],
     }
 
@@ -367,6 +389,7 @@ def _e2e(got: Mapping[str, Any], samples: int) -> dict[str, Any]:
         "e2e_p99_ms": round(float(np.percentile(e2e, 99)), 3) if e2e.size else float("nan"),
         "dropped": int(samples - e2e.size),
         "cpu_ms_per_sample": cpu,
+        "core_ms_per_sample": got.get("core_ms_per_sample", {}),
         "rss_mb": {k: round(v, 1) for k, v in got["rss_mb"].items()},
         "rss_total_mb": round(sum(got["rss_mb"].values()), 1),
         "window": got["window"],
@@ -450,18 +473,24 @@ def _process_of(key: str) -> str:
 
 
 def per_process(graph: Mapping[str, Any], bare: Mapping[str, Any],
-                 compute_ms: Mapping[str, float]) -> dict[str, dict[str, float | None]]:
-    """Per process: CPU ms per sample in both graphs, the in-process compute, the overhead
-    (CPU minus compute) and its ratio to the bare graph's same process."""
-    out: dict[str, dict[str, float | None]] = {}
+                 compute_ms: Mapping[str, float]) -> dict[str, dict[str, Any]]:
+    """Per process: CPU ms per sample in both graphs, its compute, the overhead (CPU minus
+    compute) and its ratio to the bare graph's same process. The compute is the node's own
+    CPU time in its core over the same window (``compute_from: node``), else the in-process
+    run's `compute_ms`; both are listed."""
+    out: dict[str, dict[str, Any]] = {}
+    in_node = graph.get("core_ms_per_sample", {})
     for name, cpu in graph["cpu_ms_per_sample"].items():
         bare_cpu = bare["cpu_ms_per_sample"].get(name)
-        compute = compute_ms.get(name)
+        compute = in_node.get(name, compute_ms.get(name))
         overhead = cpu - compute if compute is not None else None
         out[name] = {
             "cpu_ms": cpu,
             "bare_cpu_ms": bare_cpu,
             "compute_ms": round(compute, 3) if compute is not None else None,
+            "compute_from": "node" if name in in_node else
+            "in-process" if name in compute_ms else None,
+            "in_process_compute_ms": round(compute_ms[name], 3) if name in compute_ms else None,
             "overhead_ms": round(overhead, 3) if overhead is not None else None,
             "overhead_vs_bare": round(overhead / bare_cpu, 2)
             if overhead is not None and bare_cpu else None,

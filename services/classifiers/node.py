@@ -209,6 +209,9 @@ class _Attachment:
         self.started_after: int | None = None
         """Last seq the classifier before this one classified (None: the first one)."""
         self.resets = 0
+        self.compute_cpu_s = 0.0
+        """CPU seconds of this thread inside ``classify`` (status ``compute_cpu_s``: the bench
+        subtracts it from the process's CPU)."""
         self._process = process
         self._queryables: dict[str, Any] = {}
 
@@ -295,12 +298,14 @@ class _Attachment:
             self.resets += 1
             node.record_error(f"seq {seq} after {self.last_seq}: classifier reset", key="gap")
         self.last_seq = seq
-        node.set_status(incomplete=self.joiner.dropped, resets=self.resets)
+        node.set_status(incomplete=self.joiner.dropped, resets=self.resets,
+                        compute_cpu_s=round(self.compute_cpu_s, 6))
         try:
             obs = observation(seq, self.needed, input_values(parts))
-            started = time.perf_counter()
+            started, cpu_started = time.perf_counter(), time.thread_time()
             detections = self.classifier.classify(obs)
             compute_ms = (time.perf_counter() - started) * 1000.0
+            self.compute_cpu_s += time.thread_time() - cpu_started
             report = detections_to_report(
                 detections, self.method, self.conf.robot, seq, time.time(), compute_ms
             )

@@ -151,6 +151,8 @@ class _State:
         self.counts = {"planned": 0, "stale_pose": 0, "stale_tracks": 0, "by_deadline": 0,
                        "new_runs": 0}
         self.last_reason = ""
+        self.compute_cpu_s = 0.0
+        """This thread's CPU seconds planning (status ``compute_cpu_s``)."""
 
     def inputs_of_held_seq_here(self) -> bool:
         assert self.held is not None
@@ -202,7 +204,9 @@ def _loop(
             st.counts["stale_tracks"] += 1
         else:
             segments = features_to_segments(st.features) if st.features is not None else ()
+            cpu_started = time.thread_time()
             cmd = plan(pose_to_estimate(pose), goal, segments, obstacles(st.tracks), cfg)
+            st.compute_cpu_s += time.thread_time() - cpu_started
             st.counts["planned"] += 1
         out.put(command_message(cmd, robot, pose.seq, time.time()))
         st.last_planned = pose.seq
@@ -252,7 +256,7 @@ def _loop(
                         commands=st.counts["planned"], watchdog_pose=st.counts["stale_pose"],
                         watchdog_tracks=st.counts["stale_tracks"],
                         planned_by_deadline=st.counts["by_deadline"],
-                        new_runs=st.counts["new_runs"])
+                        new_runs=st.counts["new_runs"], compute_cpu_s=round(st.compute_cpu_s, 6))
 
 
 def main(argv: Sequence[str] | None = None) -> int:

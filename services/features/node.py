@@ -39,22 +39,25 @@ def run(config: FeatureConfig, conf: NodeConfig) -> int:
         out = node.publisher(keys.features(robot))
         node.announce()
         joiner: SeqJoiner[PointWindow | Scan] = SeqJoiner({"points", "scan"})
+        cpu_spent = 0.0  # this thread's CPU seconds extracting (status compute_cpu_s)
         while node.running:
             got = node.receive(timeout_s=0.5)
             if got is None:
                 continue
             msg = got.msg
             done = joiner.add("scan" if isinstance(msg, Scan) else "points", msg.seq, msg)
-            node.set_status(unpaired=joiner.dropped)
+            node.set_status(unpaired=joiner.dropped, compute_cpu_s=round(cpu_spent, 6))
             if done is None:
                 continue
             seq, parts = done
             window, scan_msg = parts["points"], parts["scan"]
             assert isinstance(window, PointWindow) and isinstance(scan_msg, Scan)
             scan = scan_to_data(scan_msg)
+            cpu_started = time.thread_time()
             try:
                 points_xy = window_points_xy(window.points, seq, scan.ranges_px.shape[0])
                 segments = extract_features(scan, points_xy, config)
+                cpu_spent += time.thread_time() - cpu_started
                 features = segments_to_features(segments, robot, seq, time.time())
             except ValueError as exc:
                 node.record_error(f"seq {seq}: {exc}", key="extract")

@@ -299,6 +299,7 @@ def _loop(
     """seq -> (Scan, Pose) parts for the background model (only when it is enabled)."""
     counts = {"complete": 0, "deadline": 0, "superseded": 0}
     mismatched = resets = 0
+    cpu_spent = 0.0  # this thread's CPU seconds in fusion.update (status compute_cpu_s)
     expected: set[str] = set()
 
     def publish_status() -> None:
@@ -315,6 +316,7 @@ def _loop(
             overflow=gather.overflow,
             mismatched=mismatched,
             resets=resets,
+            compute_cpu_s=round(cpu_spent, 6),
         )
 
     def new_run() -> None:
@@ -363,10 +365,11 @@ def _loop(
             scan = scan_to_data(scene["Scan"]) if "Scan" in scene else None
             pose = pose_to_estimate(scene["Pose"]) if "Pose" in scene else None
             with lock:
-                started = time.perf_counter()
+                started, cpu_started = time.perf_counter(), time.thread_time()
                 fused = fusion.update(detections, omega_of.get(ready.seq, 0.0), scan=scan,
                                       pose=pose)
                 ms = (time.perf_counter() - started) * 1000.0
+                cpu_spent += time.thread_time() - cpu_started
             out.put(tracks_message(fused, ready.reports, robot, ready.seq, time.time(), ms))
             counts[ready.why] += 1
         publish_status()

@@ -54,6 +54,7 @@ def run(config: MapBuilderConfig, conf: NodeConfig) -> int:
         node.announce()
         builder = MapBuilder(config)
         joiner: SeqJoiner[Odometry | Scan] = SeqJoiner({"odom", "scan"})
+        cpu_spent = 0.0  # this thread's CPU seconds in the map builder (status compute_cpu_s)
         while node.running:
             got = node.receive(timeout_s=0.5)
             if got is None:
@@ -64,12 +65,13 @@ def run(config: MapBuilderConfig, conf: NodeConfig) -> int:
                 builder.reset()
             part = "odom" if isinstance(msg, Odometry) else "scan"
             done = joiner.add(part, msg.seq, msg)
-            node.set_status(unpaired=joiner.dropped)
+            node.set_status(unpaired=joiner.dropped, compute_cpu_s=round(cpu_spent, 6))
             if done is None:
                 continue
             seq, parts = done
             odom, scan = parts["odom"], parts["scan"]
             assert isinstance(odom, Odometry) and isinstance(scan, Scan)
+            cpu_started = time.thread_time()
             try:
                 pose, window = builder.update(
                     seq, odom.d_forward, odom.d_theta_rad, scan_to_data(scan)
@@ -77,6 +79,8 @@ def run(config: MapBuilderConfig, conf: NodeConfig) -> int:
             except ValueError as exc:
                 node.record_error(f"seq {seq}: {exc}", key="update")
                 continue
+            finally:
+                cpu_spent += time.thread_time() - cpu_started
             stamp = time.time()
             pose_out.put(estimate_to_pose(pose, robot, seq, stamp))
             points_out.put(

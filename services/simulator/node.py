@@ -117,17 +117,20 @@ def run(scenario_path: Path, conf: NodeConfig,
         command: tuple[float, float] | None = (0.0, 0.0) if controlled else None
         last_cmd_at = -float("inf")
         started = time.monotonic()
+        cpu_spent = 0.0  # this thread's CPU seconds stepping the world (status compute_cpu_s)
         while node.running and not sim.done:
             if realtime and controlled and time.monotonic() - last_cmd_at > (
                 STALE_COMMAND_PERIODS * period_s
             ):
                 command = (0.0, 0.0)
+            cpu_started = time.thread_time()
             sample = sim.step(command)
+            cpu_spent += time.thread_time() - cpu_started
             stamp = time.time()
             odom_out.put(sample_to_odometry(sample, robot, stamp))
             truth_out.put(sample_to_truth(sample, robot, stamp))
             scan_out.put(sample_to_scan(sample, robot, stamp))
-            node.set_status(published_samples=sample.seq + 1)
+            node.set_status(published_samples=sample.seq + 1, compute_cpu_s=round(cpu_spent, 6))
 
             if realtime:
                 until = started + (sample.seq + 1) * period_s

@@ -72,8 +72,13 @@ def test_realtime_runs_the_graph_and_the_bare_graph_side_by_side() -> None:
         assert set(side["rss_mb"]) == processes
         assert all(v > 0 for v in side["rss_mb"].values())
     assert set(rt["per_process"]) == processes
-    assert rt["per_process"]["kf"]["compute_ms"] == 0.1  # the in-process figure passed in
-    assert rt["per_process"]["kf"]["overhead_ms"] is not None
+    # Every service's compute as its node measured it (CPU seconds in its core, same window);
+    # the in-process figure passed in beside it.
+    assert {n for n, p in rt["per_process"].items() if p["compute_from"] == "node"} == (
+        processes - {"launcher"})
+    assert rt["per_process"]["kf"]["in_process_compute_ms"] == 0.1
+    assert all(p["overhead_ms"] is not None for n, p in rt["per_process"].items()
+               if n != "launcher")
     assert set(rt["graph"]["compute_p99_ms"]) == {"kf", "fusion"}  # as the nodes report it
     assert {"sim/scan", "map/points", "perception/kf/objects", "control/cmd_vel"} <= set(
         rt["payload_bytes"])
