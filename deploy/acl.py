@@ -178,7 +178,8 @@ def permission_table(graph: Graph, robot: str = keys.DEFAULT_ROBOT) -> list[str]
                  if message in gr.messages and "ingress" in gr.flows for k in gr.key_exprs]
         return ", ".join(f"`{k}`" for k in found) or "—"
 
-    rows = [("identity", "put", "subscribe", "declare token", "serve", "query"),
+    rows: list[tuple[str, ...]] = [
+        ("identity", "put", "subscribe", "declare token", "serve", "query"),
             ("---",) * 6]
     named: list[tuple[str, list[Grant]]] = [
         (s.name.replace(PLACEHOLDER, "{method}"), service_grants(s, g, robot))
