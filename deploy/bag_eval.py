@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from deploy.results import FUSED
+from deploy.results import FUSED, default_order
 from services.background import BackgroundConfig, BackgroundModel
 from services.bag.reader import BagError, read_pose_arrays
 from services.bag.source import BagConfig, BagPlayback, load_bag
@@ -142,7 +142,9 @@ def run_from_recording(path: Path, playback: BagPlayback) -> BagRun:
                                                         for t in msg.tracks)
         elif isinstance(msg, Pose):
             poses[msg.seq] = pose_to_estimate(msg)
-    names = tuple([m for m in sorted(found) if m != FUSED] + ([FUSED] if FUSED in found else []))
+    order = [m for m in default_order() if m in found] + sorted(
+        m for m in found if m not in default_order() and m != FUSED)
+    names = tuple(order + ([FUSED] if FUSED in found else []))
     zero = PoseEstimate(0.0, 0.0, 0.0)
     return BagRun(names, tuple(float(s) for s in playback.stamps_s),
                   tuple(poses.get(i, zero) for i in range(n)),
