@@ -34,7 +34,8 @@ class TransportError(RuntimeError):
 
 class CredentialsRefused(TransportError):
     """A router that is up refused this session's identity (``--secure``): a wrong password,
-    or an identity the router's secrets directory does not hold (docs/security.md)."""
+    an identity the router's secrets directory does not hold, or an unsecured router (which
+    admits no credentials at all; docs/security.md)."""
 
 
 _TCP_LIKE = re.compile(r"^(tcp|tls)/(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.\-]+):(\d+)")
@@ -63,9 +64,9 @@ def _refusal(fragments: Mapping[str, Any]) -> str | None:
     if user is None:
         return (f"the router at {', '.join(up)} is up but refused the session: a secured "
                 "router admits only identities of its secrets directory (give --secure)")
-    return (f"the router at {', '.join(up)} refused identity {user}: a wrong password, or "
-            "an identity its secrets directory does not hold (was it made after the router "
-            "started, or for another directory?)")
+    return (f"the router at {', '.join(up)} refused identity {user}: a wrong password, an "
+            "identity its secrets directory does not hold (made after the router started, or "
+            "for another directory), or a router that is not secured (then leave out --secure)")
 
 
 def _where(fragments: Mapping[str, Any]) -> str:
