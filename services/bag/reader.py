@@ -110,9 +110,10 @@ def _reader(path: Path, topic: str | None = None) -> Iterator[Any]:
             reader.close()
 
 
-def topics(path: Path) -> list[TopicInfo]:
-    """Every topic of the recording with its type and message count, sorted by topic."""
-    with _reader(path) as r:
+def topics(path: Path, wanted: str | None = None) -> list[TopicInfo]:
+    """Every topic of the recording with its type and message count, sorted by topic;
+    `wanted` is the topic a BagError names when the file cannot be read."""
+    with _reader(path, wanted) as r:
         seen: dict[str, TopicInfo] = {}
         for c in r.connections:
             old = seen.get(c.topic)
@@ -124,7 +125,7 @@ def topics(path: Path) -> list[TopicInfo]:
 def choose_scan_topic(path: Path, requested: str | None = None) -> str:
     """The LaserScan topic to play: `requested` (which must exist and be a LaserScan), else
     the only LaserScan topic; BagError listing the LaserScan topics otherwise."""
-    infos = topics(path)
+    infos = topics(path, requested or "(any LaserScan)")
     lasers = [i.topic for i in infos if i.msgtype == LASER_SCAN]
     if requested is not None:
         match = [i for i in infos if i.topic == requested]
