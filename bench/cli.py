@@ -160,6 +160,10 @@ def run(args: argparse.Namespace) -> int:
         for name, p in rt["per_process"].items():
             if name in before:
                 p["in_process_spread_ms"] = round(abs(before[name] - after[name]), 3)
+    from bench.real_scans import real_scans_section  # issue #11: 768-beam real scans
+
+    report["real_scans"] = real_scans_section(methods, port=args.port + 3, progress=say,
+                                              pipeline=not args.no_pipeline)
     report["targets"] = _targets(report)
     _print(report)
     if args.json:
