@@ -220,7 +220,8 @@ def sta_reading() -> str:
 def eval_doc(playback: BagPlayback, labels_path: Path | None, metrics: Mapping[str, Any],
              unmatched: int, rule: str | None) -> dict[str, Any]:
     return {
-        "bag": {k: (Path(v).name if k == "bag" else v) for k, v in playback.describe().items()},
+        "bag": {k: (Path(str(v)).name if k == "bag" else v)
+                for k, v in playback.describe().items()},
         "labels": Path(labels_path).name if labels_path is not None else None,
         "labels_unmatched": unmatched,
         "rule": {"person_hit_m": LabelRule.person_hit_m, "leg_hit_m": LabelRule.leg_hit_m,

@@ -50,7 +50,7 @@ def _wrap(a: np.ndarray | float) -> np.ndarray:
     return np.asarray((np.asarray(a) + math.pi) % (2.0 * math.pi) - math.pi)
 
 
-def interpolate_poses(table: np.ndarray, stamps_s: Sequence[float]) -> np.ndarray:
+def interpolate_poses(table: np.ndarray, stamps_s: Sequence[float] | np.ndarray) -> np.ndarray:
     """(N, 3) ``[x, y, yaw]`` of a pose table ``[stamp, x, y, yaw]`` (sorted by stamp) at each
     of `stamps_s`, linear in x, y and the unwrapped yaw; held constant before the first and
     after the last row."""

@@ -39,7 +39,7 @@ from services.runtime import (
     setup_logging,
 )
 
-from .motion import ODOM_SOURCES
+from .motion import ODOM_SOURCES, OdomSource
 from .reader import BagError
 from .source import BagConfig, BagPlayback, load_bag
 
@@ -172,7 +172,7 @@ def add_bag_arguments(parser: argparse.ArgumentParser, *, positional: bool = Fal
 def bag_config_from_args(args: argparse.Namespace, path: Path | None = None) -> BagConfig:
     """The BagConfig of :func:`add_bag_arguments`' options; ValueError for bad values."""
     start, stop = parse_scans(args.scans) if args.scans else (0, None)
-    odom = "scan-matching" if args.scan_matching else args.odom
+    odom: OdomSource = "scan-matching" if args.scan_matching else args.odom
     return BagConfig(
         path=Path(path if path is not None else args.bag), scan_topic=args.scan_topic,
         odom=odom, odom_topic=args.odom_topic,

@@ -75,7 +75,8 @@ def _sectors(raw: bytes, sector_deg: float, min_coverage: float
     # Centres at multiples of the width (k - 11) * 15° for the paper's ring.
     index = np.floor((b + 0.5 * width) / width).astype(np.int64)
     spacing = float(np.median(np.abs(np.diff(b)))) if b.size > 1 else width
-    centres, members = [], np.full(b.shape[0], -1, dtype=np.int64)
+    centres: list[float] = []
+    members = np.full(b.shape[0], -1, dtype=np.int64)
     for j in np.unique(index):
         inside = index == j
         if inside.sum() * spacing >= min_coverage * width:
