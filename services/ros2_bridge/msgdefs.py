@@ -91,6 +91,7 @@ def deserialize(data: bytes, msgtype: str, distro: str = DEFAULT_DISTRO) -> Any:
     return typestore(distro).deserialize_cdr(data, msgtype)
 
 
+@cache
 def type_hash(msgtype: str, distro: str = DEFAULT_DISTRO) -> str:
     """The ``RIHS01_<sha256>`` hash of `msgtype` (REP 2011), as rosidl computes it."""
     return str(typestore(distro).hash_rihs01(msgtype))

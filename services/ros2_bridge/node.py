@@ -42,8 +42,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import msgspec
+import numpy as np
 
-from protocol import ObjectReport, Pose, Scan, Tracks, keys
+from protocol import ObjectReport, Pose, ReportedObject, Scan, Track, Tracks, keys
 from protocol.units import DEFAULT_PX_PER_M, DEFAULT_SAMPLE_PERIOD_S, Units
 from services.params import add_set_argument, apply_or_exit, override, published
 from services.ros2_bridge import msgdefs, rmw_zenoh
@@ -163,6 +164,30 @@ class Bridge:
         self.counts: dict[str, dict[str, int]] = {"ros_published": {}, "ros_received": {},
                                                   "ros_rejected": {}}
 
+    def warm_up(self) -> None:
+        """Build the type store, the type hashes and ``rosbags``' serialisers of every output
+        now, so that the first sample is not late (the bridge is outside lockstep)."""
+        robot = self.node.robot
+        cov = ((1.0, 0.0, 0.0, 0.0), (0.0, 1.0, 0.0, 0.0), (0.0, 0.0, 1.0, 0.0),
+               (0.0, 0.0, 0.0, 1.0))
+        samples = [
+            Scan(robot=robot, seq=0, stamp=0.0, ranges=np.ones(3),
+                 bearings_rad=np.array([-0.1, 0.0, 0.1])),
+            Pose(robot=robot, seq=0, stamp=0.0),
+            ObjectReport(robot=robot, seq=0, stamp=0.0, method="warm-up", objects=(
+                ReportedObject(center=(0.0, 0.0), label="dynamic", confidence=1.0,
+                               endpoints=((0.0, 0.0), (1.0, 1.0))),)),
+            Tracks(robot=robot, seq=0, stamp=0.0, tracks=(Track(
+                id=0, label="dynamic", confidence=1.0, votes={}, position=(0.0, 0.0),
+                velocity=(1.0, 0.0), covariance=cov, state="confirmed"),)),
+        ]
+        for sample in samples:
+            for _topic, ros_msg in self.converter.outputs(sample, self.topics):
+                msgdefs.type_hash(ros_msg.__msgtype__, self.config.distro)
+                msgdefs.serialize(ros_msg, self.config.distro)
+        for msgtype in (msgdefs.LASER_SCAN, msgdefs.ODOMETRY):
+            msgdefs.type_hash(msgtype, self.config.distro)
+
     def _count(self, what: str, topic: str) -> None:
         table = self.counts[what]
         table[topic] = table.get(topic, 0) + 1
@@ -246,6 +271,13 @@ def _take_inputs(bridge: Bridge, ros_in: RosInput, scan_out: Any, odom_out: Any)
         scan_out.put(scan)
 
 
+def _publish(bridge: Bridge, got: Any) -> None:
+    try:
+        bridge.publish(got.msg)
+    except ValueError as exc:  # e.g. a scan whose bearings a LaserScan cannot say
+        bridge.node.record_error(f"{got.key}: {exc}", key=f"out:{got.key}")
+
+
 def run(config: BridgeConfig, conf: NodeConfig, ros_connect: Sequence[str] = ()) -> int:
     from transport.session import client_session
 
@@ -265,18 +297,20 @@ def run(config: BridgeConfig, conf: NodeConfig, ros_connect: Sequence[str] = ())
             node.subscribe(keys.pose(robot), Pose)
             node.subscribe(keys.perception("*", robot), ObjectReport)
             node.subscribe(keys.tracks(robot), Tracks)
+            bridge.warm_up()
             node.announce()
             ros_in = RosInput(robot, config.units)
             while node.running:
                 got = node.receive(timeout_s=0.02 if config.inputs else 0.5)
                 if got is not None:
-                    try:
-                        bridge.publish(got.msg)
-                    except ValueError as exc:
-                        node.record_error(f"{got.key}: {exc}", key=f"out:{got.key}")
+                    _publish(bridge, got)
                 if config.inputs:
                     _take_inputs(bridge, ros_in, scan_out, odom_out)
                 node.set_status(**bridge.counts)
+            # Stopped: what was received still goes out (the run's last samples).
+            node.unsubscribe()
+            for got in node.drain():
+                _publish(bridge, got)
         finally:
             bridge.close()
             if session is not node.session:

@@ -321,7 +321,8 @@ def test_dynobs_run_with_ros2_publishes_the_simulated_robot() -> None:
         ros_keys.add(seen.get())
     topics = {"/" + m["topic"] for m in map(KEY.match, ros_keys) if m}
     assert {"/scan", "/tf", "/dynobs/odom", "/dynobs/mba/markers", "/dynobs/tracks/markers",
-            "/dynobs/obstacles"} <= topics, (topics, log)
+            "/dynobs/obstacles"} <= topics, (topics, [ln for ln in log.splitlines()
+                                                      if "ros2" in ln])
 
 
 def test_the_bridge_is_opt_in_and_refuses_a_bad_command_line(
