@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from deploy.bag_fusion import fusion_settings, make_fusion
 from deploy.results import FUSED, default_order
 from services.background import BackgroundConfig, BackgroundModel
 from services.bag.reader import BagError, read_pose_arrays
@@ -49,8 +50,6 @@ from sim.label_scoring import LabelRule, count_outputs, score_labelled
 
 LABEL_POSES = "/leg_cluster_positions"
 LABEL_SCANS = "/training_scan"
-DEFAULT_RULE = "evidence"
-"""Fusion's vote rule on bag runs (decision: docs/decisions/bag-fusion.md)."""
 STATIC_STRUCTURE = BackgroundConfig(enabled=True, min_fraction=0.2, min_count=20)
 """Scoring: a (beam, range) cell that echoed in a fifth of all the scans of the recording is
 static structure (decision: docs/decisions/bag-background-model.md)."""
@@ -65,20 +64,6 @@ class BagRun:
     poses: tuple[PoseEstimate, ...]
     detections: Mapping[str, tuple[tuple[Detection, ...], ...]]
     compute_ms: Mapping[str, tuple[float, ...]]
-
-
-def fusion_settings(playback: BagPlayback, rule: str | None = None) -> dict[str, Any]:
-    """Fusion's config fields for a bag run (``--set`` names): the vote rule, and the
-    background model when the scanner is stationary."""
-    return {"vote_rule": rule or DEFAULT_RULE, "background.enabled": playback.stationary}
-
-
-def make_fusion(playback: BagPlayback, rule: str | None = None) -> Any:
-    """Fusion configured by :func:`fusion_settings`, through the node's own ``--set`` path."""
-    from services.fusion.core import Fusion, FusionConfig
-    from services.params import override
-
-    return Fusion(override(FusionConfig(), fusion_settings(playback, rule)))
 
 
 def run_inprocess(playback: BagPlayback, classifiers: Sequence[Classifier],
@@ -268,16 +253,28 @@ def add_bag_eval_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _classifiers(methods: Sequence[str] | None) -> tuple[list[Classifier], bool]:
-    from deploy.evaluate import resolve_methods
+    """The classifiers to run and whether fusion runs: `methods`, or every registered one
+    (as ``dynobs eval``) plus fused; ValueError naming one that cannot be created."""
+    from services.classifiers import registry
 
-    chosen = resolve_methods(methods, lambda text: print(text, file=sys.stderr))
-    return [f() for f in chosen.classifiers.values()], chosen.fusion is not None
+    names = list(methods) if methods is not None else [*default_order(), FUSED]
+    out = []
+    for name in names:
+        if name == FUSED:
+            continue
+        try:
+            out.append(registry.create(name))
+        except Exception as exc:
+            if methods is not None:
+                raise ValueError(f"method {name!r} is not available: {exc}") from exc
+            print(f"warning: skipping {name}: {exc}", file=sys.stderr)
+    return out, FUSED in names
 
 
 def evaluate_bag(config: BagConfig, labels_path: Path | None, methods: Sequence[str] | None,
                  *, rule: str | None = None, pipeline: bool = False, listen: str | None = None
                  ) -> tuple[dict[str, Any], BagRun]:
-    """Play, run and score one recording; BagError / EvalError for unusable input."""
+    """Play, run and score one recording; BagError / ValueError for unusable input."""
     playback = load_bag(config)
     labels, unmatched = (load_labels(labels_path, playback) if labels_path is not None
                          else (None, 0))
@@ -295,7 +292,6 @@ def _pipeline(config: BagConfig, playback: BagPlayback, methods: list[str], fuse
     import contextlib
     import tempfile
 
-    from deploy.evaluate import EvalError
     from deploy.launcher import execute
     from deploy.run_plan import RunOptions
     from transport.config import DEFAULT_ROUTER_ENDPOINT
@@ -308,22 +304,21 @@ def _pipeline(config: BagConfig, playback: BagPlayback, methods: list[str], fuse
         with contextlib.redirect_stdout(sys.stderr):
             outcome = execute(opts)
         if outcome.code != 0:
-            raise EvalError(f"the pipeline run failed (launcher exit {outcome.code})")
+            raise ValueError(f"the pipeline run failed (launcher exit {outcome.code})")
         return run_from_recording(record, playback)
 
 
 def run_bag_eval(args: argparse.Namespace) -> int:
     """``dynobs eval --bag``; exit 2 for unusable input, naming the file and topic."""
-    from deploy.evaluate import EvalError
     from services.bag.node import bag_config_from_args
 
     try:
         if args.suite or args.scenario:
-            raise EvalError("--bag: not with --suite or --scenario")
+            raise ValueError("--bag: not with --suite or --scenario")
         config = bag_config_from_args(args)
         doc, run = evaluate_bag(config, args.labels, args.methods, rule=args.fusion_rule,
                                 pipeline=args.pipeline, listen=args.listen)
-    except (BagError, EvalError, ValueError) as exc:
+    except (BagError, ValueError) as exc:
         print(f"dynobs eval: error: {exc}", file=sys.stderr)
         return 2
     if args.json is not None:

@@ -5,7 +5,7 @@ source (``services.bag.node``, under the simulator's name: its slot in lockstep,
 files and status), publishing ``sim/scan`` and ``sim/odom`` and no ``sim/truth``; the
 odometry/map builder starts at (0, 0, 0) (``--start 0,0,0``, the laser frame of the first
 scan); services that need a goal (the avoidance controller) are left out, since a recording
-cannot be steered; fusion gets :func:`deploy.bag_eval.fusion_settings` as ``[params]``
+cannot be steered; fusion gets :func:`deploy.bag_fusion.fusion_settings` as ``[params]``
 (the vote rule, the background model for a parked scanner), the same as ``dynobs eval --bag``
 in process. Every other service runs as it does on a scenario.
 
@@ -41,7 +41,7 @@ def node_args(config: BagConfig, topic: str) -> tuple[str, ...]:
 
 def bag_graph(graph: Graph, opts: RunOptions, playback: BagPlayback) -> Graph:
     """`graph` with the bag source in the simulator's place (module docstring)."""
-    from deploy.bag_eval import fusion_settings
+    from deploy.bag_fusion import fusion_settings
 
     assert opts.bag is not None
     sim = graph.service(SIMULATOR)
