@@ -285,6 +285,18 @@ def draw_summary(ax: Axes, frames: Sequence[SampleFrame], title: str) -> list[st
     return [h.get_label() for h in handles]
 
 
+def metres_axes(ax: Axes, px_per_m: float | None) -> None:
+    """Label `ax` in metres, ``px / px_per_m`` (a bag run, issue #11); px when None."""
+    if px_per_m is None:
+        return
+    from matplotlib.ticker import FuncFormatter
+
+    for axis in (ax.xaxis, ax.yaxis):
+        axis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v / px_per_m:g}"))
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+
+
 def sample_title(scenario: str, seq: int, sample_period_s: float) -> str:
     """``fig18 - sample 12, t = 1.2 s``: the scenario and the time of the picture."""
     return f"{scenario} - sample {seq}, t = {seq * sample_period_s:.1f} s"
@@ -292,12 +304,14 @@ def sample_title(scenario: str, seq: int, sample_period_s: float) -> str:
 
 def plot_sample(path: Path, frame: SampleFrame, scenario: str,
                 robot_radius_px: float = DEFAULT_ROBOT_RADIUS_PX,
-                sample_period_s: float = 0.1) -> Path:
-    """Write :func:`draw_sample`'s picture of `frame` to `path` (PNG)."""
+                sample_period_s: float = 0.1, px_per_m: float | None = None) -> Path:
+    """Write :func:`draw_sample`'s picture of `frame` to `path` (PNG); axes in metres
+    with `px_per_m`."""
     fig, ax = plt.subplots(figsize=(8.0, 6.0))
     try:
         draw_sample(ax, frame, sample_title(scenario, frame.seq, sample_period_s),
                     robot_radius_px)
+        metres_axes(ax, px_per_m)
         fig.tight_layout()
         fig.savefig(path, dpi=110)
     finally:
@@ -306,13 +320,15 @@ def plot_sample(path: Path, frame: SampleFrame, scenario: str,
 
 
 def plot_summary(path: Path, frames: Sequence[SampleFrame], scenario: str,
-                 score: Sequence[str] = (), sample_period_s: float = 0.1) -> Path:
+                 score: Sequence[str] = (), sample_period_s: float = 0.1,
+                 px_per_m: float | None = None) -> Path:
     """Write :func:`draw_summary`'s picture of the run to `path` (PNG), with the `score`
     table (:func:`deploy.drawing_parts.score_lines`) beside it."""
     fig, ax = plt.subplots(figsize=(8.0, 6.0))
     try:
         draw_summary(ax, frames, f"{scenario} - whole run, {len(frames)} samples "
                                  f"({len(frames) * sample_period_s:.1f} s)")
+        metres_axes(ax, px_per_m)
         draw_score(ax, score)
         fig.tight_layout()
         fig.savefig(path, dpi=110, bbox_inches="tight")  # the score box sits outside the axes

@@ -290,13 +290,16 @@ def render(args: argparse.Namespace) -> int:
         print(f"dynobs render: {path}: seq {s} not in the recording (seqs {span}), skipped",
               file=err)
     stem = _safe_name(scenario)
+    # A run without ground truth is a bag run (issue #11): axes in metres.
+    px_per_m = args.px_per_m or (None if keys.truth(robot) in got.keys_seen else 20.0)
     written: list[Path] = []
     for s in seqs:
         written.append(plot_sample(out_dir / f"{stem}-seq{s:05d}.png", got.frames[s], scenario,
-                                   got.robot_radius_px, args.sample_period_s))
+                                   got.robot_radius_px, args.sample_period_s, px_per_m))
     if got.frames:
         written.append(plot_summary(out_dir / f"{stem}-summary.png", list(got.frames.values()),
-                                    scenario, score_of(got, scenario), args.sample_period_s))
+                                    scenario, score_of(got, scenario), args.sample_period_s,
+                                    px_per_m))
     for p in written:
         print(p)
     tail = f", {len(got.bad)} bad messages skipped" if got.bad else ""
@@ -323,4 +326,7 @@ def add_parser(subparsers: Any) -> None:
                    help="name in the titles (default: from the recording, else the file name)")
     p.add_argument("--sample-period-s", type=float, default=0.1, metavar="S",
                    help="seconds per sample, for the time in the titles (default 0.1)")
+    p.add_argument("--px-per-m", type=float, default=None, metavar="PX",
+                   help="axes in metres at this scale (default: 20 for a run without ground "
+                        "truth, a bag run; px otherwise)")
     p.set_defaults(func=render)
