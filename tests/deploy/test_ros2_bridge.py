@@ -230,8 +230,13 @@ def test_pipeline_runs_on_a_ros2_robot_through_the_bridge() -> None:
             # The robot's next scan once dynobs answered this one (the pipeline's own pace).
             assert wait_until(lambda k=k: odom_outputs() >= k + 1, 20.0), (
                 k, "\n".join(output(p, 1.0) for p in procs))
-        wait_until(lambda: odom_outputs() and sum(
-            1 for key, _p, _a in received if "/dynobs/obstacles/" in key) >= SCANS - 1, 10.0)
+
+        def complete() -> bool:  # every scan's report and tracks through the bridge too
+            odom_outputs()
+            return all(sum(1 for key, _p, _a in received if f"/{topic}/" in key) >= SCANS
+                       for topic in ("dynobs/mba/markers", "dynobs/obstacles"))
+
+        assert wait_until(complete, 30.0), "\n".join(output(p, 1.0) for p in procs)
         tokens = _tokens(session)
         status = next(iter(query_json(session, keys.admin("ros2", "status", "r1"), 2.0).values()))
     _check_outputs(received, tokens, status)
