@@ -78,7 +78,35 @@ def check_file(path: Path) -> int:
     return sum(1 for _ in read_recording(path))
 
 
+def replay_bag(args: argparse.Namespace) -> int:
+    """``dynobs replay --bag PATH``: the recording's scans and odometry onto Zenoh, as the
+    bag source of ``dynobs run --bag`` publishes them (issue #11): at the recorded pace
+    times ``--speed``, or with ``--fast`` as fast as they go. Exit 2 for unusable input."""
+    from services.bag.node import BagNodeConfig, bag_config_from_args, play
+    from services.bag.reader import BagError
+    from services.bag.source import load_bag
+    from services.runtime import NodeConfig
+
+    try:
+        playback = load_bag(bag_config_from_args(args))
+        config = BagNodeConfig(pacing="lockstep" if args.fast else "realtime",
+                               speed=args.speed if args.speed > 0 else 1.0, match_timeout_s=1.0)
+        conf = NodeConfig(robot=args.robot or keys.DEFAULT_ROBOT, connect=(args.connect,))
+    except (BagError, ValueError) as exc:
+        print(f"dynobs replay: {exc}", file=sys.stderr)
+        return 2
+    code = play(playback, conf, config)
+    print(f"dynobs replay: {len(playback.scans)} scans of {playback.topic} from "
+          f"{playback.path} published", file=sys.stderr)
+    return code
+
+
 def run_replay(args: argparse.Namespace) -> int:
+    if getattr(args, "bag", None) is not None:
+        return replay_bag(args)
+    if args.file is None:
+        print("dynobs replay: give FILE.mcap or --bag PATH", file=sys.stderr)
+        return 2
     path = Path(args.file)
     speed: float | None = None if args.fast else args.speed
     if speed is not None and not speed > 0:
@@ -129,8 +157,11 @@ def add_parser(subparsers: Any) -> None:
     p = subparsers.add_parser("replay", help="publish an MCAP recording back onto Zenoh",
                               description=__doc__,
                               formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("file", type=Path, metavar="FILE.mcap")
+    p.add_argument("file", type=Path, metavar="FILE.mcap", nargs="?", default=None)
     p.add_argument("--connect", default=DEFAULT_ROUTER_ENDPOINT, metavar="ENDPOINT")
+    from services.bag.node import add_bag_arguments
+
+    add_bag_arguments(p)  # --bag PATH: a ROS recording's scans instead of an MCAP (issue #11)
     pace = p.add_mutually_exclusive_group()
     pace.add_argument("--speed", type=float, default=1.0, metavar="X",
                       help="replay X times as fast as recorded (default 1)")
