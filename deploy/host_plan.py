@@ -67,11 +67,13 @@ class HostPlan:
 
 def plan_host(launch: LaunchFile, host: str | None = None, scenario: Path | None = None,
               connect: Sequence[str] = (), graph_path: Path = DEFAULT_GRAPH,
-              check_methods: bool = True, secure: Path | None = None) -> HostPlan:
+              check_methods: bool = True, secure: Path | None = None,
+              with_services: Sequence[str] = ()) -> HostPlan:
     """Host `host`'s share of `launch`; `scenario` overrides the file's, `connect` adds
     router endpoints. `check_methods`: build this host's classifiers once (a missing weight
     file fails here, not as a dead process); the other hosts' are only named here.
-    `secure`: the secrets directory of a secured launch (deploy/secure.py; SecretsError)."""
+    `secure`: the secrets directory of a secured launch (deploy/secure.py; SecretsError).
+    `with_services`: opt-in services (the ROS 2 bridge) this host runs too (``--with``)."""
     spec = launch.host(host)
     extra = tuple(check_endpoint(e, "--connect", "endpoint") for e in connect)
     tls_files: TlsFiles | None = None
@@ -103,7 +105,12 @@ def plan_host(launch: LaunchFile, host: str | None = None, scenario: Path | None
     unassigned = [s.name for s in graph.services
                   if not s.per_method and not s.opt_in and s.name not in assigned]
     # An opt-in service (the ROS 2 bridge) runs where a host names it, else nowhere, silently.
-    opted = tuple(s.name for s in graph.services if s.opt_in and s.name in assigned)
+    opt_in = [s.name for s in graph.services if s.opt_in]
+    for name in with_services:
+        if name not in opt_in:
+            raise LaunchError(f"--with: {name!r} is not an opt-in service of {graph.source} "
+                              f"(those are: {', '.join(opt_in) or 'none'})")
+    opted = tuple(dict.fromkeys([*(n for n in opt_in if n in assigned), *with_services]))
     opts = RunOptions(
         scenario=scenario_path,
         methods=list(launch.methods),
@@ -130,7 +137,8 @@ def plan_host(launch: LaunchFile, host: str | None = None, scenario: Path | None
     for name in spec.service_names:
         if all(s.name != name for s in g.services):
             warnings.append(f"host.{spec.name}: {name} does not run in this scenario")
-    local = tuple(s for s in g.services if s.name in spec.service_names)
+    local = tuple(s for s in g.services
+                  if s.name in spec.service_names or s.name in with_services)
     connect_to = tuple(dict.fromkeys((*spec.connect, *extra)))
     listen = (*spec.listen, launch.tls.local) if launch.tls is not None else spec.listen
     router = host_router(listen, connect_to, tls=tls_files)

@@ -338,7 +338,8 @@ def run(args: argparse.Namespace) -> int:
         try:
             launch = load_launch(args.launch_file, args.graph)
             host_plan = plan_host(launch, args.host, args.scenario, args.connect or (),
-                                  args.graph, secure=args.secure)
+                                  args.graph, secure=args.secure,
+                                  with_services=tuple(args.with_services))
         except Exception as exc:
             warn(f"dynobs launch: {exc}")
             return 2
@@ -403,6 +404,10 @@ def add_parser(subparsers: Any) -> None:
                    help="with --make-certs: the hosts and the addresses the others reach "
                         "them at (subjectAltName); a bare NAME takes LAUNCH.toml's address")
     p.add_argument("--graph", type=Path, default=DEFAULT_GRAPH)
+    p.add_argument("--with", dest="with_services", action="append", default=[],
+                   metavar="SERVICE",
+                   help="also run this opt-in service of the graph on this host, e.g. ros2: "
+                        "the ROS 2 bridge (docs/ros2.md) (repeatable)")
     add_secure_arguments(p)  # a launch file: the secrets DIR; --add: also its operator
     p.add_argument("--start-timeout-s", type=float, default=60.0,
                    help="how long this host's services may take to come up")

@@ -342,6 +342,15 @@ def test_the_bridge_is_opt_in_and_refuses_a_bad_command_line(
     ran = plan(graph, RunOptions(with_services=("ros2",)), ["mba"])[0]
     assert "ros2" in {s.name for s in ran.services}
     assert all("ros2" not in k for k in ran.lockstep_keys())  # nobody waits for ROS
+    from deploy.host_plan import plan_host
+    from deploy.launch_file import load_launch
+
+    local = load_launch("deploy/launch/local.toml")
+    assert "ros2" not in {s.name for s in plan_host(local, check_methods=False).local}
+    host = plan_host(local, check_methods=False, with_services=("ros2",))  # launch --with ros2
+    assert "ros2" in {s.name for s in host.local} and not host.warnings
+    with pytest.raises(ValueError, match="'fusion' is not an opt-in service"):
+        plan_host(local, check_methods=False, with_services=("fusion",))
     assert cli.main(["run", "--with", "nosuch"]) == 2
     assert "with: no such service(s) ['nosuch']" in capsys.readouterr().err
     for argv, message in ((["--domain", "300"], "domain: a ROS domain id is 0..232"),
