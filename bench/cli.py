@@ -2,11 +2,12 @@
 Zenoh beside the bare graph, and targets.
 
 Prints a table and writes the JSON
-``{"spine", "compute", "scaling", "codec", "cli", "pipeline", "targets"}``: ``spine`` the map
-builder's and the feature extractor's per-sample cost, ``codec`` decode/encode per message
-type against plain msgpack (:mod:`bench.codec`), ``cli`` the time of ``dynobs --help``,
-``pipeline`` the real-time graph beside the bare graph and lockstep throughput
-(:mod:`bench.pipeline`). A missed target is a finding, not a failure: the command exits 0
+``{"spine", "compute", "scaling", "codec", "cli", "pipeline", "real_scans", "targets"}``:
+``spine`` the map builder's and the feature extractor's per-sample cost, ``codec``
+decode/encode per message type against plain msgpack (:mod:`bench.codec`), ``cli`` the time
+of ``dynobs --help``, ``pipeline`` the real-time graph beside the bare graph and lockstep
+throughput (:mod:`bench.pipeline`), ``real_scans`` 768-beam recorded scans
+(:mod:`bench.real_scans`). A missed target is a finding, not a failure: the command exits 0
 whenever it could measure (docs/decisions/bench-targets.md).
 """
 

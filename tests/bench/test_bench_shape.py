@@ -21,7 +21,8 @@ def test_bench_json_has_the_documented_shape(tmp_path: Path) -> None:
                      "--samples", "6", "--json", str(out)])
     assert code == 0
     doc = json.loads(out.read_text())
-    assert set(doc) == {"spine", "compute", "scaling", "codec", "cli", "pipeline", "targets"}
+    assert set(doc) == {"spine", "compute", "scaling", "codec", "cli", "pipeline", "real_scans",
+                        "targets"}
     for sensor in ("sonar24", "laser360"):
         assert set(doc["compute"][sensor]) == {"kf", "mba"}
         for figures in doc["compute"][sensor].values():
