@@ -18,8 +18,8 @@ def test_virtual_sonars_are_ring_sectors_reading_the_minimum() -> None:
     scan = virtual_sonars(ScanData(ranges, BEARINGS, 0.0, 220.0, 0.0))
     deg = np.degrees(scan.bearings_rad)
     # 270° fan to angle_max 134.65°: the sector at 135° is under half covered, left out
-    assert deg.tolist() == [15.0 * k for k in range(-9, 9)]
-    assert scan.ranges_px[deg.tolist().index(0.0)] == 30.0
+    np.testing.assert_allclose(deg, [15.0 * k for k in range(-9, 9)])
+    assert scan.ranges_px[int(np.argmin(np.abs(deg)))] == 30.0
     assert scan.cone_rad == math.radians(15.0)
 
 
