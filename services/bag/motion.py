@@ -78,6 +78,26 @@ def increments_from_poses(poses_m: np.ndarray, px_per_m: float) -> np.ndarray:
     return out
 
 
+def travel_direction(poses_m: np.ndarray, min_step_m: float = 0.01) -> float:
+    """The direction, in the scanner's own frame, in which the scanner travels (rad): the
+    circular mean of its steps of at least `min_step_m`, 0 without any.
+
+    A laser mounted sideways (``negative_2``'s right_scan) sees the robot drive along its own
+    y axis; design §3's (forward, turn) kinematics can carry that motion only in a frame
+    whose x axis points where the robot drives."""
+    p = np.asarray(poses_m, dtype=np.float64).reshape(-1, 3)
+    if p.shape[0] < 2:
+        return 0.0
+    d = np.diff(p[:, :2], axis=0)
+    c, s = np.cos(p[:-1, 2]), np.sin(p[:-1, 2])
+    local = np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]])
+    moving = np.hypot(local[:, 0], local[:, 1]) >= min_step_m
+    if not moving.any():
+        return 0.0
+    u = local[moving] / np.hypot(local[moving, 0], local[moving, 1])[:, None]
+    return float(math.atan2(u[:, 1].sum(), u[:, 0].sum()))
+
+
 def scan_points_m(scan: ScanData, px_per_m: float) -> np.ndarray:
     """(M, 2) echoes of `scan` in its own frame, metres (no-echo beams left out)."""
     echo = np.isfinite(scan.ranges_px)

@@ -8,7 +8,8 @@ first played scan is seq 0); ``stamp`` is its header stamp in seconds.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +21,7 @@ from .motion import (
     ScanMatcher,
     increments_from_poses,
     interpolate_poses,
+    travel_direction,
 )
 from .reader import (
     BagError,
@@ -106,6 +108,25 @@ def _period(stamps: np.ndarray) -> float:
     return float(np.median(d)) if d.size else 0.1
 
 
+def _face_travel(scans: list[BagScan], poses: np.ndarray
+                 ) -> tuple[list[BagScan], np.ndarray, float]:
+    """Scans and poses in a robot frame whose x axis points where the scanner travels
+    (:func:`.motion.travel_direction` β): bearings − β, positions turned by −β, headings as
+    they are. The (forward, turn)
+    increments then carry the motion of a laser mounted at any yaw; the world frame is that
+    robot frame at scan 0."""
+    beta = travel_direction(poses)
+    if abs(beta) < math.radians(1.0):
+        return scans, poses, 0.0
+    turned = [replace(s, scan=replace(s.scan, bearings_rad=s.scan.bearings_rad - beta))
+              for s in scans]
+    c, s = math.cos(beta), math.sin(beta)
+    out = poses.copy()
+    # The robot frame at scan 0 is the laser frame turned by beta: positions rotate by -beta.
+    out[:, 0], out[:, 1] = c * poses[:, 0] + s * poses[:, 1], -s * poses[:, 0] + c * poses[:, 1]
+    return turned, out, beta
+
+
 def load_bag(config: BagConfig) -> BagPlayback:
     """Read `config`'s scans and motion; BagError (file, topic, reason) for unusable input."""
     path = Path(config.path)
@@ -139,7 +160,8 @@ def load_bag(config: BagConfig) -> BagPlayback:
         described = f"tf {config.tf_parent}->{config.tf_child}"
     elif odom == "scan-matching":
         poses = ScanMatcher(config.scan_matching).poses([s.scan for s in scans], config.px_per_m)
-        described = "scan-matching"
+        scans, poses, mount = _face_travel(scans, poses)
+        described = f"scan-matching (travel at {math.degrees(mount):.0f} deg in the laser frame)"
     else:
         described = "stationary (no odometry in the bag)" if config.odom == "auto" \
             else "stationary"

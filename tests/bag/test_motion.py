@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from services.bag.motion import ScanMatcher, increments_from_poses, interpolate_poses
 from services.types import ScanData
@@ -45,3 +46,12 @@ def test_scan_matching_recovers_the_motion() -> None:
     truth = [(0.05 * k, 0.01 * k, math.radians(1.0) * k) for k in range(8)]
     poses = ScanMatcher().poses([room_scan(*p) for p in truth], px_per_m=20)
     np.testing.assert_allclose(poses, np.array(truth), atol=0.02)
+
+
+def test_travel_direction_of_a_sideways_laser() -> None:
+    from services.bag.motion import travel_direction
+
+    # The laser looks right of the robot: the robot's forward drive is the laser's +y.
+    poses = np.array([[0.0, 0.1 * k, 0.0] for k in range(5)])
+    assert travel_direction(poses) == pytest.approx(math.pi / 2)
+    assert travel_direction(np.zeros((5, 3))) == 0.0
