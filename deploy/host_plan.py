@@ -65,6 +65,17 @@ class HostPlan:
                 if s.name not in mine}
 
 
+def _opted(graph: Graph, assigned: set[str], with_services: Sequence[str]) -> tuple[str, ...]:
+    """The opt-in services (the ROS 2 bridge) a launch runs: those a host names, and this
+    host's ``--with``; LaunchError for a ``--with`` that is not one."""
+    opt_in = [s.name for s in graph.services if s.opt_in]
+    for name in with_services:
+        if name not in opt_in:
+            raise LaunchError(f"--with: {name!r} is not an opt-in service of {graph.source} "
+                              f"(those are: {', '.join(opt_in) or 'none'})")
+    return tuple(dict.fromkeys([*(n for n in opt_in if n in assigned), *with_services]))
+
+
 def plan_host(launch: LaunchFile, host: str | None = None, scenario: Path | None = None,
               connect: Sequence[str] = (), graph_path: Path = DEFAULT_GRAPH,
               check_methods: bool = True, secure: Path | None = None,
@@ -105,12 +116,7 @@ def plan_host(launch: LaunchFile, host: str | None = None, scenario: Path | None
     unassigned = [s.name for s in graph.services
                   if not s.per_method and not s.opt_in and s.name not in assigned]
     # An opt-in service (the ROS 2 bridge) runs where a host names it, else nowhere, silently.
-    opt_in = [s.name for s in graph.services if s.opt_in]
-    for name in with_services:
-        if name not in opt_in:
-            raise LaunchError(f"--with: {name!r} is not an opt-in service of {graph.source} "
-                              f"(those are: {', '.join(opt_in) or 'none'})")
-    opted = tuple(dict.fromkeys([*(n for n in opt_in if n in assigned), *with_services]))
+    opted = _opted(graph, assigned, with_services)
     opts = RunOptions(
         scenario=scenario_path,
         methods=list(launch.methods),

@@ -224,17 +224,22 @@ def _robots_in(keys_seen: Iterable[str]) -> list[str]:
     return sorted({r for k in keys_seen if (r := robot_of_key(k)) is not None})
 
 
+def _bad_numbers(args: argparse.Namespace) -> str | None:
+    if args.every is not None and args.every < 1:
+        return f"--every must be >= 1, got {args.every}"
+    if not 0 < args.sample_period_s < float("inf"):
+        return f"--sample-period-s must be > 0, got {args.sample_period_s}"
+    return None
+
+
 def render(args: argparse.Namespace) -> int:
     from deploy.record import RecordingError, read_recording
 
     path = Path(args.file)
     err = sys.stderr
-    if args.every is not None and args.every < 1:
-        print(f"dynobs render: --every must be >= 1, got {args.every}", file=err)
-        return 2
-    if not (args.sample_period_s > 0 and args.sample_period_s < float("inf")):
-        print(f"dynobs render: --sample-period-s must be > 0, got {args.sample_period_s}",
-              file=err)
+    problem = _bad_numbers(args)
+    if problem is not None:
+        print(f"dynobs render: {problem}", file=err)
         return 2
     if not path.exists():
         print(f"dynobs render: {path}: no such file", file=err)
