@@ -212,33 +212,71 @@ class RateLimitedLog:
         return True
 
 
+SEQ_WINDOW = 1000
+"""How far ahead of the last accepted seq a sample may be (docs/decisions/seq-window.md): a
+seq beyond ``last + SEQ_WINDOW`` is rejected and counted (``ahead``), never adopted."""
+
+STAMP_SKEW_S = 300.0
+"""A message whose ``stamp`` is this far (s) from its receive time is counted per key
+(``far_stamps``) and kept: the cores order by seq, never by stamp (a bag's stamps are old)."""
+
+SOURCE_SERVICE = "simulator"
+"""The service whose liveliness token announces a new run (:meth:`Node.watch_source`)."""
+
+
 class SeqJoiner(Generic[T]):
     """Collect the parts of one sample that arrive on different keys, by ``seq``.
 
     :meth:`add` returns ``(seq, parts)`` once every needed part of `seq` is there. Cores want
     samples in order, so when `seq` completes every older incomplete sample is dropped (it
-    can never be used any more) and counted in :attr:`dropped`. At most `max_pending` samples
-    wait; beyond that the oldest is dropped, so a key that went silent cannot grow memory.
+    can never be used any more) and counted in :attr:`dropped` (and per missing part in
+    :attr:`lost`). At most `max_pending` samples wait; beyond that the oldest is dropped, so
+    a key that went silent cannot grow memory. A part at or below the last completed seq is
+    late (:attr:`late`, per part); a part more than `window` beyond it is rejected
+    (:attr:`ahead`, per part) and never adopted: one hostile seq cannot stop the stream.
 
-    A part with seq 0 after a completed sample starts a new run (the simulator restarted):
-    what was pending is discarded, not counted as dropped, and :attr:`restarts` goes up.
+    A new run (the source restarted) is never inferred from seq 0 alone: it must be
+    announced (:meth:`announce_restart`, e.g. by the source's liveliness token coming back,
+    :meth:`Node.watch_source`). After an announcement the next part with seq 0, or beyond
+    the window, starts the new run: what was pending is discarded, not counted as dropped,
+    and :attr:`restarts` goes up. An unannounced seq 0 is just late.
     """
 
-    def __init__(self, needed: Collection[str], max_pending: int = 64) -> None:
+    def __init__(self, needed: Collection[str], max_pending: int = 64,
+                 window: int = SEQ_WINDOW) -> None:
         if not needed:
             raise ValueError("needed: at least one part is required")
         if max_pending <= 0:
             raise ValueError(f"max_pending: must be positive, got {max_pending}")
+        if window <= 0:
+            raise ValueError(f"window: must be positive, got {window}")
         self.needed = frozenset(needed)
         self.max_pending = max_pending
+        self.window = window
         self.dropped = 0
         self.restarts = 0
         self.last_seq: int | None = None
+        self.late: dict[str, int] = dict.fromkeys(sorted(self.needed), 0)
+        self.lost: dict[str, int] = dict.fromkeys(sorted(self.needed), 0)
+        self.ahead: dict[str, int] = dict.fromkeys(sorted(self.needed), 0)
+        self._announced = False
         self._pending: dict[int, dict[str, T]] = {}
+
+    def announce_restart(self) -> None:
+        """The source announced a new run (safe from any thread: one flag)."""
+        self._announced = True
 
     def starts_new_run(self, seq: int) -> bool:
         """Whether a part with `seq` would start a new run (see the class doc)."""
-        return seq == 0 and self.last_seq is not None
+        if not self._announced or self.last_seq is None:
+            return False
+        return seq == 0 or seq > self.last_seq + self.window
+
+    def _discard(self, seq: int) -> None:
+        parts = self._pending.pop(seq)
+        self.dropped += 1
+        for missing in self.needed - parts.keys():
+            self.lost[missing] += 1
 
     def add(self, part: str, seq: int, value: T) -> tuple[int, dict[str, T]] | None:
         if part not in self.needed:
@@ -246,28 +284,38 @@ class SeqJoiner(Generic[T]):
         if self.starts_new_run(seq):
             self._pending.clear()
             self.last_seq = None
+            self._announced = False
             self.restarts += 1
         if self.last_seq is not None and seq <= self.last_seq:
             # Older than what the core already processed: too late to be used.
             self.dropped += 1
+            self.late[part] += 1
+            return None
+        if self.last_seq is not None and seq > self.last_seq + self.window:
+            self.ahead[part] += 1
             return None
         parts = self._pending.setdefault(seq, {})
         parts[part] = value
         if parts.keys() < self.needed:
             while len(self._pending) > self.max_pending:
-                del self._pending[min(self._pending)]
-                self.dropped += 1
+                self._discard(min(self._pending))
             return None
         del self._pending[seq]
         for old in [s for s in self._pending if s < seq]:
-            del self._pending[old]
-            self.dropped += 1
+            self._discard(old)
+        if self.last_seq is None:
+            self._announced = False  # announced before any sample: nothing to reset
         self.last_seq = seq
         return seq, parts
 
     @property
     def pending(self) -> int:
         return len(self._pending)
+
+    def counts(self) -> dict[str, Any]:
+        """Status fields: per input ``late``, ``lost``, ``ahead``; ``restarts``."""
+        return {"late": dict(self.late), "lost": dict(self.lost), "ahead": dict(self.ahead),
+                "restarts": self.restarts}
 
 
 @dataclass
@@ -277,6 +325,11 @@ class KeyCounters:
     rejected: int = 0
     dropped: int = 0
     """Samples lost because the inbox was full."""
+    rejected_by: dict[str, int] = field(default_factory=dict)
+    """``rejected`` per reason: ``decode`` (the codec), ``robot`` (its ``robot`` field is not
+    its key's robot), or a node's own (:meth:`Node.reject`, e.g. ``unknown_method``)."""
+    far_stamps: int = 0
+    """Messages kept whose ``stamp`` is over :data:`STAMP_SKEW_S` from their receive time."""
 
 
 @dataclass(frozen=True)
@@ -339,6 +392,12 @@ class _Subscription:
     msg_type: type[Message] | None
     raw: bool = False
     handle: Any = field(default=None, repr=False)
+
+
+def _key_robot(key: str) -> str | None:
+    """The robot id of a ``dynobs/{robot}/...`` key, None for any other key."""
+    parts = key.split("/", 2)
+    return parts[1] if len(parts) > 2 and parts[0] == keys.ROOT else None
 
 
 def stamp_ns(sample: Any) -> int | None:
@@ -518,11 +577,46 @@ class Node:
             try:
                 msg = decode(payload, expected=sub.msg_type)
             except ProtocolError as exc:
-                self._count(sub_key, "rejected")
-                self.record_error(f"rejected on {sample_key}: {exc}", key=f"reject:{sub_key}")
+                self.reject(sub_key, "decode", f"rejected on {sample_key}: {exc}")
                 return None
+            robot = getattr(msg, "robot", None)
+            key_robot = _key_robot(sample_key)
+            if robot is not None and key_robot is not None and robot != key_robot:
+                self.reject(sub_key, "robot",
+                            f"rejected on {sample_key}: robot {robot!r} is not {key_robot!r}")
+                return None
+            sent = getattr(msg, "stamp", None)
+            if isinstance(sent, float) and abs(sent - received_ns / 1e9) > STAMP_SKEW_S:
+                self._count(sub_key, "far_stamps")
         self._count(sub_key, "received")
         return Received(sample_key, msg, received_ns / 1e9, received_ns, stamp)
+
+    def reject(self, key: str, reason: str, message: str) -> None:
+        """Count a message on `key` (its subscription's, or a concrete key it covers) as
+        ``rejected`` for `reason` and log it (rate-limited per key and reason); for a node's
+        own checks after decoding."""
+        if key not in self._subs:
+            key = next((k for k in self._subs
+                        if zenoh.KeyExpr(k).intersects(zenoh.KeyExpr(key))), key)
+        with self._lock:
+            c = self._counters.setdefault(key, KeyCounters())
+            c.rejected += 1
+            c.rejected_by[reason] = c.rejected_by.get(reason, 0) + 1
+        self.record_error(message, key=f"reject:{reason}:{key}")
+
+    def watch_source(self, on_restart: Callable[[], None],
+                     service: str = SOURCE_SERVICE) -> None:
+        """Call `on_restart` (on a Zenoh thread) each time ``alive/{service}`` is declared:
+        the source's announcement of a new run (a restarted simulator declares a new token;
+        :meth:`SeqJoiner.announce_restart`). Its first token counts too: before any sample
+        the joiner has nothing to reset."""
+        def on_sample(sample: Any) -> None:
+            if sample.kind == zenoh.SampleKind.PUT:
+                on_restart()
+
+        sub = self.session.liveliness().declare_subscriber(
+            keys.alive(service, self.robot), on_sample, history=False)
+        self._declared.append(sub)
 
     def receive(self, timeout_s: float = 0.5) -> Received[Any] | None:
         """The next valid message on any subscription, or None on timeout or stop.

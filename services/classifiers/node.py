@@ -23,7 +23,7 @@ Choices of this adapter:
   A method reading what it did not declare thus fails loudly (NaN centres are rejected by
   the codec downstream) instead of silently working here and nowhere else.
 - A gap in seq (an input lost) resets the classifier before the next sample, as
-  :meth:`Classifier.reset` asks for; so does seq 0 after a later seq (a new run).
+  :meth:`Classifier.reset` asks for; so does a new run the source announced (SeqJoiner).
 - An exception in ``classify`` is counted and logged (rate-limited); the sample produces no
   report and the node carries on.
 - Swapping to another method makes this process *be* that service on the network: a new
@@ -230,6 +230,7 @@ class _Attachment:
                 self._queryables[what] = node.session.declare_queryable(
                     keys.admin(self.method, what, robot))
             node.set_status(process=self._process, swaps=swaps, incomplete=0, resets=0)
+            node.watch_source(self.joiner.announce_restart)
             node.announce()
         except BaseException:
             self.close()
@@ -291,6 +292,7 @@ class _Attachment:
         node = self.node
         done = self.joiner.add(part, msg.seq, msg)
         if done is None:
+            node.set_status(incomplete=self.joiner.dropped, seq_inputs=self.joiner.counts())
             return
         seq, parts = done
         if self.last_seq is not None and seq != self.last_seq + 1:
@@ -299,6 +301,7 @@ class _Attachment:
             node.record_error(f"seq {seq} after {self.last_seq}: classifier reset", key="gap")
         self.last_seq = seq
         node.set_status(incomplete=self.joiner.dropped, resets=self.resets,
+                        seq_inputs=self.joiner.counts(),
                         compute_cpu_s=round(self.compute_cpu_s, 6))
         try:
             obs = observation(seq, self.needed, input_values(parts))

@@ -35,8 +35,11 @@ Choices of this adapter (the paper shows avoidance only as an illustration, Fig.
     before any tracks arrived, the node started that long ago: a grace of the same length
     for the pipeline to come up), the answer for that pose's seq is a stop
     ``"watchdog: stale tracks"``: without fusion the robot is blind to what moves.
-- A pose whose seq is lower than the last planned one starts a new run: features and tracks
-  of a higher seq (the old run) are forgotten.
+- A pose whose seq is lower than the last planned one starts a new run only when the source
+  announced one (its liveliness token came back, ``Node.watch_source``): features and tracks
+  of a higher seq (the old run) are forgotten. Unannounced, such a pose is late: counted
+  (``late_poses``) and ignored. A pose, features or tracks more than ``SEQ_WINDOW`` beyond the
+  last planned seq is rejected (reason ``ahead``), never adopted.
 """
 
 from __future__ import annotations
@@ -59,6 +62,7 @@ from services.controller.core import (
 from services.convert import features_to_segments, pose_to_estimate
 from services.params import add_set_argument, apply_or_exit, override_with_node, published
 from services.runtime import (
+    SEQ_WINDOW,
     Node,
     NodeConfig,
     Outlet,
@@ -151,6 +155,9 @@ class _State:
         self.counts = {"planned": 0, "stale_pose": 0, "stale_tracks": 0, "by_deadline": 0,
                        "new_runs": 0}
         self.last_reason = ""
+        self.announced = False
+        """The source announced a new run (set on a Zenoh thread; one flag)."""
+        self.late_poses = 0
         self.compute_cpu_s = 0.0
         """This thread's CPU seconds planning (status ``compute_cpu_s``)."""
 
@@ -180,8 +187,14 @@ def run(
         node.subscribe(keys.features(robot), Features)
         node.subscribe(keys.tracks(robot), Tracks)
         out = node.publisher(keys.cmd_vel(robot))
+        st = _State()
+
+        def on_restart() -> None:
+            st.announced = True
+
+        node.watch_source(on_restart)
         node.announce()
-        _loop(node, out, goal, controller_config, node_config)
+        _loop(node, out, goal, controller_config, node_config, st)
     return 0
 
 
@@ -191,11 +204,11 @@ def _loop(
     goal: tuple[float, float],
     cfg: ControllerConfig,
     ncfg: ControllerNodeConfig,
+    st: _State,
 ) -> None:
     robot = node.robot
     period_s = ncfg.sample_period_s
     dog = Watchdog(ncfg.stale_after_s, time.monotonic())
-    st = _State()
     last_stop_at = -math.inf
 
     def answer(pose: Pose, now: float) -> None:
@@ -226,12 +239,28 @@ def _loop(
         now = time.monotonic()
         if got is not None:
             msg = got.msg
+            newest = st.last_planned if st.held is None else st.held.seq
+            if newest is not None and msg.seq > newest + SEQ_WINDOW and not st.announced:
+                node.reject(got.key, "ahead", f"seq {msg.seq} on {got.key} is over "
+                            f"{SEQ_WINDOW} beyond {newest}: ignored")
+                msg = None
+            if isinstance(msg, Pose):
+                if newest is None:
+                    st.announced = False  # the first token: nothing to reset
+                elif msg.seq > newest + SEQ_WINDOW:
+                    st.announced = False  # a rejoin after the announcement
+                    st.new_run(msg.seq)
+                if st.last_planned is not None and msg.seq <= st.last_planned:
+                    if not st.announced:
+                        st.late_poses += 1
+                        msg = None
+                    else:
+                        st.announced = False
+                        st.new_run(msg.seq)
             if isinstance(msg, Pose):
                 dog.saw_pose(now)
                 if st.held is not None:
                     answer(st.held, now)  # superseded: answer it with what is there
-                if st.last_planned is not None and msg.seq <= st.last_planned:
-                    st.new_run(msg.seq)
                 st.held, st.held_at = msg, now
             elif isinstance(msg, Tracks):
                 dog.saw_tracks(now)
@@ -256,7 +285,8 @@ def _loop(
                         commands=st.counts["planned"], watchdog_pose=st.counts["stale_pose"],
                         watchdog_tracks=st.counts["stale_tracks"],
                         planned_by_deadline=st.counts["by_deadline"],
-                        new_runs=st.counts["new_runs"], compute_cpu_s=round(st.compute_cpu_s, 6))
+                        new_runs=st.counts["new_runs"], late_poses=st.late_poses,
+                        compute_cpu_s=round(st.compute_cpu_s, 6))
 
 
 def main(argv: Sequence[str] | None = None) -> int:

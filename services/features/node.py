@@ -37,8 +37,9 @@ def run(config: FeatureConfig, conf: NodeConfig) -> int:
         node.subscribe(keys.points(robot), PointWindow)
         node.subscribe(keys.scan(robot), Scan)
         out = node.publisher(keys.features(robot))
-        node.announce()
         joiner: SeqJoiner[PointWindow | Scan] = SeqJoiner({"points", "scan"})
+        node.watch_source(joiner.announce_restart)
+        node.announce()
         cpu_spent = 0.0  # this thread's CPU seconds extracting (status compute_cpu_s)
         while node.running:
             got = node.receive(timeout_s=0.5)
@@ -46,7 +47,8 @@ def run(config: FeatureConfig, conf: NodeConfig) -> int:
                 continue
             msg = got.msg
             done = joiner.add("scan" if isinstance(msg, Scan) else "points", msg.seq, msg)
-            node.set_status(unpaired=joiner.dropped, compute_cpu_s=round(cpu_spent, 6))
+            node.set_status(unpaired=joiner.dropped, seq_inputs=joiner.counts(),
+                            compute_cpu_s=round(cpu_spent, 6))
             if done is None:
                 continue
             seq, parts = done

@@ -12,7 +12,8 @@ Choices of this adapter (the paper has no fusion; design §1 and §5 fix only th
   registered classifier (``services.classifiers.registry.available()``) or have published on
   ``perception/{name}/objects``. A dead classifier's token vanishes with its lease (~1 s), so
   it stops being waited for; a slow or silent one costs at most ``deadline_s`` per seq. A
-  report from a publisher without a token is used but never waited for.
+  report from a method never seen alive on the graph (no ``alive/{method}`` token since the
+  node started) is rejected (reason ``unknown_method``): only the graph's classifiers vote.
 - The method is the one in the key; a report whose ``method`` field disagrees is counted
   (``mismatched``) and skipped, since votes are keyed by method and two names for one
   publisher would count it twice.
@@ -20,10 +21,12 @@ Choices of this adapter (the paper has no fusion; design §1 and §5 fix only th
   first with what it has (``superseded``): classifiers answer in order, so a classifier that
   answered s will never answer an older seq. A report for a seq at or below the last fused
   one is dropped and counted (``late_reports``); a second report of one method for one seq
-  is dropped and counted (``duplicate_reports``).
-- A report or pose with seq 0 once at least ``restart_after_seq`` samples were fused starts
-  a new run: the tracks are reset. Below that, a seq-0 report is indistinguishable from a
-  very late one (a classifier's first call may be slow while it warms up) and is dropped.
+  is dropped and counted (``duplicate_reports``); a report or pose more than ``SEQ_WINDOW``
+  beyond the last fused seq is rejected (reason ``ahead``), never adopted.
+- A new run is never inferred from seq 0 alone: a report or pose with seq 0 (or beyond the
+  window) starts one only after the source announced it (its ``alive/simulator`` token was
+  declared again since the last fused seq) and once at least ``restart_after_seq`` samples
+  were fused; the tracks are reset. Otherwise a seq-0 report is late and dropped.
 - With the background model on (``FusionConfig.background.enabled``, bag runs of a parked
   scanner) the node also reads ``sim/scan`` and hands each seq's scan and pose to
   :meth:`Fusion.update`.
@@ -50,6 +53,8 @@ from services.convert import pose_to_estimate, reported_to_detection, scan_to_da
 from services.fusion.core import VOTE_RULES, FusedTrack, Fusion, FusionConfig, VoteRule
 from services.params import add_set_argument, apply_or_exit, override_with_node, published
 from services.runtime import (
+    SEQ_WINDOW,
+    SOURCE_SERVICE,
     AdminRequest,
     Node,
     NodeConfig,
@@ -177,6 +182,9 @@ class LiveServices:
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self._names: set[str] = set()
+        self._seen: set[str] = set()
+        self.announced = False
+        """The source (``SOURCE_SERVICE``) declared a token: a new run may start."""
 
     def on_sample(self, sample: Any) -> None:
         name = keys.service_from_alive_key(str(sample.key_expr))
@@ -187,6 +195,14 @@ class LiveServices:
                 self._names.discard(name)
             else:
                 self._names.add(name)
+                self._seen.add(name)
+                if name == SOURCE_SERVICE:
+                    self.announced = True
+
+    def seen(self, name: str) -> bool:
+        """Whether ``alive/{name}`` was ever present since the node started."""
+        with self._lock:
+            return name in self._seen
 
     def names(self) -> set[str]:
         with self._lock:
@@ -335,10 +351,18 @@ def _loop(
         got = node.receive(timeout_s=0.2 if wait is None else min(0.2, max(0.001, wait)))
         if got is not None:
             msg = got.msg
-            restart = (msg.seq == 0 and gather.last_fused is not None
-                       and gather.last_fused >= node_config.restart_after_seq)
-            if restart:
+            last = gather.last_fused
+            if last is None:
+                live.announced = False  # announced before any fused seq: nothing to reset
+            far = last is not None and msg.seq > last + SEQ_WINDOW
+            if (live.announced and last is not None and (msg.seq == 0 or far)
+                    and last >= node_config.restart_after_seq):
+                live.announced = False
                 new_run()
+            elif far:
+                node.reject(got.key, "ahead", f"seq {msg.seq} on {got.key} is over "
+                            f"{SEQ_WINDOW} beyond the last fused {last}: ignored")
+                msg = None
             if isinstance(msg, Pose | Scan) and fusion.config.background.enabled:
                 scene_of.setdefault(msg.seq, {})[type(msg).__name__] = msg
                 while len(scene_of) > node_config.pose_memory:
@@ -353,6 +377,9 @@ def _loop(
                     mismatched += 1
                     node.record_error(f"report on {got.key} names method {msg.method!r}",
                                       key="mismatch")
+                elif not live.seen(method):
+                    node.reject(got.key, "unknown_method",
+                                f"report from {method!r}, never alive on the graph: ignored")
                 else:
                     published_by.add(method)
                     gather.add(method, msg.seq, msg, time.monotonic())

@@ -51,9 +51,10 @@ def run(config: MapBuilderConfig, conf: NodeConfig) -> int:
         node.subscribe(keys.scan(robot), Scan)
         pose_out = node.publisher(keys.pose(robot))
         points_out = node.publisher(keys.points(robot))
-        node.announce()
         builder = MapBuilder(config)
         joiner: SeqJoiner[Odometry | Scan] = SeqJoiner({"odom", "scan"})
+        node.watch_source(joiner.announce_restart)
+        node.announce()
         cpu_spent = 0.0  # this thread's CPU seconds in the map builder (status compute_cpu_s)
         while node.running:
             got = node.receive(timeout_s=0.5)
@@ -61,11 +62,12 @@ def run(config: MapBuilderConfig, conf: NodeConfig) -> int:
                 continue
             msg = got.msg
             if joiner.starts_new_run(msg.seq):
-                log.info("seq 0 again: a new run, back to the start pose")
+                log.info("the source announced a new run: back to the start pose")
                 builder.reset()
             part = "odom" if isinstance(msg, Odometry) else "scan"
             done = joiner.add(part, msg.seq, msg)
-            node.set_status(unpaired=joiner.dropped, compute_cpu_s=round(cpu_spent, 6))
+            node.set_status(unpaired=joiner.dropped, seq_inputs=joiner.counts(),
+                            compute_cpu_s=round(cpu_spent, 6))
             if done is None:
                 continue
             seq, parts = done

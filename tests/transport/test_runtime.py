@@ -42,13 +42,15 @@ def test_seq_joiner_completes_in_order_and_drops_what_can_no_longer_be_used() ->
         j.add("c", 9, "x")
 
 
-def test_seq_joiner_starts_over_when_seq_0_comes_again() -> None:
+def test_seq_joiner_starts_over_when_seq_0_comes_again_after_an_announcement() -> None:
     j: SeqJoiner[str] = SeqJoiner({"a", "b"})
     assert not j.starts_new_run(0)  # nothing completed yet: the first run's own seq 0
     j.add("a", 0, "a0")
     assert j.add("b", 0, "b0") == (0, {"a": "a0", "b": "b0"})
     j.add("a", 1, "a1")
     j.add("a", 2, "a2")
+    assert not j.starts_new_run(0)  # seq 0 alone is no restart (issue #16)
+    j.announce_restart()
     assert j.starts_new_run(0)
     # The simulator restarted: the new run's seq 0 completes, the old run's leftovers are
     # gone without being counted as dropped.
@@ -112,7 +114,8 @@ def test_node_counts_rejects_garbage_and_serves_status_and_config() -> None:
 
         status = query_json(other, keys.admin("probe", "status"), 2.0)[keys.admin("probe")]
         assert status["keys"][keys.scan()] == {
-            "received": 1, "published": 0, "rejected": 2, "dropped": 0
+            "received": 1, "published": 0, "rejected": 2, "dropped": 0,
+            "rejected_by": {"decode": 2}, "far_stamps": 0,
         }
         assert status["keys"][keys.pose()]["published"] == 1
         assert "Scan.ranges" in status["last_error"] or "missing" in status["last_error"]
@@ -194,7 +197,8 @@ def test_never_drop_raw_inbox_keeps_every_payload_byte_for_byte() -> None:
         assert g.received_at == g.received_ns / 1e9
     st = node.status()
     assert st["keys"][f"{keys.robot_prefix()}/**"] == {
-        "received": n, "published": 0, "rejected": 0, "dropped": 0
+        "received": n, "published": 0, "rejected": 0, "dropped": 0, "rejected_by": {},
+        "far_stamps": 0,
     }
     assert st["inbox_depth"] == 0
 
