@@ -19,6 +19,7 @@ there too, so a producer cannot build what its receivers would reject. Small fix
 
 from __future__ import annotations
 
+import math
 import sys
 from itertools import chain
 from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal
@@ -172,7 +173,8 @@ class PointWindow(Message, frozen=True, gc=False, tag="PointWindow"):
                 arr = np.zeros((0, 4))
             elif arr.ndim != 2 or arr.shape[1] != 4:
                 raise ValueError(f"points: expected shape Nx4, got {arr.shape}")
-            elif not np.isfinite(arr).all():
+            elif not math.isfinite(arr.sum()) and not np.isfinite(arr).all():
+                # (a finite sum needs every number finite: one reduction on the common path)
                 raise ValueError("points: must be finite")
         force_setattr(self, "points", arr)
 

@@ -205,3 +205,23 @@ def test_the_bytes_are_plain_msgpack_of_the_documented_map(msg: p.Message) -> No
     # for byte what the codec wrote before it ran on msgspec, and what any msgpack writer makes.
     body = {"v": p.SCHEMA_VERSION, "type": msg.TYPE, **_plain(msg)}  # type: ignore[dict-item]
     assert p.encode(msg) == msgpack.packb(body, use_bin_type=True)
+
+
+def test_a_point_window_reads_the_same_whoever_wrote_it() -> None:
+    # Another writer's rows (ints, keys in another order, no v first) take the careful path:
+    # the same message as our own encoder's.
+    pw = p.PointWindow(robot="r1", seq=3, stamp=0.5,
+                       points=np.array([[1.0, 2.0, 3.0, 11.0], [4.0, -5.5, 3.0, 12.0]]))
+    ours = p.decode(p.encode(pw))
+    assert ours == pw and ours.points.dtype == np.float64 and ours.points.flags.writeable
+    foreign = msgpack.packb({"points": [[1, 2, 3, 11], [4, -5.5, 3, 12]], "window": 5,
+                             "stamp": 0.5, "seq": 3, "robot": "r1", "type": "PointWindow",
+                             "v": 1})
+    assert p.decode(foreign) == pw
+    for bad, fragment in ((math.nan, "NaN is not allowed"), (math.inf, "must be finite")):
+        raw = msgpack.unpackb(p.encode(pw), raw=False)
+        raw["points"][1][2] = bad
+        with pytest.raises(p.ProtocolError, match=rf"PointWindow.points\[1\]\[2\]': {fragment}"):
+            p.decode(msgpack.packb(raw))
+    many = p.PointWindow(robot="r1", seq=0, stamp=0.0, points=np.arange(4000.0).reshape(-1, 4))
+    assert p.decode(p.encode(many)) == many  # 1000 rows: an array16 header
