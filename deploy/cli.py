@@ -190,6 +190,33 @@ def _add_echo(sub: Any) -> None:
     p.set_defaults(func=echo)
 
 
+def positive_seconds(text: str) -> float:
+    """An argparse type: a finite number of seconds > 0 (a bad one exits 2 with a message)."""
+    import math
+
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text}")
+    return value
+
+
+def bad_robot(args: argparse.Namespace) -> str | None:
+    """The error for a bad ``--robot`` / ROBOT of any command, None if it is fine or absent."""
+    from protocol import keys
+
+    robot = getattr(args, "robot", None)
+    if not isinstance(robot, str):
+        return None
+    try:
+        keys.robot_prefix(robot)
+    except ValueError as exc:
+        return str(exc)
+    return None
+
+
 def _add_status(sub: Any) -> None:
     from deploy.secure import add_secure_arguments
     from protocol import keys
@@ -198,7 +225,7 @@ def _add_status(sub: Any) -> None:
     p = sub.add_parser("status", help=COMMANDS["status"][1])
     p.add_argument("robot", nargs="?", default=keys.DEFAULT_ROBOT)
     p.add_argument("--connect", default=DEFAULT_ROUTER_ENDPOINT, metavar="ENDPOINT")
-    p.add_argument("--timeout-s", type=float, default=1.0)
+    p.add_argument("--timeout-s", type=positive_seconds, default=1.0)
     p.add_argument("--json", action="store_true")
     p.add_argument("--config", action="store_true",
                    help="also each service's effective config, by its --set names")
@@ -283,12 +310,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     if func is None:
         parser.print_help()
         return 2
+    problem = bad_robot(args)
+    if problem is not None:  # every command taking --robot or ROBOT (issue #16)
+        print(f"dynobs {args.command}: {problem}", file=sys.stderr)
+        return 2
     try:
         return int(func(args) or 0)
     except Exception as exc:
-        from transport.session import CredentialsRefused, is_transport_error
+        from transport.session import CredentialsRefused, PortInUse, is_transport_error
 
         if not is_transport_error(exc):
             raise
         print(f"dynobs {args.command}: {exc}", file=sys.stderr)
-        return 2 if isinstance(exc, CredentialsRefused) else 1  # --secure: bad credentials
+        # --secure's bad credentials and a port in use are bad input: exit 2
+        return 2 if isinstance(exc, CredentialsRefused | PortInUse) else 1

@@ -73,7 +73,7 @@ from deploy.run_plan import (
     process_specs,
     scored_methods,
 )
-from deploy.secure import UNSECURED, run_router, secured_note
+from deploy.secure import UNSECURED, open_listen_warning, run_router, secured_note
 from deploy.status import counts_table, status_line
 from deploy.supervisor import (
     ServiceFailed,
@@ -348,6 +348,12 @@ def run_from_args(args: argparse.Namespace) -> int:
             m.strip() for m in args.methods.split(",") if m.strip()
         ]
     scenarios: list[Path] = list(args.scenario)
+    listen_warning = open_listen_warning(args.listen, args.secure)
+    if listen_warning is not None:
+        say(listen_warning, sys.stderr)
+    if args.record is not None and not args.record.parent.is_dir():  # before anything starts
+        say(f"error: --record {args.record}: no folder {args.record.parent}", sys.stderr)
+        return 2
     try:
         opts = RunOptions(
             scenario=scenarios[0],

@@ -273,7 +273,7 @@ def read_recording(path: Path) -> Iterator[RecordedMessage]:
                             "from its complete chunks", path, len(recovered))
                 yield from recovered
                 return
-            reader = make_reader(stream)
+            reader = make_reader(stream, validate_crcs=True)  # a flipped byte is an error
             if reader.get_summary() is None:
                 raise RecordingError(f"{path}: MCAP file without a summary")
             for _schema, channel, message in reader.iter_messages(log_time_order=True):

@@ -48,6 +48,29 @@ UNSECURED = ("UNSECURED: anyone who reaches this router may read, drive and stop
 """The plain default's note in the start line of ``dynobs run`` and ``dynobs launch``."""
 
 
+def open_listen_warning(listen: str, secure: Path | None) -> str | None:
+    """The warning for a router listening beyond this host without ``--secure`` (issue
+    #16), None when `listen` is loopback (or not tcp/tls/udp host:port) or secured."""
+    import ipaddress
+    import re
+
+    if secure is not None:
+        return None
+    m = re.match(r"^(?:tcp|tls|udp|quic)/(?:\[([^\]]+)\]|([^:/\[\]]+)):\d+", listen)
+    if m is None:
+        return None
+    host = m.group(1) or m.group(2)
+    if host == "localhost":
+        return None
+    try:
+        if ipaddress.ip_address(host).is_loopback:
+            return None
+    except ValueError:
+        pass  # a host name: it may be reached from elsewhere
+    return (f"warning: --listen {listen} without --secure: other hosts can reach this "
+            "router and read, drive and stop everything (docs/security.md)")
+
+
 def secured_note(secrets: Path) -> str:
     return f"secured by {secrets} (identities and default-deny access control)"
 

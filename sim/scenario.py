@@ -54,6 +54,14 @@ def _finite(value: float, key: str) -> None:
         raise ValueError(f"{key}: must be finite, got {value!r}")
 
 
+MAX_BEAMS = 40_000
+"""Beams per scan at most: a PointWindow holds W = 5 samples' echoes as rows, and the wire
+takes at most 200,000 elements per array (``protocol.messages.MAX_ARRAY_LEN``; sim imports
+no protocol, a test keeps the two in step). docs/decisions/scenario-limits.md."""
+MAX_SAMPLES = 1_000_000
+"""Samples per run at most (28 h at 10 Hz): the scoring keeps a row per sample and method."""
+
+
 @dataclass(frozen=True)
 class SensorSpec:
     """The range sensor: by default the paper's sonar ring (§2.1, Fig. 1; §3)."""
@@ -74,6 +82,9 @@ class SensorSpec:
     def __post_init__(self) -> None:
         if self.count < 1:
             raise ValueError(f"count: must be >= 1, got {self.count}")
+        if self.count > MAX_BEAMS:
+            raise ValueError(f"count: at most {MAX_BEAMS} beams (the wire's array limit), "
+                             f"got {self.count}")
         for key in ("cone_deg", "fov_deg", "max_range", "noise_std", "dropout"):
             _finite(getattr(self, key), key)
         if not 0.0 < self.fov_deg <= 360.0:
@@ -277,6 +288,8 @@ class Scenario:
             raise ValueError("name: must be a non-empty string")
         if self.samples < 1:
             raise ValueError(f"samples: must be >= 1, got {self.samples}")
+        if self.samples > MAX_SAMPLES:
+            raise ValueError(f"samples: at most {MAX_SAMPLES}, got {self.samples}")
         if self.seed < 0:
             raise ValueError(f"seed: must be >= 0, got {self.seed}")
         _finite(self.sample_period_s, "sample_period_s")

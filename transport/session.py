@@ -38,6 +38,10 @@ class CredentialsRefused(TransportError):
     admits no credentials at all; docs/security.md)."""
 
 
+class PortInUse(TransportError):
+    """A listen endpoint's port is taken (another router or run is on it)."""
+
+
 _TCP_LIKE = re.compile(r"^(tcp|tls)/(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.\-]+):(\d+)")
 
 
@@ -89,6 +93,10 @@ def open_session(fragments: Mapping[str, Any]) -> Any:
         refusal = _refusal(fragments)
         if refusal is not None and USER_KEY in fragments:
             raise CredentialsRefused(f"cannot open a Zenoh session: {refusal}") from exc
+        listen = fragments.get("listen/endpoints") or []
+        if listen and "address already in use" in str(exc).lower():
+            raise PortInUse(f"cannot listen on {', '.join(listen)}: the port is in use "
+                            "(another router or dynobs run? pick another --listen)") from exc
         why = refusal or str(exc)
         raise TransportError(f"cannot open a Zenoh session ({_where(fragments)}): {why}") from exc
 
