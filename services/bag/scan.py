@@ -29,13 +29,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from protocol.units import DEFAULT_PX_PER_M
 from services.types import ScanData
 
 __all__ = ["DEFAULT_PX_PER_M", "LaserScanError", "check_px_per_m", "laser_to_scan_data"]
-
-DEFAULT_PX_PER_M = 20.0
-"""1 px = 5 cm: the paper's robot radius (5 px) is 25 cm, its sonar range (100 px) 5 m."""
-
 
 class LaserScanError(ValueError):
     """A LaserScan that cannot be converted; the message says why."""
