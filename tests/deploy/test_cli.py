@@ -78,3 +78,18 @@ def test_an_unknown_command_is_a_usage_error() -> None:
     with contextlib.redirect_stderr(io.StringIO()), pytest.raises(SystemExit) as info:
         cli.main(["no-such-command"])
     assert info.value.code == 2
+
+
+@pytest.mark.parametrize("command", ["swap", "stop", "status", "echo"])
+def test_control_commands_load_no_numpy(command: str) -> None:
+    # The commands that only talk to a running pipeline need key names and a session, not
+    # the codec: `from protocol import keys` must not pull numpy and msgspec in.
+    run = _fresh(
+        "import sys, contextlib, io\n"
+        "from deploy import cli\n"
+        "with contextlib.redirect_stdout(io.StringIO()), contextlib.suppress(SystemExit):\n"
+        f"    cli.main([{command!r}, '--help'])\n"
+        "heavy = {'numpy', 'msgspec'} & set(sys.modules)\n"
+        "assert not heavy, heavy\n"
+    )
+    assert run.returncode == 0, run.stderr
