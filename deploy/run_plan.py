@@ -256,14 +256,17 @@ def process_specs(g: Graph, opts: RunOptions,
     """The graph's services (or those named in `only`) as the supervisor runs them, the
     simulator last.
 
-    The spine (every service that is neither per-method nor optional) is essential: its
-    death ends the run. The rest may die without ending it (fusion stops waiting for a dead
-    classifier; the controller's watchdog stops the robot when fusion dies); each one's
-    ``restart`` policy comes from the graph (design §11)."""
+    The spine (every service that is neither a classifier, an instance of the per-method
+    template, nor optional or opt-in) is essential: its death ends the run. The rest may die
+    without ending it (fusion stops waiting for a dead classifier; the controller's watchdog
+    stops the robot when fusion dies); each one's ``restart`` policy comes from the graph
+    (design §11). `g` is expanded (:meth:`Graph.expand`), so its classifiers are the
+    services named in ``g.methods``."""
     specs = [
         ProcessSpec(s.name, tuple(command_for(s, opts, g)),
                     policy=ALWAYS if s.restart else NEVER,
-                    essential=not (s.per_method or s.optional))
+                    essential=not (s.per_method or s.name in g.methods or s.optional
+                                   or s.opt_in))
         for s in g.services if only is None or s.name in only
     ]
     return sorted(specs, key=lambda spec: spec.name == SIMULATOR)

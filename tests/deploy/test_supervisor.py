@@ -111,3 +111,18 @@ def test_sigterm_to_the_launcher_is_an_interrupt_and_stops_the_children() -> Non
         time.sleep(5.0)
     assert sup.children[0].proc.poll() is not None
     assert signal.getsignal(signal.SIGTERM) is before
+
+
+def test_the_spine_is_essential_and_the_classifiers_restart() -> None:
+    from deploy.graph import load_graph
+    from deploy.run_plan import RunOptions, plan, process_specs
+    from sim.scenario import load_scenario
+    from tests.transport.helpers import REPO
+
+    opts = RunOptions()
+    fig27 = load_scenario(REPO / "sim/scenarios/paper/fig27.toml")
+    g, _ = plan(load_graph(), opts, ["mba", "kf"], fig27)
+    specs = {s.name: s for s in process_specs(g, opts)}
+    assert {n for n, s in specs.items() if s.essential} == {"simulator", "odometry", "features"}
+    assert {n for n, s in specs.items() if s.policy.restart} == {"mba", "kf"}
+    assert list(specs)[-1] == "simulator"
