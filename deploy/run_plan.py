@@ -90,7 +90,6 @@ class RunOptions:
     wait_for: tuple[str, ...] = ()
     """Services outside the graph (a recorder, a viewer, a test probe) whose liveliness token
     must be present before the simulator starts, so they miss nothing."""
-    extra_env: dict[str, str] = field(default_factory=dict)
     score: bool = True
     """Attach a recorder and print the design §7 score table at the end."""
     exclude: tuple[str, ...] = ()
