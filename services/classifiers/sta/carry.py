@@ -42,7 +42,7 @@ class CarryConfig:
 
     follow_px: float = 4.0
     """A carried reading may differ this much from its constant-rate prediction: 8 sigma of
-    the 0.5 px range noise (DESIGN §6), plus the drift of a cone's nearest point as it slides
+    the 0.5 px range noise (design §6), plus the drift of a cone's nearest point as it slides
     across a curved or tilted object."""
     handoff_px: float = 10.0
     """A neighbour's new reading within this of the carried range is the same object: the

@@ -17,7 +17,7 @@ Choices where the paper is silent (each tested in tests/classifiers/test_sta_cla
   for an m that has not reached near yet.
 - Sequences under way on the first sample (or right after a rotation) have no known past
   and yield no decision until they restart.
-- Rotation (§2.2): while |omega| of the pose exceeds ``rotation_threshold_rad`` (DESIGN §7's
+- Rotation (§2.2): while |omega| of the pose exceeds ``rotation_threshold_rad`` (design §7's
   2°/sample) the sequences are frozen — readings taken while turning see a different scene.
   On the first rotating sample, every front sensor with an unfinished, closing sequence has
   its VOC completed by :func:`.postprocess.extrapolate_voc` and classified; the dynamic ones
@@ -84,7 +84,7 @@ class StaConfig:
     decision_threshold: float = 0.5
     """Network output at or above this is C_n = 1, dynamic (Fig. 2's binary output)."""
     rotation_threshold_rad: float = math.radians(2.0)
-    """|omega| per sample above which the robot counts as rotating (DESIGN §7: 2°/sample)."""
+    """|omega| per sample above which the robot counts as rotating (design §7: 2°/sample)."""
     rear_beyond_rad: float = math.pi / 2
     """Sensors looking more than this off the heading are rear sensors (§2.1.1)."""
     rear_confidence: float = 0.9
@@ -92,7 +92,7 @@ class StaConfig:
     because the rule only knows the range fell from far to medium."""
     rear_min_closing_px: float = 1.0
     """Least average decrease of a rear sensor's range, px/sample, over its last readings
-    (§2.1.1's "average decrease ... over a time window"): twice the 0.5 px noise (DESIGN §6),
+    (§2.1.1's "average decrease ... over a time window"): twice the 0.5 px noise (design §6),
     so flicker never fires; an overtaker slower than this is no threat for many samples."""
     rear_max_step_px: float = 8.0
     """A rear sensor's range falling by more than this in one sample is a jump onto another

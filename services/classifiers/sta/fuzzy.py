@@ -54,7 +54,7 @@ class FuzzyConfig:
     medium_below_px: float = 71.2
     """Readings below this (and above near) are *medium*; 100 - 28.8 (§2.1, Fig. 3c)."""
     max_range_px: float = 100.0
-    """Readings at or beyond this, and ``inf``, are *blank* (the ring's range, DESIGN §6)."""
+    """Readings at or beyond this, and ``inf``, are *blank* (the ring's range, design §6)."""
     overlap_px: float = 6.0
     """Width of the linear crossover between neighbouring sets; shapes the memberships of
     Fig. 5 but not the crisp class, which is the set of highest membership."""

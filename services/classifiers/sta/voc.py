@@ -55,7 +55,7 @@ class VocConfig:
 
     lost_px: float = 5.0
     """A reading this far beyond the sequence's closest one restarts it (10 sigma of the
-    0.5 px sensor noise of DESIGN §6, well under one band of 28.8 px)."""
+    0.5 px sensor noise of design §6, well under one band of 28.8 px)."""
     appear_margin_px: float = 12.0
     """A sequence whose first reading is more than this inside ``max_range_px`` appeared
     within range (sudden); 12 px exceeds one sample of the fastest closing in the paper's
