@@ -68,7 +68,8 @@ def base_data() -> dict[str, Any]:
 # --------------------------------------------------------------------------- the file format
 
 def test_shipped_launch_files_run_every_service_of_the_graph_once() -> None:
-    graph_names = {s.name for s in load_graph().services if not s.per_method}
+    # Opt-in services (the ROS 2 bridge) run only when asked for (--with, or a host naming it).
+    graph_names = {s.name for s in load_graph().services if not (s.per_method or s.opt_in)}
     for path in (LOCAL, TWO_HOST):
         launch = load_launch(path)
         assigned = [s for h in launch.hosts for s in h.services]
@@ -133,7 +134,7 @@ _DELETE = object()
         (("host", "robot", "services"), ["odometry", "features"], "host",
          "no host runs the simulator"),
         (("host", "robot", "services"), ["simulator", "odometry"], "host",
-         "no host runs features; only optional services (fusion, controller)"),
+         "no host runs features; only optional services (fusion, controller, ros2)"),
         (("host", "b@se"), {"listen": ["tcp/192.0.2.3:7447"], "services": ["fusion"]},
          "host.b@se", "letters, digits"),
     ],

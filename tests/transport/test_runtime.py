@@ -247,5 +247,5 @@ def test_node_process_survives_bad_input_reports_it_and_exits_0_on_sigterm(
         log = output(proc, 5.0)
         assert proc.returncode == 0, log
         # The first rejection per key is logged; the second on odom within 1 s is not.
-        assert "expected a msgpack map, got list" in log
+        assert "expected a msgpack map, got array" in log
         assert "unknown schema version 99" not in log
