@@ -124,6 +124,8 @@ def test_swap_kill_restart_and_watchdog_on_a_running_pipeline(tmp_path: Path) ->
             assert _started_at_s(new_kf) - killed_boot_s <= 2.0
             assert wait_until(lambda: watch.methods_now() == ("cba1", "kf", "mba"), 30.0), (
                 watch.methods_now())
+            time.sleep(max(0.0, killed_at + 2.0 - time.monotonic()))
+            # 10 Hz: about 20 samples in the 2 s since the kill, none of them skipped twice over.
             flowing = watch.seqs_since(killed_at)
             assert len(flowing) >= 14 and _largest_gap(flowing) <= 2, flowing
 
