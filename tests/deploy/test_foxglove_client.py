@@ -13,22 +13,19 @@ from __future__ import annotations
 
 import json
 import math
-import queue
-import re
 import shutil
 import signal
 import subprocess
 import tempfile
-import threading
 import time
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
 
 from deploy import viz
 from protocol import Pose, Scan, Track, Tracks, encode, keys
+from tests.deploy.viewer_client import WebSocket, next_json, output_lines, wait_line
 from tests.transport.helpers import endpoint, output, process, router, wait_until
 from transport.session import alive_services
 
@@ -96,32 +93,6 @@ def _npm_folder() -> Path:
     return folder
 
 
-def _lines(proc: Any) -> queue.Queue[str]:
-    out: queue.Queue[str] = queue.Queue()
-
-    def pump() -> None:
-        for line in proc.stdout:
-            out.put(line)
-
-    threading.Thread(target=pump, daemon=True).start()
-    return out
-
-
-def _wait_line(lines: queue.Queue[str], pattern: str, seen: list[str], timeout_s: float
-               ) -> re.Match[str]:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        try:
-            line = lines.get(timeout=0.2)
-        except queue.Empty:
-            continue
-        seen.append(line)
-        m = re.search(pattern, line)
-        if m:
-            return m
-    raise AssertionError(f"no line matching {pattern!r} in:\n{''.join(seen)}")
-
-
 def test_foxglove_client_lists_channels_and_decodes_scene_and_scan() -> None:
     node = shutil.which("node")
     if node is None:
@@ -143,8 +114,8 @@ def test_foxglove_client_lists_channels_and_decodes_scene_and_scan() -> None:
     with router(PORT) as session, process(
         ["-m", "deploy.viz", "--connect", endpoint(PORT), "--robot", "r1", "--port", "0"]
     ) as proc:
-        lines = _lines(proc)
-        ws_port = int(_wait_line(lines, r"foxglove server on ws://127\.0\.0\.1:(\d+)", seen,
+        lines = output_lines(proc)
+        ws_port = int(wait_line(lines, r"foxglove server on ws://127\.0\.0\.1:(\d+)", seen,
                                  30.0).group(1))
         assert wait_until(lambda: viz.SERVICE in alive_services(session, "r1", 0.5), 30.0)
         # The scan's channel is advertised with the first scan: publish one before connecting.
@@ -205,23 +176,22 @@ def test_viz_linger_keeps_the_viewer_up_after_the_run_until_ctrl_c() -> None:
     with process(["-m", "deploy", "run", "sim/scenarios/paper/fig7.toml", "--methods", "mba",
                   "--no-score", "--viz", "--viz-port", "0", "--viz-linger",
                   "--listen", endpoint(port)]) as proc:
-        lines = _lines(proc)
+        lines = output_lines(proc)
         seen: list[str] = []
-        ws_port = int(_wait_line(lines, r"foxglove server on ws://127\.0\.0\.1:(\d+)", seen,
+        ws_port = int(wait_line(lines, r"foxglove server on ws://127\.0\.0\.1:(\d+)", seen,
                                  120.0).group(1))
-        _wait_line(lines, r"fig7: 12 samples published", seen, 120.0)
-        _wait_line(lines, r"run done; the viewer stays up until Ctrl-C", seen, 60.0)
+        wait_line(lines, r"fig7: 12 samples published", seen, 120.0)
+        wait_line(lines, r"run done; the viewer stays up until Ctrl-C", seen, 60.0)
         assert proc.poll() is None
-        from tests.deploy.test_viz import _next_json, _WebSocket
 
-        ws = _WebSocket(ws_port, protocol="foxglove.websocket.v1")
+        ws = WebSocket(ws_port, protocol="foxglove.websocket.v1")
         try:
             assert "101" in ws.status, ws.status
-            assert _next_json(ws.frames(), "serverInfo")["name"] == "dynobs r1"
+            assert next_json(ws.frames(), "serverInfo")["name"] == "dynobs r1"
         finally:
             ws.close()
         assert proc.poll() is None  # still up
         proc.send_signal(signal.SIGINT)
-        _wait_line(lines, r"viz \| INFO dynobs\.viz: published \d+ scene updates", seen, 60.0)
+        wait_line(lines, r"viz \| INFO dynobs\.viz: published \d+ scene updates", seen, 60.0)
         code = proc.wait(timeout=60.0)
     assert code == 0, "".join(seen)

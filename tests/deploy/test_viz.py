@@ -7,19 +7,13 @@ topics, and a message published on Zenoh must arrive as a ``SceneUpdate`` for a 
 
 from __future__ import annotations
 
-import base64
 import contextlib
 import json
 import math
-import os
-import queue
 import re
 import signal
 import socket
-import struct
-import threading
 import time
-from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -42,6 +36,7 @@ from protocol import (
     encode,
     keys,
 )
+from tests.deploy.viewer_client import WebSocket, next_data, next_json, output_lines, wait_line
 from tests.transport.helpers import endpoint, output, process, router, wait_until
 from transport.session import alive_services, query_json
 
@@ -171,103 +166,6 @@ def test_topic_is_the_zenoh_key_with_a_slash() -> None:
 # ---------------------------------------------------------------------------- the process
 
 
-class _WebSocket:
-    """Just enough of RFC 6455 for a client: handshake, read frames, send masked text."""
-
-    def __init__(self, port: int, protocol: str = "foxglove.sdk.v1") -> None:
-        self.sock = socket.create_connection(("127.0.0.1", port), timeout=10.0)
-        key = base64.b64encode(os.urandom(16)).decode()
-        self.sock.sendall((
-            f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\n"
-            f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
-            f"Sec-WebSocket-Protocol: {protocol}\r\n\r\n").encode())
-        self.buf = b""
-        while b"\r\n\r\n" not in self.buf:
-            self.buf += self._recv()
-        head, self.buf = self.buf.split(b"\r\n\r\n", 1)
-        self.status = head.split(b"\r\n", 1)[0].decode()
-
-    def _recv(self) -> bytes:
-        chunk = self.sock.recv(65536)
-        if not chunk:
-            raise EOFError("server closed the connection")
-        return chunk
-
-    def _need(self, n: int) -> None:
-        while len(self.buf) < n:
-            self.buf += self._recv()
-
-    def frames(self) -> Iterator[tuple[int, bytes]]:
-        while True:
-            self._need(2)
-            n, off = self.buf[1] & 0x7F, 2
-            if n == 126:
-                self._need(4)
-                n, off = struct.unpack(">H", self.buf[2:4])[0], 4
-            elif n == 127:
-                self._need(10)
-                n, off = struct.unpack(">Q", self.buf[2:10])[0], 10
-            self._need(off + n)
-            opcode, payload = self.buf[0] & 0x0F, self.buf[off:off + n]
-            self.buf = self.buf[off + n:]
-            yield opcode, payload
-
-    def send_text(self, text: str) -> None:
-        data, mask = text.encode(), os.urandom(4)
-        head = bytes([0x81])
-        if len(data) < 126:
-            head += bytes([0x80 | len(data)])
-        else:
-            head += bytes([0x80 | 126]) + struct.pack(">H", len(data))
-        self.sock.sendall(head + mask + bytes(b ^ mask[i % 4] for i, b in enumerate(data)))
-
-    def close(self) -> None:
-        self.sock.close()
-
-
-def _next_json(frames: Iterator[tuple[int, bytes]], op: str) -> dict[str, Any]:
-    for opcode, payload in frames:
-        if opcode == 1:
-            msg = json.loads(payload)
-            if msg.get("op") == op:
-                return dict(msg)
-    raise AssertionError(f"no {op} frame")
-
-
-def _next_data(frames: Iterator[tuple[int, bytes]], subscription: int) -> bytes:
-    for opcode, payload in frames:
-        # messageData: op 0x01, u32 subscription id, u64 log time, then the message.
-        if opcode == 2 and payload[0] == 1 and struct.unpack("<I", payload[1:5])[0] == subscription:
-            return payload[13:]
-    raise AssertionError("no message data")
-
-
-def _lines(proc: Any) -> queue.Queue[str]:
-    out: queue.Queue[str] = queue.Queue()
-
-    def pump() -> None:
-        for line in proc.stdout:
-            out.put(line)
-
-    threading.Thread(target=pump, daemon=True).start()
-    return out
-
-
-def _wait_line(lines: queue.Queue[str], pattern: str, seen: list[str], timeout_s: float
-               ) -> re.Match[str]:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        try:
-            line = lines.get(timeout=0.2)
-        except queue.Empty:
-            continue
-        seen.append(line)
-        m = re.search(pattern, line)
-        if m:
-            return m
-    raise AssertionError(f"no line matching {pattern!r} in:\n{''.join(seen)}")
-
-
 def test_viewer_serves_scene_updates_of_zenoh_messages_and_stops_on_sigint() -> None:
     tracks = Tracks(robot="r1", seq=5, stamp=0.5, methods=("mba",), tracks=(
         Track(id=7, label="dynamic", confidence=0.9, votes={"mba": "dynamic"},
@@ -278,18 +176,18 @@ def test_viewer_serves_scene_updates_of_zenoh_messages_and_stops_on_sigint() -> 
     with router(PORT) as session, process(
         ["-m", "deploy.viz", "--connect", endpoint(PORT), "--robot", "r1", "--port", "0"]
     ) as proc:
-        lines = _lines(proc)
-        ws_port = int(_wait_line(lines, r"foxglove server on ws://127\.0\.0\.1:(\d+)", seen,
+        lines = output_lines(proc)
+        ws_port = int(wait_line(lines, r"foxglove server on ws://127\.0\.0\.1:(\d+)", seen,
                                  30.0).group(1))
         assert wait_until(lambda: viz.SERVICE in alive_services(session, "r1", 0.5), 30.0), (
             "".join(seen))
-        ws = _WebSocket(ws_port)
+        ws = WebSocket(ws_port)
         try:
             assert "101" in ws.status, ws.status
             frames = ws.frames()
-            info = _next_json(frames, "serverInfo")
+            info = next_json(frames, "serverInfo")
             assert info["name"] == "dynobs r1"
-            adv = _next_json(frames, "advertise")
+            adv = next_json(frames, "advertise")
             by_topic = {c["topic"]: c for c in adv["channels"]}
             assert set(viz.fixed_topics("r1")) <= set(by_topic)
             tracks_channel = by_topic[topic_for(keys.tracks("r1"))]
@@ -306,12 +204,12 @@ def test_viewer_serves_scene_updates_of_zenoh_messages_and_stops_on_sigint() -> 
                 session.put(keys.tracks("r1"), encode(tracks))
                 sent += 1
                 with contextlib.suppress(TimeoutError):
-                    data = _next_data(ws.frames(), 1)
+                    data = next_data(ws.frames(), 1)
             ws.sock.settimeout(10.0)
             assert b"world" in data and b"tracks" in data and b"7 confirmed" in data
             # A classifier's first report advertises its own topic.
             session.put(keys.perception("mba", "r1"), encode(report))
-            adv = _next_json(ws.frames(), "advertise")
+            adv = next_json(ws.frames(), "advertise")
             assert [c["topic"] for c in adv["channels"]] == ["/dynobs/r1/perception/mba/objects"]
         finally:
             ws.close()
@@ -326,7 +224,7 @@ def test_viewer_serves_scene_updates_of_zenoh_messages_and_stops_on_sigint() -> 
         assert st["keys"]["dynobs/r1/**"]["rejected"] == 1
         assert st["port"] == ws_port
         proc.send_signal(signal.SIGINT)
-        _wait_line(lines, rf"published {sent + 1} scene updates on 6 topics", seen, 15.0)
+        wait_line(lines, rf"published {sent + 1} scene updates on 6 topics", seen, 15.0)
         assert proc.wait(timeout=15.0) == 0, "".join(seen)
         assert wait_until(lambda: viz.SERVICE not in alive_services(session, "r1", 0.5), 10.0)
 
