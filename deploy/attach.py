@@ -13,8 +13,15 @@ key would double its votes). After starting, the launcher waits for the service'
 token, which a node declares once it is subscribed.
 
 Foreground (default): the service's output goes to this terminal; Ctrl-C (or SIGTERM) stops
-it cleanly, as does ``dynobs stop ROBOT NAME``. ``--detach``: returns once the token is up and
-leaves the service running in its own session (``--log FILE`` keeps its output).
+it cleanly, as does ``dynobs stop ROBOT NAME``, and it dies with this command even when this
+command is SIGKILLed (``PR_SET_PDEATHSIG``, as the supervisor's children). ``--detach``:
+returns once the token is up and leaves the service running in its own session (``--log
+FILE`` keeps its output).
+
+Either way the service belongs to the run it was added to: its run id is the Zenoh id of the
+router at ``--connect`` (:data:`transport.config.RUN_ID_ENV`), so it exits when that router
+is gone for longer than :data:`transport.config.ROUTER_GRACE_S`, and at once when the port
+answers with another run's router (:mod:`services.run_guard`): it never joins a later run.
 
 Exit status: the service's own (0 after a clean stop), 130 after Ctrl-C, 1 when it failed to
 start or to stop cleanly, 2 for a bad request.
@@ -37,8 +44,10 @@ from typing import IO, Any
 from deploy.graph import DEFAULT_GRAPH, ServiceSpec, load_graph
 from deploy.launch_file import CLASSIFIER_PREFIX
 from deploy.run_plan import check_classifier
+from deploy.supervisor import DIE_WITH_PARENT
 from protocol import keys
 from transport.auth import Identity
+from transport.config import RUN_ID_ENV
 from transport.session import client_session
 
 
@@ -86,6 +95,14 @@ def resolve(what: str, connect: str, robot: str, graph_path: Path = DEFAULT_GRAP
     argv = (sys.executable, "-m", spec.module, "--connect", connect, "--robot", robot,
             *(("--secure", str(secure)) if secure is not None else ()), *extra)
     return AddRequest(spec, argv)
+
+
+def router_id(session: Any) -> str:
+    """The run id of the pipeline `session` is attached to: its router's Zenoh id."""
+    routers = sorted(str(z) for z in session.info.routers_zid())
+    if len(routers) != 1:
+        raise ValueError(f"expected one router, connected to {len(routers)}")
+    return routers[0]
 
 
 def _alive(session: Any, robot: str, service: str) -> bool:
@@ -136,6 +153,7 @@ def launch_add(request: AddRequest, connect: str, robot: str, detach: bool = Fal
             _say(f"dynobs launch: {name} is already running for robot {robot} "
                  f"(dynobs stop {robot} {name} first)")
             return 1
+        run_id = router_id(session)
         if detach:
             log = open(log_file, "a") if log_file is not None else None  # noqa: SIM115
             out: Any = log if log is not None else subprocess.DEVNULL
@@ -144,10 +162,11 @@ def launch_add(request: AddRequest, connect: str, robot: str, detach: bool = Fal
         proc = subprocess.Popen(
             list(request.argv), stdin=subprocess.DEVNULL, stdout=out,
             stderr=subprocess.STDOUT if log is not None else out,
-            env=dict(os.environ, PYTHONUNBUFFERED="1"),
+            env=dict(os.environ, PYTHONUNBUFFERED="1", **{RUN_ID_ENV: run_id}),
             # Own session: a terminal Ctrl-C reaches only us, and we stop it cleanly; with
-            # --detach it outlives us.
+            # --detach it outlives us (but not its run's router), else it dies with us.
             start_new_session=True,
+            preexec_fn=None if detach else DIE_WITH_PARENT,
         )
         deadline = time.monotonic() + start_timeout_s
         while not _alive(session, robot, name):
@@ -162,7 +181,7 @@ def launch_add(request: AddRequest, connect: str, robot: str, detach: bool = Fal
             time.sleep(0.1)
         session.close()
         session = None
-        _say(f"launched {name} (pid {proc.pid}) for robot {robot} at {connect}"
+        _say(f"launched {name} (pid {proc.pid}) for robot {robot} at {connect}, run {run_id}"
              + ("" if not detach else (f", log {log_file}" if log_file else
                                        ", output discarded (--log FILE keeps it)")))
         if detach:

@@ -57,7 +57,7 @@ from deploy.secure import UNSECURED, add_secure_arguments, identity_from, secure
 from deploy.status import status_line
 from deploy.supervisor import ServiceFailed, Supervisor, say, warn
 from protocol import keys
-from transport.config import DEFAULT_ROUTER_ENDPOINT
+from transport.config import DEFAULT_ROUTER_ENDPOINT, RUN_ID_ENV, new_run_id
 from transport.session import alive_services, open_session, query_json
 
 if TYPE_CHECKING:
@@ -69,6 +69,7 @@ class _HostState:
     """What ``admin/launch-{host}/status`` answers (read by other hosts and dynobs status)."""
 
     plan: HostPlan
+    run_id: str
     state: str = "starting"
     started: float = field(default_factory=time.monotonic)
 
@@ -81,6 +82,7 @@ class _HostState:
             "host": self.plan.host.name,
             "launch": self.plan.launch.name,
             "state": self.state,
+            "run": self.run_id,
             "services": [s.name for s in self.plan.local],
         }
 
@@ -102,20 +104,21 @@ class _HostRun:
     """One host's share while it runs: its router session, its launcher token and status,
     its supervisor, and what it has seen of the other hosts."""
 
-    def __init__(self, plan_: HostPlan, session: Any, timeouts: _Timeouts) -> None:
+    def __init__(self, plan_: HostPlan, session: Any, timeouts: _Timeouts,
+                 run_id: str) -> None:
         self.plan = plan_
         self.launch = plan_.launch
         self.robot = plan_.launch.robot
         self.session = session
         self.timeouts = timeouts
-        self.state = _HostState(plan_)
+        self.state = _HostState(plan_, run_id)
         self.other_hosts = {h.launcher: h.name for h in self.launch.hosts if h is not plan_.host}
         self.sim_host = self.launch.host_of(SIMULATOR).name
         self.remote = plan_.remote_services()
         self.seen_hosts: set[str] = set()
         self.finished = False
         width = max(len(s.name) for s in plan_.local) if plan_.local else 8
-        self.sup = Supervisor(self.alive, width)
+        self.sup = Supervisor(self.alive, width, env={RUN_ID_ENV: run_id})
 
     def alive(self) -> set[str]:
         names = alive_services(self.session, self.robot, timeout_s=0.5)
@@ -263,9 +266,10 @@ def launch_host(plan_: HostPlan, start_timeout_s: float = 60.0, peer_timeout_s: 
     """
     del grace_s
     say(_banner(plan_))
-    session = open_session(plan_.router)
+    run_id = new_run_id()  # this host's router's Zenoh id: its services join it and no other
+    session = open_session({**plan_.router, "id": run_id})
     run = _HostRun(plan_, session, _Timeouts(start_timeout_s, peer_timeout_s, quit_timeout_s,
-                                             status_interval_s))
+                                             status_interval_s), run_id)
     admin_key = keys.admin(plan_.host.launcher, "status", run.robot)
     declared = [session.liveliness().declare_token(keys.alive(plan_.host.launcher, run.robot)),
                 session.declare_queryable(

@@ -82,7 +82,7 @@ from deploy.supervisor import (
     warn,
 )
 from protocol import keys
-from transport.config import DEFAULT_ROUTER_ENDPOINT
+from transport.config import DEFAULT_ROUTER_ENDPOINT, RUN_ID_ENV, new_run_id
 from transport.session import alive_services, open_session, query_json
 
 if TYPE_CHECKING:
@@ -228,9 +228,10 @@ def execute(opts: RunOptions) -> RunOutcome:
         f"{'closed' if any(s.name == 'controller' for s in g.services) else 'open'} loop, "
         f"router {opts.listen}, "
         f"{secured_note(opts.secure) if opts.secure is not None else UNSECURED}")
-    session = open_session(router)
+    run_id = new_run_id()  # the router's Zenoh id: its services join it and no other
+    session = open_session({**router, "id": run_id})
     sup = Supervisor(lambda: alive_services(session, opts.robot, timeout_s=0.5),
-                     width=max(len(s.name) for s in g.services))
+                     width=max(len(s.name) for s in g.services), env={RUN_ID_ENV: run_id})
     interrupted = finished = False
     final: dict[str, Any] = {}
     recorder: Recorder | None = None

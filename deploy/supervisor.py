@@ -5,7 +5,8 @@
 
 - spawns each one as ``python -m MODULE ...`` in its own process group, its output prefixed
   with its name, and (on Linux) with ``PR_SET_PDEATHSIG`` so that it dies with the launcher
-  even when the launcher is SIGKILLed;
+  even when the launcher is SIGKILLed; each gets the run id in its environment, so that,
+  should it survive anyway, it never joins another run (:mod:`services.run_guard`);
 - waits for liveliness tokens (:meth:`Supervisor.wait_alive`);
 - polls (:meth:`Supervisor.poll`): a service that died is restarted when its policy says so
   (a classifier, ``restart = "always"`` in ``deploy/graph.toml``), after a backoff that
@@ -31,7 +32,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from types import FrameType, TracebackType
 from typing import IO, Any
@@ -75,6 +76,10 @@ def _die_with_parent() -> None:
     _PRCTL(_PR_SET_PDEATHSIG, int(signal.SIGTERM))
 
 
+DIE_WITH_PARENT = _die_with_parent if _PRCTL is not None else None
+"""The ``preexec_fn`` that makes a child die with this process (None where unsupported)."""
+
+
 @dataclass
 class Child:
     """One service process and the thread that prefixes its output."""
@@ -96,19 +101,21 @@ def _pump(name: str, stream: IO[str], width: int) -> None:
     stream.close()
 
 
-def spawn(name: str, argv: Sequence[str], width: int) -> Child:
-    """Start `argv` with its output prefixed by `name` (padded to `width`)."""
+def spawn(name: str, argv: Sequence[str], width: int,
+          env: Mapping[str, str] | None = None) -> Child:
+    """Start `argv` with its output prefixed by `name` (padded to `width`); `env` is added to
+    the launcher's environment (the run id, :data:`transport.config.RUN_ID_ENV`)."""
     proc = subprocess.Popen(
         list(argv),
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         stdin=subprocess.DEVNULL,
         text=True,
-        env=dict(os.environ, PYTHONUNBUFFERED="1"),
+        env=dict(os.environ, PYTHONUNBUFFERED="1", **(env or {})),
         # Own process group: a terminal Ctrl-C reaches only the launcher, which then stops
         # the services in order instead of all of them racing each other.
         start_new_session=True,
-        preexec_fn=_die_with_parent if _PRCTL is not None else None,
+        preexec_fn=DIE_WITH_PARENT,
     )
     assert proc.stdout is not None
     reader = threading.Thread(target=_pump, args=(name, proc.stdout, width), daemon=True)
@@ -209,12 +216,15 @@ class Supervisor:
     """Spawns, watches, restarts and stops the processes of one run; see the module doc.
 
     `alive` returns the names whose liveliness tokens are present (a Zenoh query of the
-    run's router); `width` pads the output prefixes.
+    run's router); `width` pads the output prefixes; `env` is added to every child's
+    environment (the run id: a service joins only its run's router, services/run_guard.py).
     """
 
-    def __init__(self, alive: Callable[[], set[str]], width: int = 10) -> None:
+    def __init__(self, alive: Callable[[], set[str]], width: int = 10,
+                 env: Mapping[str, str] | None = None) -> None:
         self._alive = alive
         self.width = width
+        self.env = dict(env or {})
         self._slots: dict[str, _Slot] = {}
         self.failed: list[str] = []
         self._old_term: Any = None
@@ -240,7 +250,7 @@ class Supervisor:
     def start(self, spec: ProcessSpec) -> Child:
         if spec.name in self._slots:
             raise ValueError(f"{spec.name}: already supervised")
-        child = spawn(spec.name, spec.argv, self.width)
+        child = spawn(spec.name, spec.argv, self.width, self.env)
         self._slots[spec.name] = _Slot(spec, child)
         return child
 
@@ -273,7 +283,7 @@ class Supervisor:
             if slot.restart_at is not None:
                 if now >= slot.restart_at:
                     slot.history.append(slot.child)
-                    slot.child = spawn(name, slot.spec.argv, self.width)
+                    slot.child = spawn(name, slot.spec.argv, self.width, self.env)
                     slot.restart_at = None
                     slot.restarts += 1
                     warn(f"restarted {name} (pid {slot.child.proc.pid}, restart "

@@ -56,6 +56,7 @@ import numpy as np
 import zenoh
 
 from protocol import Message, ProtocolError, decode, encode, keys
+from services import run_guard
 from transport.auth import load_identity
 from transport.config import DEFAULT_LEASE_MS, DEFAULT_ROUTER_ENDPOINT, Mode, profile
 from transport.session import open_session
@@ -465,6 +466,8 @@ class Node:
                 self._old_handlers[sig] = signal.signal(sig, self._on_signal)
         try:
             self.session = open_session(self.conf.zenoh_fragments(self.service))
+            # Only the run that started it (issue #16 item 5): services/run_guard.py.
+            self._run_guard = run_guard.join(self, self.conf.mode, self.conf.connect)
             self._started = time.monotonic()
             self.add_admin("status", lambda _req: self.status())
             self.add_admin("config", lambda _req: self._config_json)

@@ -48,6 +48,34 @@ HOST_CONNECT_RETRY: dict[str, Any] = {
 """How a host router retries a router that is not up yet (hosts start in any order): first
 after 250 ms, then doubling up to every 2 s, so a late host is linked within ~2 s."""
 
+CLIENT_RECONNECT: dict[str, Any] = {
+    "period_init_ms": 250,
+    "period_max_ms": 1000,
+    "period_increase_factor": 2,
+}
+"""How a service retries its router after losing it: within 1 s of the router being back, so
+a restarted router is rejoined well inside :data:`ROUTER_GRACE_S`
+(docs/decisions/run-id-and-router-grace.md)."""
+
+RUN_ID_ENV = "DYNOBS_RUN_ID"
+"""The environment variable that gives a service its run: the Zenoh id of the router of the
+``dynobs run`` or ``dynobs launch`` host that started it (:func:`new_run_id`). The service
+joins only that router and exits when it is gone for longer than :data:`ROUTER_GRACE_S`
+(services/run_guard.py)."""
+
+ROUTER_GRACE_S = 5.0
+"""How long a service waits for its run's router to come back before it exits
+(docs/decisions/run-id-and-router-grace.md)."""
+
+
+def new_run_id() -> str:
+    """A fresh run id: 32 hex digits, a valid Zenoh id (no leading 0), set as the run's
+    router's ``id`` so that its services can tell it from any later router on the port."""
+    import secrets
+
+    return f"{secrets.randbits(128) | (1 << 127):x}"
+
+
 Mode = Literal["router", "client", "peer"]
 
 
@@ -77,7 +105,10 @@ PROFILES: dict[str, dict[str, Any]] = {
     # The embedded router inside `dynobs run`: listens, connects nowhere.
     "local-router": {**_COMMON, "mode": "router", "connect/endpoints": []},
     # A service on the same host as the router.
-    "local-client": {**_COMMON, "mode": "client", "listen/endpoints": []},
+    # A lost router is retried quickly (CLIENT_RECONNECT); a service that has a run id exits
+    # when its router is gone for ROUTER_GRACE_S or another router answers (run_guard).
+    "local-client": {**_COMMON, "mode": "client", "listen/endpoints": [],
+                     "connect/retry": CLIENT_RECONNECT},
     # A peer that meets others only through explicit endpoints (multi-host without router).
     "peer": {**_COMMON, "mode": "peer"},
     # One host's router in a multi-host launch: listens on the host's address(es), connects
@@ -112,8 +143,10 @@ def profile(
     connect: Sequence[str] = (),
     listen: Sequence[str] = (),
     lease_ms: int = DEFAULT_LEASE_MS,
+    zid: str | None = None,
 ) -> dict[str, Any]:
-    """The json5 fragments of one session: a named profile plus its endpoints."""
+    """The json5 fragments of one session: a named profile plus its endpoints; `zid`: the
+    session's Zenoh id (a run's router: :func:`new_run_id`), else a random one."""
     if lease_ms <= 0:
         raise ValueError(f"lease_ms must be positive, got {lease_ms}")
     base = {"router": "local-router", "client": "local-client", "peer": "peer"}.get(mode)
@@ -123,6 +156,8 @@ def profile(
         raise ValueError("mode client needs at least one connect endpoint")
     frag = dict(PROFILES[base])
     frag["transport/link/tx/lease"] = lease_ms
+    if zid is not None:
+        frag["id"] = zid
     if connect:
         frag["connect/endpoints"] = list(connect)
     if listen:
