@@ -50,10 +50,16 @@ from deploy.attach import launch_add, resolve
 from deploy.certs import run_make_certs
 from deploy.graph import DEFAULT_GRAPH
 from deploy.host_plan import HostPlan, plan_host
-from deploy.launch_file import LAUNCHER_PREFIX, SIMULATOR, load_launch
+from deploy.launch_file import LAUNCHER_PREFIX, SIMULATOR, LaunchFile, load_launch
 from deploy.launcher import report_end
 from deploy.run_plan import process_specs, scored_methods
-from deploy.secure import UNSECURED, add_secure_arguments, identity_from, secured_note
+from deploy.secure import (
+    UNSECURED,
+    add_secure_arguments,
+    identity_from,
+    open_listen_warning,
+    secured_note,
+)
 from deploy.status import status_line
 from deploy.supervisor import ServiceFailed, Supervisor, say, warn
 from protocol import keys
@@ -317,6 +323,17 @@ def launch_host(plan_: HostPlan, start_timeout_s: float = 60.0, peer_timeout_s: 
     return 0
 
 
+def _warn_open_listen(launch: LaunchFile, host: str | None, secure: Path | None) -> None:
+    """``dynobs run --listen``'s warning for each of this host's listen endpoints that other
+    hosts can reach, unless ``--secure``."""
+    spec = launch.host(host)
+    for endpoint in spec.listen:
+        warning = open_listen_warning(endpoint, secure, f"{launch.source}: host.{spec.name}"
+                                      ".listen")
+        if warning is not None:
+            warn(warning)
+
+
 def run(args: argparse.Namespace) -> int:
     if args.make_certs is not None:
         given = [flag for flag, value in (("--add", args.add), ("--host", args.host),
@@ -341,6 +358,7 @@ def run(args: argparse.Namespace) -> int:
             return 2
         try:
             launch = load_launch(args.launch_file, args.graph)
+            _warn_open_listen(launch, args.host, args.secure)
             host_plan = plan_host(launch, args.host, args.scenario, args.connect or (),
                                   args.graph, secure=args.secure,
                                   with_services=tuple(args.with_services))

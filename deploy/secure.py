@@ -48,9 +48,11 @@ UNSECURED = ("UNSECURED: anyone who reaches this router may read, drive and stop
 """The plain default's note in the start line of ``dynobs run`` and ``dynobs launch``."""
 
 
-def open_listen_warning(listen: str, secure: Path | None) -> str | None:
+def open_listen_warning(listen: str, secure: Path | None,
+                        what: str = "--listen") -> str | None:
     """The warning for a router listening beyond this host without ``--secure`` (issue
-    #16), None when `listen` is loopback (or not tcp/tls/udp host:port) or secured."""
+    #16), None when `listen` is loopback (or not tcp/tls/udp host:port) or secured; `what`
+    names where `listen` came from (``dynobs run --listen``, a launch file's key)."""
     import ipaddress
     import re
 
@@ -67,7 +69,7 @@ def open_listen_warning(listen: str, secure: Path | None) -> str | None:
             return None
     except ValueError:
         pass  # a host name: it may be reached from elsewhere
-    return (f"warning: --listen {listen} without --secure: other hosts can reach this "
+    return (f"warning: {what} {listen} without --secure: other hosts can reach this "
             "router and read, drive and stop everything (docs/security.md)")
 
 
