@@ -98,12 +98,19 @@ def _without_launchers(statuses: Mapping[str, Any]) -> dict[str, Any]:
             if not str(v.get("service", "")).startswith(LAUNCHER_PREFIX)}
 
 
+HOST_AWAY_GRACE_S = 10.0
+"""How long another host's launcher token (or, seen from the other hosts, the simulator's)
+may be gone before the run fails: a link dropout longer than the host lease but shorter than
+this is ridden out, the routers link again by themselves (docs/decisions/host-away-grace.md)."""
+
+
 @dataclass
 class _Timeouts:
     start_s: float
     peer_s: float
     quit_s: float
     status_interval_s: float
+    away_s: float = HOST_AWAY_GRACE_S
 
 
 class _HostRun:
@@ -122,6 +129,8 @@ class _HostRun:
         self.sim_host = self.launch.host_of(SIMULATOR).name
         self.remote = plan_.remote_services()
         self.seen_hosts: set[str] = set()
+        self.away_since: dict[str, float] = {}
+        """Seen before, missing now: since when (:data:`HOST_AWAY_GRACE_S`)."""
         self.finished = False
         width = max(len(s.name) for s in plan_.local) if plan_.local else 8
         self.sup = Supervisor(self.alive, width, env={RUN_ID_ENV: run_id})
@@ -131,9 +140,23 @@ class _HostRun:
         self.seen_hosts.update(names & set(self.other_hosts))
         return names
 
+    def away_too_long(self, name: str, present: bool, what: str) -> bool:
+        """Whether `name`, seen before, has been missing for longer than the grace."""
+        now = time.monotonic()
+        if present:
+            if self.away_since.pop(name, None) is not None:
+                say(f"{what} is back")
+            return False
+        if name not in self.away_since:
+            self.away_since[name] = now
+            warn(f"warning: {what} is out of sight; waiting up to {self.timeouts.away_s:g} s "
+                 "for it")
+        return now - self.away_since[name] > self.timeouts.away_s
+
     def check_hosts(self, names: set[str]) -> None:
         """ServiceFailed when a host seen before is gone while the run is not done."""
-        gone = sorted(self.other_hosts[n] for n in self.seen_hosts - names)
+        gone = sorted(self.other_hosts[n] for n in self.seen_hosts
+                      if self.away_too_long(n, n in names, f"host {self.other_hosts[n]}"))
         if gone and not self.finished:
             raise ServiceFailed(f"host {', '.join(gone)} went away before the run finished")
 
@@ -173,11 +196,14 @@ class _HostRun:
         if self.sup.failed:
             raise ServiceFailed(f"{', '.join(self.sup.failed)} failed")
         self.check_hosts(names)
+        sim = f"the simulator (host {self.sim_host})"
         if SIMULATOR in names:
+            self.away_too_long(SIMULATOR, True, sim)
             return True
         if sim_seen and not self.plan.runs_simulator:
-            raise ServiceFailed(f"the simulator (host {self.sim_host}) went away before it "
-                                "was done")
+            if self.away_too_long(SIMULATOR, False, sim):
+                raise ServiceFailed(f"{sim} went away before it was done")
+            return True
         if not self.plan.runs_simulator and time.monotonic() - started > self.timeouts.peer_s:
             raise ServiceFailed(f"the simulator (host {self.sim_host}) did not start within "
                                 f"{self.timeouts.peer_s:g} s")

@@ -147,3 +147,115 @@ def test_kill_and_restart_the_router_every_service_reconnects_and_the_flow_resum
                     tracks.since(back_at)
     finally:
         kill(router)
+
+
+# ------------------------------------------------------------------ a cut between two hosts
+
+ROBOT_IP, BASE_IP = "192.0.2.51", "192.0.2.52"
+HOSTS_PORT = 28322  # inside the namespaces
+FIG27 = REPO / "sim/scenarios/paper/fig27.toml"
+
+PROBE = """
+import sys, time, msgpack
+sys.path.insert(0, {repo!r})
+from transport.session import TransportError, client_session
+deadline = time.monotonic() + 60.0
+while True:  # the router comes up with the launcher
+    try:
+        session = client_session({connect!r})
+        break
+    except TransportError:
+        if time.monotonic() > deadline:
+            raise
+        time.sleep(0.1)
+out = open({path!r}, "a", buffering=1)
+def on(sample):
+    m = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
+    out.write(f"{{time.time():.3f}}\\t{{m['seq']}}\\t{{m['speed']}}\\t{{m['reason']}}\\n")
+session.declare_subscriber({key!r}, on)
+print("probe up", flush=True)
+while True:
+    time.sleep(1.0)
+"""
+
+
+def _launch_file(tmp: Path, scenario: Path) -> Path:
+    path = tmp / "cut.toml"
+    path.write_text(
+        f'scenario = "{scenario}"\npace = "realtime"\nscore = false\n'
+        f'[host.robot]\nlisten = ["tcp/{ROBOT_IP}:{HOSTS_PORT}"]\n'
+        'services = ["simulator", "odometry", "features", "controller"]\n'
+        f'[host.base]\nlisten = ["tcp/{BASE_IP}:{HOSTS_PORT}"]\n'
+        'services = ["classifier:mba", "fusion"]\n')
+    return path
+
+
+def _commands(path: Path) -> list[tuple[float, int, float, str]]:
+    if not path.exists():
+        return []
+    rows = []
+    for line in path.read_text().splitlines():
+        parts = line.split("\t")
+        if len(parts) == 4:
+            rows.append((float(parts[0]), int(parts[1]), float(parts[2]), parts[3]))
+    return rows
+
+
+def test_a_5_s_cut_between_two_hosts_stops_the_robot_and_the_loop_resumes(
+    tmp_path: Path,
+) -> None:
+    import contextlib
+
+    from tests.deploy.netns import ip, launch_in, stop, veth_pair
+
+    scene = tmp_path / "fig27-long.toml"
+    scene.write_text(re.sub(r"(?m)^samples\s*=\s*\d+", "samples = 300", FIG27.read_text()))
+    launch = _launch_file(tmp_path, scene)
+    commands = tmp_path / "cmd_vel.tsv"
+    with veth_pair("f", ROBOT_IP, BASE_IP) as (ns_robot, ns_base):
+        dev = f"dfa{os.getpid()}"  # the robot's end of the pair (netns.veth_pair's naming)
+        robot_log, base_log = tmp_path / "robot.log", tmp_path / "base.log"
+        procs = [launch_in(ns_base, launch, "base", scene, base_log),
+                 launch_in(ns_robot, launch, "robot", scene, robot_log)]
+        base, robot = procs
+        probe = subprocess.Popen(
+            ["ip", "netns", "exec", ns_robot, sys.executable, "-c",
+             PROBE.format(repo=str(REPO), connect=f"tcp/{ROBOT_IP}:{HOSTS_PORT}",
+                          path=str(commands), key=keys.cmd_vel())],
+            stdout=(tmp_path / "probe.log").open("wb"), stderr=subprocess.STDOUT,
+            start_new_session=True)
+        try:
+            def planned_since(at: float) -> list[tuple[float, int, float, str]]:
+                return [c for c in _commands(commands)
+                        if c[0] >= at and not c[3].startswith("watchdog") and c[2] > 0.0]
+
+            assert wait_until(lambda: len(planned_since(0.0)) >= 10, 120.0, step_s=0.2), (
+                robot_log.read_text(), base_log.read_text())
+            ip("-n", ns_robot, "link", "set", dev, "down")
+            cut_at = time.time()
+            time.sleep(5.0)
+            ip("-n", ns_robot, "link", "set", dev, "up")
+            up_at = time.time()
+            resumed = wait_until(lambda: len(planned_since(up_at)) >= 10, 30.0, step_s=0.2)
+            for p in procs:
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    p.wait(timeout=90)
+        finally:
+            stop(procs)
+            if probe.poll() is None:
+                os.killpg(probe.pid, signal.SIGKILL)
+            probe.wait(timeout=10)
+    rlog, blog = robot_log.read_text(), base_log.read_text()
+    during = [c for c in _commands(commands) if cut_at <= c[0] <= up_at]
+    stops = [c for c in during if c[2] == 0.0 and c[3] == "watchdog: stale tracks"]
+    assert stops, (during, (tmp_path / "probe.log").read_text())
+    # Once the watchdog stopped it, nothing but stops until the link was back.
+    first_stop = min(c[0] for c in stops)
+    assert all(c[2] == 0.0 for c in during if c[0] >= first_stop), during
+    assert resumed, (_commands(commands)[-20:], rlog[-3000:], blog[-3000:])
+    assert robot.returncode == 0, rlog
+    assert base.returncode == 0, blog
+    assert "went away" not in rlog + blog
+    # The cut outlasted the host lease: each host lost sight of the other and waited for it.
+    assert "warning: host base is out of sight" in rlog and "host base is back" in rlog, rlog
+    assert "warning: host robot is out of sight" in blog and "host robot is back" in blog, blog
