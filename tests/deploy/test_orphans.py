@@ -8,7 +8,8 @@ Each run's router has a fresh Zenoh id, the run id, and every service it starts 
   that run ends with none of its messages;
 - one whose router stays away exits after the grace (``ROUTER_GRACE_S``), and a foreground
   ``launch --add`` dies with its SIGKILLed launcher (``PR_SET_PDEATHSIG``);
-- a service started with another run's id is refused before it declares anything.
+- a service started with another run's id is refused before it declares anything, and one
+  whose router is replaced by another run's leaves at once.
 
 Ports 28300-28309 are this file's.
 """
@@ -132,8 +133,11 @@ def test_a_detached_service_of_a_killed_run_does_not_join_the_next_run(tmp_path:
     assert run2.returncode == 0, out
     assert from_orphan == 0
     text = log.read_text()
-    assert "which is not this service's run" in text and "another run" in text, text
-    assert not re.search(r"(?m)^mba\s", out), out  # not in run 2's counts table
+    # It left when it reached run 2's router, or (run 2 slower to start than the grace)
+    # when its own router had been gone for the grace; either way before joining.
+    assert ("which is not this service's run" in text
+            or f"has been gone for {ROUTER_GRACE_S:g} s" in text), text
+    assert "mba" not in out, out  # in no status line, no counts table of run 2
     assert "Traceback" not in text, text
 
 
@@ -167,7 +171,8 @@ def test_a_service_that_lost_its_router_exits_and_a_foreground_add_dies_with_its
     assert "Traceback" not in text, text
 
 
-def test_a_service_started_for_another_run_is_refused_before_it_declares_anything() -> None:
+def test_a_service_of_another_run_is_refused_at_start_and_leaves_a_router_of_another_run(
+) -> None:
     import zenoh
 
     port = 28303
@@ -195,9 +200,19 @@ def test_a_service_started_for_another_run_is_refused_before_it_declares_anythin
             assert proc.poll() is None, output(proc, 1.0)
             (status,) = query_json(router, keys.admin("mba", "status"), 2.0).values()
             assert status["run"] == run_id
+            # Its router goes; another run's router takes the port: the service leaves at
+            # once, without waiting out the grace.
+            router.close()
+            router = zenoh.open(to_zenoh(profile("router", listen=[endpoint(port)],
+                                                 zid=other)))
+            assert wait_until(lambda: proc.poll() is not None, ROUTER_GRACE_S + 10.0)
         finally:
-            proc.send_signal(signal.SIGINT)
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
             out = output(proc, 15.0)
-        assert proc.returncode == 0, out
+        assert proc.returncode == EXIT_OTHER_RUN, out
+        assert f"connected to router {other}, which is not this service's run {run_id}" \
+            in out, out
+        assert "has been gone" not in out, out
     finally:
         router.close()
