@@ -22,8 +22,11 @@ other hosts wait for the simulator's status ``done``. Each launcher declares
 ``alive/launch-{host}`` and serves ``admin/launch-{host}/status``; when the simulator is done
 the other hosts stop their services and leave, and the simulator's host, once they are gone
 (or after a timeout), reads the final counts, prints them and the score table, and stops its
-own. A host whose launcher token vanishes before the run is done (it crashed, or was
-stopped) fails the run on every other host.
+own. A host whose launcher token vanishes before the run is done (it crashed, was stopped,
+or lost the network) fails the run on every other host once it has been gone for
+:data:`HOST_AWAY_GRACE_S`; one back sooner (a dropout: the routers link again by themselves)
+is waited for. Each host's router has a fresh Zenoh id, the run id its services join and no
+other router (:mod:`services.run_guard`).
 
 ``dynobs launch --add classifier:METHOD`` attaches one more service to a running pipeline
 (:mod:`deploy.attach`); ``--make-certs`` is :mod:`deploy.certs`. The launch file's schema is
