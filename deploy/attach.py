@@ -153,7 +153,11 @@ def launch_add(request: AddRequest, connect: str, robot: str, detach: bool = Fal
             _say(f"dynobs launch: {name} is already running for robot {robot} "
                  f"(dynobs stop {robot} {name} first)")
             return 1
-        run_id = router_id(session)
+        try:
+            run_id = router_id(session)
+        except ValueError as exc:  # the router went away since the session opened
+            _say(f"dynobs launch: no run at {connect}: {exc}")
+            return 1
         if detach:
             log = open(log_file, "a") if log_file is not None else None  # noqa: SIM115
             out: Any = log if log is not None else subprocess.DEVNULL
