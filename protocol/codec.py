@@ -9,6 +9,14 @@ unknown ``v`` (major version) is an error.
 The bytes are those of one plain msgpack map ``{"v": 1, "type": NAME, robot, seq, stamp,
 fields...}`` in declaration order, numpy arrays as arrays of float64: exactly what
 ``msgpack.packb`` of that map gives, so any msgpack library reads them.
+
+Budgets before work (issue #16): every type has a :class:`~protocol.messages.Budget`. The
+payload's length is checked against its type's ``bytes`` before anything is parsed (the
+expected type's, or the type the header names), and the decoded message's
+:meth:`~protocol.messages.Message.elements` against ``elements`` right after msgspec's C
+decode, before any receiver iterates. A rejection says why in :attr:`ProtocolError.reason`:
+``too_large``, ``too_many_elements`` or ``decode`` (anything else wrong), which the runtime
+counts per reason (decision: docs/decisions/message-budgets.md).
 """
 
 from __future__ import annotations
@@ -23,7 +31,8 @@ import numpy as np
 
 from .messages import MAX_ARRAY_LEN, MAX_MAP_LEN, MESSAGE_TYPES, SCHEMA_VERSION, Message
 
-MAX_MESSAGE_BYTES = 16 * 1024 * 1024
+MAX_MESSAGE_BYTES = max(cls.BUDGET.bytes for cls in MESSAGE_TYPES.values())
+"""No payload of any type may be longer (the largest type's byte budget)."""
 
 M = TypeVar("M", bound=Message)
 
@@ -31,7 +40,14 @@ __all__ = ["MAX_ARRAY_LEN", "MAX_MESSAGE_BYTES", "ProtocolError", "decode", "enc
 
 
 class ProtocolError(ValueError):
-    """A message that cannot be decoded or does not match its schema."""
+    """A message that cannot be decoded, does not match its schema or exceeds its budget.
+
+    ``reason`` names the kind for the counters: ``too_large`` (payload bytes over budget),
+    ``too_many_elements`` (array elements over budget) or ``decode`` (anything else)."""
+
+    def __init__(self, message: str, reason: str = "decode") -> None:
+        super().__init__(message)
+        self.reason = reason
 
 
 def _enc_hook(value: Any) -> Any:
@@ -69,24 +85,58 @@ _ANY: msgspec.msgpack.Decoder[Any] = msgspec.msgpack.Decoder(
 )
 
 
+_TYPE_ENTRY = msgpack.packb("type")
+
+
+def _named_type(data: bytes | bytearray | memoryview) -> type[Message] | None:
+    """The type encode()'s header names (``v`` then ``type`` first), read off the bytes."""
+    if data[4:9] != _TYPE_ENTRY or len(data) < 10 or not 0xA0 <= data[9] <= 0xBF:
+        return None
+    name = bytes(data[10:10 + data[9] - 0xA0])
+    return MESSAGE_TYPES.get(name.decode("ascii", "replace"))
+
+
+def _check_bytes(data: bytes | bytearray | memoryview, cls: type[Message] | None) -> None:
+    limit = MAX_MESSAGE_BYTES if cls is None else cls.BUDGET.bytes
+    if len(data) > limit:
+        what = "payload" if cls is None else f"payload of {cls.TYPE}"
+        raise ProtocolError(f"{what}: {len(data)} bytes exceeds its budget of {limit}",
+                            reason="too_large")
+
+
+def _check_elements(msg: Message) -> Message:
+    limit = msg.BUDGET.elements
+    if limit == 0:
+        return msg
+    n = msg.elements()
+    if n > limit:
+        raise ProtocolError(
+            f"{msg.TYPE}: {n} array elements in all exceeds its budget of {limit}",
+            reason="too_many_elements")
+    return msg
+
+
 def decode(data: bytes | bytearray | memoryview, expected: type[M] | None = None) -> Any:
-    """Parse and validate one message; with `expected`, its type must be that class."""
+    """Parse and validate one message; with `expected`, its type must be that class.
+
+    The payload's length is checked against the type's byte budget before parsing, the
+    decoded message's array elements against its element budget (module doc)."""
     if not isinstance(data, bytes | bytearray | memoryview):
         raise ProtocolError(f"payload: expected bytes, got {type(data).__name__}")
-    if len(data) > MAX_MESSAGE_BYTES:
-        raise ProtocolError(f"payload: {len(data)} bytes exceeds {MAX_MESSAGE_BYTES}")
+    fast = data[1:4] == _VERSION_ENTRY and 0x80 <= data[0] <= 0x8F
+    _check_bytes(data, expected or (_named_type(data) if fast else None))
     # Fast path, one pass: a map that starts with v = 1, as encode() writes it, goes straight
     # to msgspec, which dispatches on ``type``. Anything else, and any failure, takes the
     # careful path, which finds and names the problem.
-    if data[1:4] == _VERSION_ENTRY and 0x80 <= data[0] <= 0x8F:
+    if fast:
         try:
             msg = _ANY.decode(data)
         except Exception:
             pass
         else:
             if expected is None or type(msg) is expected:
-                return msg
-    return _decode_carefully(data, expected)
+                return _check_elements(msg)
+    return _check_elements(_decode_carefully(data, expected))
 
 
 def _decode_carefully(data: bytes | bytearray | memoryview, expected: type[M] | None) -> Any:
@@ -110,6 +160,7 @@ def _decode_carefully(data: bytes | bytearray | memoryview, expected: type[M] | 
         raise ProtocolError(f"field 'type': unknown message type {type_name!r}")
     if expected is not None and type_name != expected.TYPE:
         raise ProtocolError(f"field 'type': expected {expected.TYPE}, got {type_name}")
+    _check_bytes(data, MESSAGE_TYPES[type_name])
     try:
         return decoder.decode(data)
     except msgspec.ValidationError as exc:
@@ -120,8 +171,7 @@ def unpack(data: bytes | bytearray | memoryview) -> dict[str, Any]:
     """msgpack bytes to a plain map, with size limits; no schema check."""
     if not isinstance(data, bytes | bytearray | memoryview):
         raise ProtocolError(f"payload: expected bytes, got {type(data).__name__}")
-    if len(data) > MAX_MESSAGE_BYTES:
-        raise ProtocolError(f"payload: {len(data)} bytes exceeds {MAX_MESSAGE_BYTES}")
+    _check_bytes(data, None)
     try:
         raw = msgpack.unpackb(
             bytes(data),

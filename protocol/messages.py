@@ -22,7 +22,8 @@ from __future__ import annotations
 import math
 import sys
 from itertools import chain
-from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal
+from operator import attrgetter
+from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal, NamedTuple
 
 import numpy as np
 from msgspec import Meta, Struct
@@ -33,8 +34,37 @@ MAX_ARRAY_LEN = 200_000
 """No array on the wire may hold more elements (beams, points, objects)."""
 MAX_MAP_LEN = 10_000
 """No map on the wire (a track's votes) may hold more entries."""
+MAX_BEAMS = 40_000
+"""The most beams a scan may have (``sim.scenario.MAX_BEAMS``, which a test keeps equal):
+the message budgets below are derived from it (decision: docs/decisions/message-budgets.md)."""
+
+_KIB = 1024
+_MIB = 1024 * _KIB
+
+
+class Budget(NamedTuple):
+    """What one message of a type may cost its receiver, checked before any per-element work:
+    ``bytes`` of payload (before decoding) and ``elements``, the lengths of all its arrays and
+    maps summed at every depth (right after msgspec's C decode; :meth:`Message.elements`).
+    Each is above what the graph's producers can send at :data:`MAX_BEAMS`
+    (decision: docs/decisions/message-budgets.md)."""
+
+    bytes: int
+    elements: int
 
 _LONG = Meta(max_length=MAX_ARRAY_LEN)
+_ROWS = MAX_ARRAY_LEN // 4
+"""The most rows a point window may hold (four numbers a row)."""
+_BEAMS = attrgetter("beams")
+_ENDPOINTS = attrgetter("endpoints")
+_VOTES = attrgetter("votes")
+_COVARIANCE = attrgetter("covariance")
+_POLYGON = attrgetter("polygon")
+_CIRCLE = attrgetter("circle")
+
+
+def _SIX_IF_SET(value: Any) -> int:  # noqa: N802  (used as a map function)
+    return 0 if value is None else 6
 _BIG = sys.float_info.max
 
 Label = Literal["dynamic", "static"]
@@ -54,9 +84,7 @@ else:
     """A 1-D float64 array of finite numbers."""
     FloatOrInfArray = Annotated[list[FloatOrInf], _LONG]
     """A 1-D float64 array where ``+inf`` is legal (NaN and -inf are not)."""
-    RowArray4 = Annotated[
-        list[tuple[Finite, Finite, Finite, Finite]], Meta(max_length=MAX_ARRAY_LEN // 4)
-    ]
+    RowArray4 = Annotated[list[tuple[Finite, Finite, Finite, Finite]], Meta(max_length=_ROWS)]
     """An (N, 4) float64 array of finite numbers, rows on the wire."""
 
 
@@ -81,6 +109,11 @@ class Message(Struct, frozen=True, gc=False, tag_field="type"):
     stamp: Finite
 
     TYPE: ClassVar[str] = "Message"
+    BUDGET: ClassVar[Budget] = Budget(4 * _KIB, 0)
+
+    def elements(self) -> int:
+        """Array and map lengths summed at every depth (what :attr:`BUDGET` bounds)."""
+        return 0
 
     def __eq__(self, other: object) -> bool:
         if type(other) is not type(self):
@@ -109,6 +142,10 @@ class Scan(Message, frozen=True, gc=False, tag="Scan"):
     """px from the robot centre to each sensor (the ring sits on the rim, paper §3)."""
 
     TYPE: ClassVar[str] = "Scan"
+    BUDGET: ClassVar[Budget] = Budget(768 * _KIB, 2 * MAX_BEAMS)
+
+    def elements(self) -> int:
+        return len(self.ranges) + len(self.bearings_rad)
 
     def __post_init__(self) -> None:
         ranges, bearings = self.ranges, self.bearings_rad
@@ -161,6 +198,10 @@ class PointWindow(Message, frozen=True, gc=False, tag="PointWindow"):
     window: int = 5
 
     TYPE: ClassVar[str] = "PointWindow"
+    BUDGET: ClassVar[Budget] = Budget(2 * _MIB, 5 * _ROWS)
+
+    def elements(self) -> int:
+        return 5 * len(self.points)
 
     def __post_init__(self) -> None:
         points = self.points
@@ -197,6 +238,11 @@ class Features(Message, frozen=True, gc=False, tag="Features"):
     objects: Annotated[tuple[Feature, ...], _LONG] = ()
 
     TYPE: ClassVar[str] = "Features"
+    BUDGET: ClassVar[Budget] = Budget(5 * _MIB, 10 * MAX_BEAMS)
+
+    def elements(self) -> int:
+        objs = self.objects  # center 2, endpoints 2 + 2 x 2, beams
+        return 9 * len(objs) + sum(map(len, map(_BEAMS, objs)))
 
 
 class ReportedObject(Struct, frozen=True, gc=False):
@@ -216,6 +262,12 @@ class ObjectReport(Message, frozen=True, gc=False, tag="ObjectReport"):
     compute_ms: Finite = 0.0
 
     TYPE: ClassVar[str] = "ObjectReport"
+    BUDGET: ClassVar[Budget] = Budget(6 * _MIB, 10 * MAX_BEAMS)
+
+    def elements(self) -> int:
+        objs = self.objects  # center 2, endpoints 2 + 2 x 2 when given, beams when given
+        ends = sum(map(_SIX_IF_SET, map(_ENDPOINTS, objs)))
+        return 3 * len(objs) + ends + sum(map(len, filter(None, map(_BEAMS, objs))))
 
 
 class Track(Struct, frozen=True, gc=False):
@@ -238,6 +290,12 @@ class Tracks(Message, frozen=True, gc=False, tag="Tracks"):
     """Time fusion spent on this sample (association, vote, tracking)."""
 
     TYPE: ClassVar[str] = "Tracks"
+    BUDGET: ClassVar[Budget] = Budget(8 * _MIB, 10 * MAX_BEAMS)
+
+    def elements(self) -> int:
+        trs = self.tracks  # votes, position 2, velocity 2, covariance rows x (1 + 4)
+        return (len(self.methods) + 5 * len(trs) + sum(map(len, map(_VOTES, trs)))
+                + 5 * sum(map(len, map(_COVARIANCE, trs))))
 
 
 class VelocityCommand(Message, frozen=True, gc=False, tag="VelocityCommand"):
@@ -273,6 +331,13 @@ class GroundTruth(Message, frozen=True, gc=False, tag="GroundTruth"):
     """True (speed px/sample, omega rad/sample): scoring splits by the real rotation."""
 
     TYPE: ClassVar[str] = "GroundTruth"
+    BUDGET: ClassVar[Budget] = Budget(4 * _MIB, 10 * MAX_BEAMS)
+
+    def elements(self) -> int:
+        objs = self.objects  # velocity 2, polygon vertices x (1 + 2), circle 3
+        polys = sum(map(len, filter(None, map(_POLYGON, objs))))
+        circles = sum(1 for c in map(_CIRCLE, objs) if c is not None)
+        return 5 + len(self.beam_owner) + 3 * len(objs) + 3 * polys + 3 * circles
 
 
 MESSAGE_TYPES: dict[str, type[Message]] = {

@@ -326,7 +326,8 @@ class KeyCounters:
     dropped: int = 0
     """Samples lost because the inbox was full."""
     rejected_by: dict[str, int] = field(default_factory=dict)
-    """``rejected`` per reason: ``decode`` (the codec), ``robot`` (its ``robot`` field is not
+    """``rejected`` per reason: the codec's (``decode``, ``too_large``, ``too_many_elements``:
+    :class:`protocol.ProtocolError` ``.reason``), ``robot`` (its ``robot`` field is not
     its key's robot), or a node's own (:meth:`Node.reject`, e.g. ``unknown_method``)."""
     far_stamps: int = 0
     """Messages kept whose ``stamp`` is over :data:`STAMP_SKEW_S` from their receive time."""
@@ -577,7 +578,7 @@ class Node:
             try:
                 msg = decode(payload, expected=sub.msg_type)
             except ProtocolError as exc:
-                self.reject(sub_key, "decode", f"rejected on {sample_key}: {exc}")
+                self.reject(sub_key, exc.reason, f"rejected on {sample_key}: {exc}")
                 return None
             robot = getattr(msg, "robot", None)
             key_robot = _key_robot(sample_key)

@@ -99,8 +99,10 @@ def test_nested_field_path_is_named() -> None:
 def test_oversized_array_is_rejected() -> None:
     n = 250_000
     data = _tamper(_scan(), ranges=[1.0] * n, bearings_rad=[0.0] * n)
-    with pytest.raises(p.ProtocolError, match="field 'Scan.ranges': 250000 elements exceeds"):
+    # 4.5 MB: over the Scan's byte budget, refused before parsing (tests/protocol/test_budgets)
+    with pytest.raises(p.ProtocolError, match="payload of Scan: 4500133 bytes exceeds") as err:
         p.decode(data)
+    assert err.value.reason == "too_large"
     feats = next(m for m in every_message() if isinstance(m, p.Features))
     raw = msgpack.unpackb(p.encode(feats), raw=False)
     raw["objects"][0]["beams"] = list(range(n))
