@@ -16,6 +16,12 @@ from services.types import Detection, Observation
 Input = Literal["scan", "pose", "points", "features"]
 
 
+class InputOverBudget(ValueError):
+    """An observation beyond what a method takes per sample (issue #16: every algorithm's cost
+    is bounded by what it is given). The classifier node rejects it and counts it as
+    ``over_budget``; an offline run stops with this message instead of freezing."""
+
+
 class Classifier(ABC):
     """Base of STA, MBA, CBA-I, CBA-II and any plugin."""
 
@@ -29,6 +35,11 @@ class Classifier(ABC):
     @abstractmethod
     def classify(self, obs: Observation) -> list[Detection]:
         """Process sample ``obs.seq`` and return this sample's objects."""
+
+    def points_budget(self) -> int | None:
+        """The most point-window rows this method takes in one sample (None: no limit); the
+        node rejects a larger window before it is joined (reason ``over_budget``)."""
+        return None
 
     def reset(self) -> None:  # noqa: B027 - stateless classifiers need not override it
         """Forget all history (a new run, or after a gap in the samples)."""

@@ -26,6 +26,10 @@ Choices of this adapter:
   :meth:`Classifier.reset` asks for; so does a new run the source announced (SeqJoiner).
 - An exception in ``classify`` is counted and logged (rate-limited); the sample produces no
   report and the node carries on.
+- Budgets before work (issue #16): a point window with more rows than the method's
+  :meth:`Classifier.points_budget` is rejected before it is joined, and a sample the method
+  refuses (:class:`InputOverBudget`) is rejected too; both count as ``over_budget`` on the
+  points key in status and the sample produces no report.
 - Swapping to another method makes this process *be* that service on the network: a new
   :class:`~services.runtime.Node` named after the new method is opened (its own session,
   ``alive/{new}``, ``admin/{new}/**``, ``perception/{new}/objects``) and the old one is
@@ -73,7 +77,7 @@ from typing import Any
 
 from protocol import Features, Message, PointWindow, Pose, Scan, keys
 from services.classifiers import registry
-from services.classifiers.base import Classifier
+from services.classifiers.base import Classifier, InputOverBudget
 from services.convert import detections_to_report, input_values, observation
 from services.params import ParamError, add_set_argument, override
 from services.runtime import (
@@ -290,6 +294,12 @@ class _Attachment:
     def feed(self, part: str, msg: Message) -> None:
         """One decoded input; classifies and publishes when it completes a sample."""
         node = self.node
+        limit = self.classifier.points_budget()
+        if limit is not None and isinstance(msg, PointWindow) and len(msg.points) > limit:
+            node.reject(keys.points(self.conf.robot), "over_budget",
+                        f"{self.method}: window seq {msg.seq} of {len(msg.points)} points "
+                        f"exceeds its budget of {limit}")
+            return
         done = self.joiner.add(part, msg.seq, msg)
         if done is None:
             node.set_status(incomplete=self.joiner.dropped, seq_inputs=self.joiner.counts())
@@ -312,6 +322,9 @@ class _Attachment:
             report = detections_to_report(
                 detections, self.method, self.conf.robot, seq, time.time(), compute_ms
             )
+        except InputOverBudget as exc:
+            node.reject(keys.points(self.conf.robot), "over_budget", f"seq {seq}: {exc}")
+            return
         except Exception as exc:  # a classifier bug must not take the pipeline down
             node.record_error(f"seq {seq}: {type(exc).__name__}: {exc}", key="classify")
             return

@@ -19,6 +19,13 @@ Each reported :class:`Detection` carries the cluster centre (the mean over the w
 paper's z_k), the extreme projections on the principal axis as endpoints, the label, its
 confidence and the beams that saw it. Both classifiers keep no state between samples: the
 window is the memory (rows with a non-finite coordinate are ignored).
+
+Budget (issue #16): both cost more than linearly in the points of a window (the walk scans
+every centre per step, CCM compares cluster pairs, GK iterates over all points and K
+centres), so a window of more than ``max_points`` finite rows (default 4096: a 768-beam
+laser's five samples are at most 3840) is refused with :class:`InputOverBudget` before any
+clustering, and the node counts it as ``over_budget`` (decision:
+docs/decisions/message-budgets.md).
 """
 
 from __future__ import annotations
@@ -28,7 +35,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from services.classifiers.base import Classifier, Input
+from services.classifiers.base import Classifier, Input, InputOverBudget
 from services.types import Detection, Observation, PoseEstimate
 
 from .classify import (
@@ -56,11 +63,14 @@ class Cba1Config:
     """Compatible cluster merging, §2.3.2."""
     classify: ClassifyConfig = field(default_factory=ClassifyConfig)
     """Noise rule, decoupling, CBA-I_CLAS and PEMD, §2.3.2-3, §3.1."""
+    max_points: int = 4096
+    """Budget: the most finite window rows one sample may bring (module doc)."""
 
     def __post_init__(self) -> None:
         for name, kind in (("clus", ClusConfig), ("ccm", CcmConfig), ("classify", ClassifyConfig)):
             if not isinstance(getattr(self, name), kind):
                 raise ValueError(f"{name} must be a {kind.__name__}")
+        _check_budget(self.max_points)
 
 
 @dataclass(frozen=True)
@@ -75,6 +85,8 @@ class Cba2Config:
     """Compatible cluster merging, §2.3.2."""
     classify: ClassifyConfig = field(default_factory=ClassifyConfig)
     """Noise rule, decoupling, CBA-I_CLAS and PEMD, §2.3.2-3, §3.1."""
+    max_points: int = 4096
+    """Budget: the most finite window rows one sample may bring (module doc)."""
 
     def __post_init__(self) -> None:
         for name, kind in (
@@ -85,6 +97,20 @@ class Cba2Config:
         ):
             if not isinstance(getattr(self, name), kind):
                 raise ValueError(f"{name} must be a {kind.__name__}")
+        _check_budget(self.max_points)
+
+
+def _check_budget(max_points: int) -> None:
+    if isinstance(max_points, bool) or not isinstance(max_points, int) or max_points < 1:
+        raise ValueError(f"max_points must be an integer >= 1, got {max_points!r}")
+
+
+def _within_budget(pts: np.ndarray, max_points: int, method: str) -> np.ndarray:
+    if len(pts) > max_points:
+        raise InputOverBudget(
+            f"{method}: window of {len(pts)} points exceeds its budget of {max_points} "
+            "(max_points)")
+    return pts
 
 
 def _finite_rows(points: np.ndarray) -> np.ndarray:
@@ -149,8 +175,9 @@ def _empty(points: np.ndarray) -> Stages:
 def cba1_stages(
     points: np.ndarray, pose: PoseEstimate | None, config: Cba1Config = Cba1Config()
 ) -> Stages:
-    """The whole CBA-I chain on a window ``points`` (N, 4) with its intermediate results."""
-    pts = _finite_rows(points)
+    """The whole CBA-I chain on a window ``points`` (N, 4) with its intermediate results;
+    :class:`InputOverBudget` beyond ``config.max_points`` rows or ``clus.max_clusters``."""
+    pts = _within_budget(_finite_rows(points), config.max_points, "cba1")
     if len(pts) == 0:
         return _empty(pts)
     res = cba1_clus(pts[:, :2], config.clus)
@@ -176,8 +203,9 @@ def cba2_labels(xy: np.ndarray, config: Cba2Config = Cba2Config()) -> np.ndarray
 def cba2_stages(
     points: np.ndarray, pose: PoseEstimate | None, config: Cba2Config = Cba2Config()
 ) -> Stages:
-    """The whole CBA-II chain on a window ``points`` (N, 4) with its intermediate results."""
-    pts = _finite_rows(points)
+    """The whole CBA-II chain on a window ``points`` (N, 4) with its intermediate results;
+    :class:`InputOverBudget` beyond ``config.max_points`` rows."""
+    pts = _within_budget(_finite_rows(points), config.max_points, "cba2")
     if len(pts) == 0:
         return _empty(pts)
     xy = pts[:, :2]
@@ -217,6 +245,9 @@ class Cba1Classifier(Classifier):
     def __init__(self, config: Cba1Config | None = None) -> None:
         self.config = config if config is not None else Cba1Config()
 
+    def points_budget(self) -> int | None:
+        return self.config.max_points
+
     def classify(self, obs: Observation) -> list[Detection]:
         return [to_detection(r) for r in cba1_analyse(obs.points, obs.pose, self.config)]
 
@@ -229,6 +260,9 @@ class Cba2Classifier(Classifier):
 
     def __init__(self, config: Cba2Config | None = None) -> None:
         self.config = config if config is not None else Cba2Config()
+
+    def points_budget(self) -> int | None:
+        return self.config.max_points
 
     def classify(self, obs: Observation) -> list[Detection]:
         return [to_detection(r) for r in cba2_analyse(obs.points, obs.pose, self.config)]

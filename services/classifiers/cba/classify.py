@@ -305,9 +305,11 @@ def decouple(
     per-sample components; without it only the distance links.
     """
     tt = t[indices]
-    # Sample indices are small integers: per-sample counts by bincount, and no sample with
-    # two vectors means nothing can subdivide (the common case, decided before any work).
-    t_idx = (tt - tt.min()).astype(np.intp)
+    # Per-sample counts over the samples present (ranks, so every array is sized by the
+    # input, never by the window's time span: issue #16), and no sample with two vectors
+    # means nothing can subdivide (the common case, decided before any work).
+    t_seen, t_idx = np.unique(tt, return_inverse=True)
+    t_idx = t_idx.reshape(-1).astype(np.intp)
     if int(np.count_nonzero(np.bincount(t_idx) >= 2)) < config.decouple_min_split_samples:
         return [indices]
     pts = xy[indices]
@@ -315,7 +317,7 @@ def decouple(
     comp = sample_components(
         pts, tt, bb, config.decouple_link_px, origin, config.decouple_link_rad
     )
-    n_t = int(t_idx.max()) + 1
+    n_t = len(t_seen)
     pair_keys = np.unique(comp * n_t + t_idx)
     parts_per_t = np.bincount(pair_keys % n_t, minlength=n_t)
     split_t = np.flatnonzero(parts_per_t >= 2)
@@ -325,7 +327,7 @@ def decouple(
     for u in split_t.tolist():
         local = np.flatnonzero(t_idx == u)
         labs = np.unique(comp[local])
-        split.append((float(u), [local[comp[local] == c] for c in labs]))
+        split.append((float(t_seen[u] - t_seen[0]), [local[comp[local] == c] for c in labs]))
     first = 0
     for a in range(len(split) - 1):
         if split[a + 1][0] - split[a][0] <= 1.0 + 1e-9:
@@ -397,15 +399,16 @@ def centroid_motion(xy: np.ndarray, t: np.ndarray) -> tuple[float, float]:
     """(speed px/sample, RMS scatter px) of a cluster's per-sample centroids about the
     least-squares line through them against time. (0, 0) when one sample holds every vector
     (no motion can be seen)."""
-    # Timestamps are sample indices (small integers): bincount groups them in one pass.
-    t_idx = (t - t.min()).astype(np.intp)
-    counts = np.bincount(t_idx).astype(float)
-    seen = counts > 0
-    if int(np.count_nonzero(seen)) < 2:
+    # Timestamps are sample indices: bincount over their ranks groups them in one pass, sized
+    # by the samples present, never by the time span between them (issue #16).
+    t_seen, t_idx = np.unique(t, return_inverse=True)
+    if t_seen.size < 2:
         return 0.0, 0.0
-    ts = np.flatnonzero(seen).astype(float)
-    cx = np.bincount(t_idx, weights=xy[:, 0])[seen] / counts[seen]
-    cy = np.bincount(t_idx, weights=xy[:, 1])[seen] / counts[seen]
+    t_idx = t_idx.reshape(-1)
+    counts = np.bincount(t_idx).astype(float)
+    ts = (t_seen - t_seen[0]).astype(float)
+    cx = np.bincount(t_idx, weights=xy[:, 0]) / counts
+    cy = np.bincount(t_idx, weights=xy[:, 1]) / counts
     # Every sample weighs the same, however many beams saw the object in it: the centroid
     # of each sample is one observation of where the object is.
     dt = ts - ts.mean()
@@ -431,11 +434,12 @@ def subdivides(
 ) -> bool:
     """Whether some sample's vectors of a cluster fall into two or more per-sample components
     (:func:`sample_components`): the cluster then holds several objects at that instant."""
-    t_idx = (t - t.min()).astype(np.intp)
+    t_seen, t_idx = np.unique(t, return_inverse=True)  # ranks: sized by the input
+    t_idx = t_idx.reshape(-1)
     if not np.any(np.bincount(t_idx) >= 2):
         return False
     comp = sample_components(xy, t, beams, link_px, origin, link_rad)
-    n_t = int(t_idx.max()) + 1
+    n_t = len(t_seen)
     pairs = np.unique(comp * n_t + t_idx)
     return bool(np.any(np.bincount(pairs % n_t, minlength=n_t) >= 2))
 

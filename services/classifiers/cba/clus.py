@@ -30,6 +30,7 @@ from typing import Literal, Protocol
 
 import numpy as np
 
+from services.classifiers.base import InputOverBudget
 from services.scipy_parts import kd_tree
 
 
@@ -56,6 +57,11 @@ class ClusConfig:
     """Length of the precomputed nearest-neighbour list per vector (search speed only: a
     longer list costs more to build, a shorter one falls back more often; decision:
     docs/decisions/cba-clus-neighbour-list.md)."""
+    max_clusters: int = 512
+    """Budget: the walk gives up (:class:`~services.classifiers.base.InputOverBudget`) once it
+    has opened more clusters than this. Each step scans every centre, so the walk costs
+    points x clusters; real 768-beam windows open at most ~51 (decision:
+    docs/decisions/message-budgets.md)."""
 
     def __post_init__(self) -> None:
         if not self.v_th_init_px > 0:
@@ -72,6 +78,8 @@ class ClusConfig:
             raise ValueError(f"prior_weight must be > 0, got {self.prior_weight}")
         if self.neighbours < 1:
             raise ValueError(f"neighbours must be >= 1, got {self.neighbours}")
+        if self.max_clusters < 1:
+            raise ValueError(f"max_clusters must be >= 1, got {self.max_clusters}")
 
 
 @dataclass(frozen=True)
@@ -248,6 +256,7 @@ def cba1_clus(
     prior = w * config.prior_std_px**2
     v_th0 = config.v_th_init_px
     c_th0 = config.c_th_init
+    max_clusters = config.max_clusters
     # Step 4a's scan over the centres runs as plain floats, which equals np.argmin over the
     # same expression only while no distance is NaN (argmin would pick the first NaN). With
     # finite coordinates and prior below 1e50 every term is finite, so none can be; otherwise
@@ -323,6 +332,10 @@ def cba1_clus(
             cvd = math.sqrt(max(best, 0.0))
             if not cvd <= cth[k]:
                 # Step 4d: a new cluster with reset thresholds.
+                if kn >= max_clusters:
+                    raise InputOverBudget(
+                        f"CBA1.CLUS: more than {max_clusters} clusters in a window of {n} "
+                        "points (clus.max_clusters)")
                 cnt.append(1)
                 mx.append(xj)
                 my.append(yj)
