@@ -165,6 +165,8 @@ def _decode_carefully(data: bytes | bytearray | memoryview, expected: type[M] | 
         return decoder.decode(data)
     except msgspec.ValidationError as exc:
         raise ProtocolError(_explain(str(exc), data, type_name)) from None
+    except Exception as exc:  # DecodeError past the header: bad UTF-8, truncated body ...
+        raise ProtocolError(f"payload: not valid msgpack ({type(exc).__name__}: {exc})") from None
 
 
 def unpack(data: bytes | bytearray | memoryview) -> dict[str, Any]:

@@ -121,3 +121,10 @@ def test_a_votes_map_counts_toward_the_elements() -> None:
     many = p.Tracks(robot="r1", seq=1, stamp=0.0, methods=(), tracks=(crowded,) * 41)
     assert many.elements() > p.Tracks.BUDGET.elements
     assert _reason(p.encode(many), p.Tracks) == "too_many_elements"
+
+
+def test_a_body_that_is_not_valid_msgpack_past_a_good_header_is_a_protocol_error() -> None:
+    # Found by the fault test: bad UTF-8 after a valid header escaped as msgspec.DecodeError.
+    raw = msgpack.packb({"type": "Pose", "v": 1, "robot": "r1", "seq": 1, "stamp": 0.0})
+    bad = raw.replace(b"\xa2r1", b"\xa2\xff\xfe")
+    assert _reason(bad, p.Pose) == "decode"

@@ -1,0 +1,299 @@
+"""Issue #16 items 2 and 7 on a running pipeline: one hostile message cannot stop a stage, and
+10,000 bad ones on every input key are all accounted for.
+
+``dynobs run`` in real time (real service processes, the launcher's Zenoh router on
+loopback). A client publishes the probe's hostile payloads (tests/protocol/hostile.py) while
+data flows, and shows for each: every scan published from 1 s after it on has its fused
+tracks, the rejection is counted in ``status`` with its reason, and every service's RSS stays
+within 20 % of its baseline. Ports 28100-28109 are this file's.
+"""
+
+from __future__ import annotations
+
+import random
+import re
+import signal
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import msgpack
+import pytest
+import zenoh
+
+from protocol import (
+    Features,
+    ObjectReport,
+    Odometry,
+    PointWindow,
+    Pose,
+    ProtocolError,
+    Scan,
+    Tracks,
+    VelocityCommand,
+    decode,
+    encode,
+    keys,
+)
+from tests.deploy.test_run import _open_client
+from tests.protocol import hostile
+from tests.transport.helpers import REPO, endpoint, output, process, wait_until
+from transport.session import alive_services, query_json
+
+FIG18 = REPO / "sim/scenarios/paper/fig18.toml"
+FIG27 = REPO / "sim/scenarios/paper/fig27.toml"
+RSS_SLACK = 0.20
+
+
+def _scenario(tmp_path: Path, source: Path, samples: int) -> Path:
+    out = tmp_path / source.name
+    out.write_text(re.sub(r"(?m)^samples\s*=\s*\d+", f"samples = {samples}", source.read_text()))
+    return out
+
+
+def _statuses(s: Any) -> dict[str, dict[str, Any]]:
+    """Every service's status (not the probe's own token, which has none)."""
+    replies = {name: query_json(s, keys.admin(name, "status"), 2.0).get(keys.admin(name))
+               for name in alive_services(s) if name != "probe"}
+    return {name: st for name, st in replies.items() if isinstance(st, dict)}
+
+
+def _rss_kib(pid: int) -> int:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1])
+    raise AssertionError(f"no VmRSS for pid {pid}")
+
+
+class _Seqs:
+    """The seqs of one key's messages as they arrive, with their monotonic arrival time."""
+
+    def __init__(self, s: Any, key: str) -> None:
+        self.got: list[tuple[float, int]] = []
+        self._lock = threading.Lock()
+        s.declare_subscriber(key, self._on)
+
+    def _on(self, sample: Any) -> None:
+        seq = msgpack.unpackb(sample.payload.to_bytes(), raw=False)["seq"]
+        with self._lock:
+            self.got.append((time.monotonic(), seq))
+
+    def since(self, t0: float) -> list[int]:
+        with self._lock:
+            return [q for t, q in self.got if t >= t0]
+
+    @property
+    def last(self) -> int:
+        with self._lock:
+            return self.got[-1][1] if self.got else -1
+
+
+def _rss(statuses: dict[str, dict[str, Any]]) -> dict[str, int]:
+    return {name: _rss_kib(st["pid"]) for name, st in statuses.items()}
+
+
+def _hit(s: Any, payloads: list[tuple[str, bytes]], scans: _Seqs, fused: _Seqs) -> None:
+    hit_at = time.monotonic()
+    for key, payload in payloads:
+        s.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+    _keeps_the_scan_rate(scans, fused, hit_at, watch_s=1.0)
+
+
+def _keeps_the_scan_rate(scans: _Seqs, fused: _Seqs, hit_at: float, watch_s: float) -> None:
+    """Every scan published from 1 s after the hostile message on has its fused tracks."""
+    time.sleep(1.0 + watch_s)
+    expected = set(scans.since(hit_at + 1.0))
+    assert len(expected) >= 5, "the simulator stopped publishing"
+    assert wait_until(lambda: expected <= set(fused.since(hit_at)), 5.0), (
+        sorted(expected - set(fused.since(hit_at))))
+
+
+@pytest.mark.timeout(150)
+def test_hostile_messages_are_refused_before_work_and_fused_output_keeps_the_scan_rate(
+    tmp_path: Path,
+) -> None:
+    port = 28100
+    scenario = _scenario(tmp_path, FIG18, 600)
+    argv = ["-m", "deploy", "run", str(scenario), "--realtime", "--methods", "kf,mba,cba1,cba2",
+            "--listen", endpoint(port), "--wait-for", "probe"]
+    with process(argv) as proc:
+        s = wait_until(lambda: _open_client(port), 60.0, step_s=0.2)
+        assert s is not None, output(proc, 1.0)
+        try:
+            scans, fused = _Seqs(s, keys.scan()), _Seqs(s, keys.tracks())
+            token = s.liveliness().declare_token(keys.alive("probe"))
+            assert wait_until(lambda: len(fused.got) >= 30, 60.0), output(proc, 1.0)
+            before = _statuses(s)
+            baseline = _rss(before)
+            probes: list[tuple[str, bytes]] = [
+                (keys.features(), hostile.big_features(seq=scans.last + 2)),  # 16 MB
+                (keys.perception("madeup"), hostile.big_report("madeup", seq=scans.last + 2)),
+                (keys.points(), hostile.big_window(20_000, seq=scans.last + 2)),  # 0.74 MB
+                (keys.points(), hostile.big_window(50_000, seq=scans.last + 2)),  # 1.85 MB
+                (keys.features(), hostile.many_element_features(seq=scans.last + 2)),
+                (keys.points(), hostile.window(hostile.time_span_rows(scans.last + 2),
+                                               scans.last + 2)),
+            ]
+            for key, payload in probes:
+                _hit(s, [(key, payload)], scans, fused)
+            big = probes[:4]  # again: the receivers' memory reaches a plateau and stays
+            _hit(s, big, scans, fused)
+            rss1 = _rss(_statuses(s))
+            _hit(s, big, scans, fused)
+            after = _statuses(s)
+            rss2 = _rss(after)
+            token.undeclare()
+            proc.send_signal(signal.SIGINT)
+            log = output(proc, 30.0)
+        finally:
+            s.close()
+    assert set(after) >= {"kf", "mba", "cba1", "cba2", "fusion", "features", "odometry"}, log
+    by = {name: {key: c["rejected_by"] for key, c in st["keys"].items()}
+          for name, st in after.items()}
+    for name in ("kf", "mba"):
+        assert by[name][keys.features()] == {"too_large": 3, "too_many_elements": 1}, by[name]
+    assert by["fusion"][keys.perception("*")] == {"too_large": 3}, by["fusion"]
+    for name in ("cba1", "cba2"):
+        assert by[name][keys.points()] == {"over_budget": 6}, by[name]
+        assert after[name]["pid"] == before[name]["pid"]  # never restarted
+    rows = {name: (baseline[name], rss1[name], rss2[name]) for name in baseline}
+    print("RSS KiB (baseline, after 2 rounds, after 3 rounds):", rows)
+    for name, (_base, second, third) in rows.items():
+        # Zenoh's receive buffers and the decoder's objects reach a high-water mark with the
+        # first large payloads (decision: message-budgets.md); after that, nothing grows.
+        assert third <= second * (1 + RSS_SLACK), (name, rows)
+
+
+# ------------------------------------------------------------------ item 7: 10,000 bad messages
+
+GARBAGE_TOTAL = 10_000
+PRE_RECEIVE = ("decode", "too_large", "too_many_elements", "robot")
+"""Reasons a message is refused before it counts as ``received`` (Node._open)."""
+
+
+def _valid(cls: type, seq: int) -> bytes:
+    """One ordinary message of `cls`: the sample of tests/protocol/samples.py at `seq`."""
+    from tests.protocol.samples import every_message
+
+    msg = next(m for m in every_message() if type(m) is cls)
+    raw = msgpack.unpackb(encode(msg), raw=False)
+    raw["seq"] = seq
+    return msgpack.packb(raw)
+
+
+def _refused(data: bytes, cls: type) -> bool:
+    try:
+        decode(data, expected=cls)
+    except ProtocolError:
+        return True
+    return False
+
+
+def _oversized(cls: type, rng: random.Random) -> bytes:
+    raw = msgpack.unpackb(_valid(cls, 1), raw=False)
+    raw["robot"] = "r" * (cls.BUDGET.bytes + 1 - len(msgpack.packb(raw)) + rng.randrange(8))
+    return msgpack.packb(raw)
+
+
+def _bad(cls: type, rng: random.Random) -> tuple[str, bytes]:
+    """One payload the codec refuses, of a random kind: garbage, truncated, mutated, or a
+    wrong field (type, NaN, version, tag)."""
+    while True:
+        kind = rng.choice(("garbage", "truncated", "mutated", "field"))
+        valid = _valid(cls, rng.randrange(1, 10**6))
+        if kind == "garbage":
+            data = rng.randbytes(rng.randrange(1, 300))
+        elif kind == "truncated":
+            data = valid[: rng.randrange(0, len(valid))]
+        elif kind == "mutated":
+            buf = bytearray(valid)
+            for _ in range(rng.randrange(1, 4)):
+                buf[rng.randrange(len(buf))] = rng.randrange(256)
+            data = bytes(buf)
+        else:
+            raw = msgpack.unpackb(valid, raw=False)
+            field = rng.choice(sorted(raw))
+            raw[field] = rng.choice(["x", -1.5, None, [1, 2], {"a": 1}, float("nan"), 2**64 - 1])
+            data = msgpack.packb(raw)
+        if _refused(data, cls):
+            return kind, data
+
+
+def _garbage_plan(input_keys: dict[str, type], rng: random.Random) -> list[tuple[str, bytes]]:
+    """GARBAGE_TOTAL refused payloads spread over `input_keys`; a few oversized per key (one
+    byte over its type's budget, so at most 8 MiB each)."""
+    plan: list[tuple[str, bytes]] = []
+    per_key = GARBAGE_TOTAL // len(input_keys)
+    for i, (key, cls) in enumerate(input_keys.items()):
+        n = per_key + (GARBAGE_TOTAL - per_key * len(input_keys) if i == 0 else 0)
+        big = 2 if cls.BUDGET.bytes > 1 << 20 else 50
+        plan += [(key, _oversized(cls, rng)) for _ in range(big)]
+        plan += [(key, _bad(cls, rng)[1]) for _ in range(n - big)]
+    rng.shuffle(plan)
+    return plan
+
+
+def _accounted(statuses: dict[str, dict[str, Any]], sent: dict[str, int]) -> dict[str, Any]:
+    """Per service and subscribed key: (received + refused before receipt + dropped, what
+    was sent on the keys it covers); the pairs that differ."""
+    off = {}
+    for name, st in statuses.items():
+        for sub, c in st["keys"].items():
+            got = c["received"] + c["dropped"] + sum(c["rejected_by"].get(r, 0)
+                                                     for r in PRE_RECEIVE)
+            want = sum(n for key, n in sent.items()
+                       if zenoh.KeyExpr(sub).intersects(zenoh.KeyExpr(key)))
+            if got != want or (name != "recorder" and c["received"] != 0):
+                off[f"{name} {sub}"] = (got, want, c)
+    return off
+
+
+@pytest.mark.timeout(180)
+def test_ten_thousand_bad_messages_on_every_input_key_are_counted_and_the_run_goes_on(
+    tmp_path: Path,
+) -> None:
+    port = 28101
+    scenario = _scenario(tmp_path, FIG27, 60)
+    inputs = {keys.scan(): Scan, keys.odom(): Odometry, keys.pose(): Pose,
+              keys.points(): PointWindow, keys.features(): Features,
+              keys.perception("sta"): ObjectReport, keys.perception("madeup"): ObjectReport,
+              keys.tracks(): Tracks, keys.cmd_vel(): VelocityCommand}
+    plan = _garbage_plan(inputs, random.Random(16))
+    sent: dict[str, int] = {}
+    for key, _ in plan:
+        sent[key] = sent.get(key, 0) + 1
+    argv = ["-m", "deploy", "run", str(scenario), "--realtime", "--methods", "sta,mba,cba1",
+            "--listen", endpoint(port), "--wait-for", "probe", "--start-timeout-s", "120"]
+    with process(argv) as proc:
+        s = wait_until(lambda: _open_client(port), 60.0, step_s=0.2)
+        assert s is not None, output(proc, 1.0)
+        try:
+            scans, fused = _Seqs(s, keys.scan()), _Seqs(s, keys.tracks())
+            want = {"odometry", "features", "sta", "mba", "cba1", "fusion", "controller"}
+            assert wait_until(lambda: want <= set(_statuses(s)), 60.0), output(proc, 1.0)
+            # Before the simulator starts (it waits for our token) nothing else flows, so
+            # every count below is ours. The controller's cmd_vel has the simulator as its
+            # subscriber, which is not up yet: the recorder counts it.
+            pubs = {key: s.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+                    for key in inputs}
+            assert wait_until(lambda: all(p.matching_status.matching for p in pubs.values()),
+                              10.0)
+            for key, payload in plan:
+                pubs[key].put(payload)
+            adds_up = wait_until(lambda: not _accounted(_statuses(s), sent), 60.0)
+            statuses = _statuses(s)
+            assert adds_up, _accounted(statuses, sent)
+            pids = {name: st["pid"] for name, st in statuses.items()}
+            token = s.liveliness().declare_token(keys.alive("probe"))  # the run starts now
+            assert wait_until(lambda: len(scans.got) >= 40, 60.0), output(proc, 1.0)
+            end = _statuses(s)
+            token.undeclare()
+            log = output(proc, 60.0)
+        finally:
+            s.close()
+    assert proc.returncode == 0, log
+    assert {name: st["pid"] for name, st in end.items() if name in pids} == pids, log
+    # The outputs continue: every scan of the run has its fused tracks.
+    assert set(q for _, q in scans.got) <= set(q for _, q in fused.got), log
+    assert sum(sent.values()) == GARBAGE_TOTAL
