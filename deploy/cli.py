@@ -166,7 +166,8 @@ def status(args: argparse.Namespace) -> int:
         for key, c in sorted(st.get("keys", {}).items()):
             print(f"  {key.removeprefix(prefix):<28} received {c['received']:>6}  "
                   f"published {c['published']:>6}  rejected {c['rejected']:>4}  "
-                  f"dropped {c['dropped']:>4}")
+                  f"dropped {c['dropped']:>4}"
+                  + "".join(f"  {r} {n}" for r, n in sorted(c.get("rejected_by", {}).items())))
         if st.get("last_error"):
             print(f"  last error: {st['last_error']}")
         if args.config:

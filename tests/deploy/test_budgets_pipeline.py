@@ -22,6 +22,7 @@ import msgpack
 import pytest
 import zenoh
 
+from deploy import cli
 from protocol import (
     Features,
     ObjectReport,
@@ -116,7 +117,7 @@ def _keeps_the_scan_rate(scans: _Seqs, fused: _Seqs, hit_at: float, watch_s: flo
 
 @pytest.mark.timeout(150)
 def test_hostile_messages_are_refused_before_work_and_fused_output_keeps_the_scan_rate(
-    tmp_path: Path,
+    tmp_path: Path, capsys: pytest.CaptureFixture[str],
 ) -> None:
     port = 28100
     scenario = _scenario(tmp_path, FIG18, 600)
@@ -148,6 +149,9 @@ def test_hostile_messages_are_refused_before_work_and_fused_output_keeps_the_sca
             _hit(s, big, scans, fused)
             after = _statuses(s)
             rss2 = _rss(after)
+            capsys.readouterr()
+            assert cli.main(["status", "--connect", endpoint(port)]) == 0
+            text = capsys.readouterr().out
             token.undeclare()
             proc.send_signal(signal.SIGINT)
             log = output(proc, 30.0)
@@ -159,6 +163,9 @@ def test_hostile_messages_are_refused_before_work_and_fused_output_keeps_the_sca
     for name in ("kf", "mba"):
         assert by[name][keys.features()] == {"too_large": 3, "too_many_elements": 1}, by[name]
     assert by["fusion"][keys.perception("*")] == {"too_large": 3}, by["fusion"]
+    # dynobs status names the reasons too
+    assert re.search(r"features/objects .* too_large 3  too_many_elements 1", text), text
+    assert re.search(r"map/points .* over_budget 6", text), text
     for name in ("cba1", "cba2"):
         assert by[name][keys.points()] == {"over_budget": 6}, by[name]
         assert after[name]["pid"] == before[name]["pid"]  # never restarted
