@@ -166,6 +166,18 @@ def setup_logging(level: str = "INFO") -> None:
 def to_jsonable(value: Any) -> Any:
     """Plain JSON types for a config dataclass, numpy values, paths; non-finite floats as text
     (strict JSON has no inf/NaN and a `jq` on the other end should not choke)."""
+    # Fast path for the exact builtin types a status reply is made of (same output as the
+    # general chain below, which tests dataclass/Mapping/ndarray first: an ABC isinstance per
+    # leaf made every status reply cost ~0.3 ms of a node's CPU, docs/decisions/perf-lockstep.md).
+    kind = type(value)
+    if kind is str or kind is int or kind is bool or value is None:
+        return value
+    if kind is float:
+        return value if math.isfinite(value) else str(value)
+    if kind is dict:
+        return {str(k): to_jsonable(v) for k, v in value.items()}
+    if kind is list or kind is tuple:
+        return [to_jsonable(v) for v in value]
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
         return {f.name: to_jsonable(getattr(value, f.name)) for f in dataclasses.fields(value)}
     if isinstance(value, Mapping):
@@ -330,6 +342,12 @@ class KeyCounters:
     its key's robot), or a node's own (:meth:`Node.reject`, e.g. ``unknown_method``)."""
     far_stamps: int = 0
     """Messages kept whose ``stamp`` is over :data:`STAMP_SKEW_S` from their receive time."""
+
+    def as_dict(self) -> dict[str, Any]:
+        """``dataclasses.asdict`` of these counters (its dict and list fields copied), at a
+        fraction of its cost: every status reply builds one per key."""
+        return {k: dict(v) if isinstance(v, dict) else list(v) if isinstance(v, list) else v
+                for k, v in vars(self).items()}
 
 
 @dataclass(frozen=True)
@@ -714,7 +732,7 @@ class Node:
                 "robot": self.robot,
                 "pid": os.getpid(),
                 "uptime_s": round(time.monotonic() - self._started, 3),
-                "keys": {k: dataclasses.asdict(c) for k, c in self._counters.items()},
+                "keys": {k: c.as_dict() for k, c in self._counters.items()},
                 "errors": self._errors,
                 "last_error": self._last_error,
                 "inbox_depth": self._inbox.qsize(),
