@@ -40,7 +40,8 @@ def unit_vectors(angles_rad: ArrayLike) -> FloatArray:
 def polygon_edges(polygon: ArrayLike) -> tuple[FloatArray, FloatArray]:
     """Start and end points (K, 2) of the K edges of a closed polygon given by its vertices."""
     p = np.asarray(polygon, dtype=float)
-    return p, np.roll(p, -1, axis=0)
+    # = np.roll(p, -1, axis=0), the same rows, without roll's generic machinery.
+    return p, np.concatenate((p[1:], p[:1]))
 
 
 def point_segment_distance(points: ArrayLike, a: ArrayLike, b: ArrayLike) -> FloatArray:

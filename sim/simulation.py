@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim.geometry import FloatArray, signed_distance_circle, signed_distance_polygon
+from sim.geometry import FloatArray, point_segment_distance, signed_distance_circle
 from sim.kinematics import (
     Pose,
     UnicycleLimits,
@@ -77,11 +77,32 @@ class SimSample:
 
 
 def signed_distances(center: tuple[float, float], scene: Scene) -> FloatArray:
-    """(M,) distance from a point to each obstacle's boundary in ``scene``, negative inside."""
+    """(M,) distance from a point to each obstacle's boundary in ``scene``, negative inside.
+
+    All polygon edges at once: the distance to each edge and its even-odd crossing are
+    elementwise the operations of :func:`signed_distance_polygon` and
+    :func:`point_in_polygon` on that polygon (``scene.edge_b`` is each polygon's vertices
+    rolled by one, as :func:`polygon_edges` makes them), then the minimum and the crossing
+    count per owner: the same numbers as one call per polygon, without a dozen numpy calls
+    for each (docs/decisions/same-results-less-time.md).
+    """
     c = np.asarray(center, dtype=float).reshape(1, 2)
     out = np.full(len(scene.ids), np.inf)
-    for i in np.unique(scene.edge_owner):
-        out[i] = signed_distance_polygon(c, scene.edge_a[scene.edge_owner == i])[0]
+    owner = scene.edge_owner
+    if len(owner):
+        a, b = scene.edge_a, scene.edge_b
+        d = point_segment_distance(c, a, b)[0]
+        px, py = c[:, 0:1], c[:, 1:2]
+        ax, ay, bx, by = a[None, :, 0], a[None, :, 1], b[None, :, 0], b[None, :, 1]
+        straddles = (ay > py) != (by > py)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x_cross = ax + (py - ay) * (bx - ax) / (by - ay)
+        crossings = (straddles & (px < x_cross))[0]
+        nearest = np.full(len(scene.ids), np.inf)
+        np.minimum.at(nearest, owner, d)
+        inside = np.bincount(owner, weights=crossings, minlength=len(scene.ids)) % 2 == 1
+        polygons = np.unique(owner)
+        out[polygons] = np.where(inside[polygons], -nearest[polygons], nearest[polygons])
     for k, i in enumerate(scene.circle_owner):
         out[i] = signed_distance_circle(c, scene.circles[k])[0]
     return out
