@@ -171,7 +171,15 @@ def plan(
         )
         future = pos[None] + k[:, :, None] * vel[None]  # (H, T, 2)
         radii = np.array([t.radius_px for t in tracks])
-        d = np.linalg.norm(traj[:, :, None, :2] - future[None], axis=3) - radii  # (C, H, T)
+        # |traj - future| per (C, H, T): np.linalg.norm(..., axis=3) is sqrt(add.reduce(
+        # x * x)) over the two coordinates, i.e. sqrt(dx * dx + dy * dy), here without its
+        # (C, H, T, 2) temporaries: the same numbers.
+        dx = traj[:, :, None, 0] - future[None, :, :, 0]
+        dy = traj[:, :, None, 1] - future[None, :, :, 1]
+        dx *= dx
+        dy *= dy
+        dx += dy
+        d = np.sqrt(dx) - radii  # (C, H, T)
         clear = np.minimum(clear, d.min(axis=2) - cfg.robot_radius_px)
 
     hit = clear < cfg.safety_margin_px
