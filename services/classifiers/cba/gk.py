@@ -109,10 +109,23 @@ def _kmeans_pp(xy: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
     d2 = np.sum((xy - centers[0]) ** 2, axis=1)
     for c in range(1, k):
         total = d2.sum()
-        j = int(rng.integers(n)) if total <= 0 else int(rng.choice(n, p=d2 / total))
+        j = int(rng.integers(n)) if total <= 0 else _draw(rng, d2 / total)
         centers[c] = xy[j]
         d2 = np.minimum(d2, np.sum((xy - centers[c]) ** 2, axis=1))
     return centers
+
+
+def _draw(rng: np.random.Generator, p: np.ndarray) -> int:
+    """``rng.choice(len(p), p=p)``, as numpy's Generator computes it (cumulative sum scaled by
+    its last entry, one ``rng.random()``, ``searchsorted(side="right")``): the same index and
+    the same generator state after, without the argument checks that cost more than the draw
+    at these sizes. Those checks only reject a `p` that is not finite, which takes
+    ``rng.choice`` itself (and its error)."""
+    cdf = p.cumsum()
+    if not math.isfinite(cdf[-1]):
+        return int(rng.choice(len(p), p=p))
+    cdf /= cdf[-1]
+    return int(cdf.searchsorted(rng.random(), side="right"))
 
 
 def _memberships(d2: np.ndarray, m: float) -> np.ndarray:
