@@ -63,6 +63,8 @@ SWAP_SAMPLES = 40
 """Samples the real-time run goes on after the window, for the swap."""
 LAUNCHER = "launcher"
 CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
+_CPUCLOCK_SCHED = 2
+"""The kernel's per-process CPU clock of scheduler runtime (include/linux/posix-timers.h)."""
 
 
 def scene_samples(scenario: Path = PIPELINE_SCENE) -> int:
@@ -77,7 +79,17 @@ def _with_samples(scenario: Path, samples: int) -> str:
 
 
 def proc_cpu_s(pid: int) -> float:
-    """utime + stime of `pid` in seconds (nan when it is gone)."""
+    """CPU seconds `pid` has run, all its threads, ended ones too (nan when it is gone).
+
+    Read from the process's CPU-time clock (Linux ``clock_getcpuclockid(pid)``, i.e. clock id
+    ``(~pid << 3) | CPUCLOCK_SCHED``): the kernel's scheduler runtime in ns, the same total as
+    utime + stime of ``/proc/<pid>/stat``, which are reported in clock ticks (10 ms), too
+    coarse for the bare graph's ~80 ms per process over the window. Where that clock cannot be
+    read, the ticks."""
+    try:
+        return time.clock_gettime((~pid << 3) | _CPUCLOCK_SCHED)
+    except (OSError, OverflowError):
+        pass
     try:
         fields = Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()
     except OSError:
