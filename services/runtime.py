@@ -14,7 +14,17 @@ Zenoh delivers samples on its own threads; the subscription callbacks only copy 
 (with the key, the receive time and the Zenoh timestamp) into a bounded queue (never decode,
 never block), and :meth:`Node.receive` decodes in the node's thread. A payload the codec
 rejects is counted per key, logged at most once per second per key, and skipped: a bad
-publisher cannot kill a consumer (design §5). A full inbox drops the sample and counts it.
+publisher cannot kill a consumer (design §5).
+
+Overload is visible (design §10, :mod:`services.inbox`): the inbox is bounded in samples
+(``NodeConfig.inbox_size``) and in payload bytes (``inbox_bytes``); when full it drops the
+OLDEST sample, and an input that waited over ``max_lag_s`` while a newer one of its key
+waits behind it is dropped as ``behind`` (the stage fell behind in real time; never in
+lockstep). Every drop is counted per key and reason (``dropped_by``) and logged
+rate-limited; what is still unread when the node closes is counted as ``shutdown`` and
+logged. Status shows the inbox depth and bytes (now and peak), the drops per reason, and
+the input-to-output latency p50/p99 of the last seconds (:class:`services.inbox.
+LatencyWindow`; decision: docs/decisions/inbox-overload.md).
 
 The recorders' inbox mode: ``Node(..., never_drop=True)`` makes the inbox unbounded (a
 recording that silently lost a sample would not be the run; the callback still blocks
@@ -42,7 +52,6 @@ import json
 import logging
 import math
 import os
-import queue
 import signal
 import threading
 import time
@@ -56,6 +65,7 @@ import numpy as np
 import zenoh
 
 from protocol import Message, ProtocolError, decode, encode, keys
+from services.inbox import DROP_REASONS, INBOX_BYTES, INBOX_SAMPLES, MAX_LAG_S, Inbox, LatencyWindow
 from transport.auth import load_identity
 from transport.config import DEFAULT_LEASE_MS, DEFAULT_ROUTER_ENDPOINT, Mode, profile
 from transport.session import open_session
@@ -79,8 +89,14 @@ class NodeConfig:
     """Endpoints to listen on (router/peer modes)."""
     lease_ms: int = DEFAULT_LEASE_MS
     """Transport lease; a dead process is noticed after about this long."""
-    inbox_size: int = 4096
-    """Samples buffered between Zenoh's threads and the node loop; overflow is counted."""
+    inbox_size: int = INBOX_SAMPLES
+    """Samples buffered between Zenoh's threads and the node loop; beyond, the oldest is
+    dropped and counted (``inbox_samples``)."""
+    inbox_bytes: int = INBOX_BYTES
+    """Payload bytes buffered at most; beyond, the oldest is dropped (``inbox_bytes``)."""
+    max_lag_s: float = MAX_LAG_S
+    """An input superseded by a newer one of its key is dropped (``behind``) once it has
+    waited this long (services.inbox)."""
     secrets: Path | None = None
     """``--secure``: a secrets directory or one identity file (transport.auth); the session
     authenticates as :attr:`identity`. None: an unsecured session (docs/security.md)."""
@@ -97,6 +113,10 @@ class NodeConfig:
             raise ValueError(f"lease_ms: must be positive, got {self.lease_ms}")
         if self.inbox_size <= 0:
             raise ValueError(f"inbox_size: must be positive, got {self.inbox_size}")
+        if self.inbox_bytes <= 0:
+            raise ValueError(f"inbox_bytes: must be positive, got {self.inbox_bytes}")
+        if not (math.isfinite(self.max_lag_s) and self.max_lag_s > 0):
+            raise ValueError(f"max_lag_s: must be positive, got {self.max_lag_s}")
 
     def zenoh_fragments(self, service: str | None = None) -> dict[str, Any]:
         """The session's fragments; under `secrets`, with the credentials of
@@ -324,7 +344,11 @@ class KeyCounters:
     published: int = 0
     rejected: int = 0
     dropped: int = 0
-    """Samples lost because the inbox was full."""
+    """Samples dropped on purpose before the loop took them (see `dropped_by`)."""
+    dropped_by: dict[str, int] = field(default_factory=dict)
+    """``dropped`` per reason (services.inbox.DROP_REASONS): ``behind`` (superseded after
+    waiting over ``max_lag_s``), ``inbox_samples`` / ``inbox_bytes`` (the inbox was full:
+    the oldest went), ``shutdown`` (unread when the node closed)."""
     rejected_by: dict[str, int] = field(default_factory=dict)
     """``rejected`` per reason: ``decode`` (the codec), ``robot`` (its ``robot`` field is not
     its key's robot), or a node's own (:meth:`Node.reject`, e.g. ``unknown_method``)."""
@@ -376,14 +400,14 @@ class Outlet:
         # must see at least N (counting after raced that query on a Zenoh thread).
         self._node._count(self.key, "published")
         self._publisher.put(payload)
+        seq = getattr(msg, "seq", None)
+        if isinstance(seq, int) and seq >= 0:
+            self._node._latency.output(seq, time.time_ns())
 
     @property
     def matching(self) -> bool:
         """True once at least one subscriber on this key is known to the network."""
         return bool(self._publisher.matching_status.matching)
-
-
-_STOP = object()
 
 
 @dataclass
@@ -443,9 +467,9 @@ class Node:
         self._lock = threading.Lock()
         self._counters: dict[str, KeyCounters] = {}
         self.never_drop = never_drop
-        # maxsize 0 is queue.Queue's unbounded: put_nowait never raises Full.
-        self._inbox: queue.Queue[Any] = queue.Queue(0 if never_drop else self.conf.inbox_size)
-        self._inbox_peak = 0
+        self._inbox = Inbox(self.conf.inbox_size, self.conf.inbox_bytes, self.conf.max_lag_s,
+                            unbounded=never_drop)
+        self._latency = LatencyWindow()
         self._subs: dict[str, _Subscription] = {}
         self._admin: dict[str, AdminHandler] = {}
         self._declared: list[Any] = []
@@ -492,6 +516,7 @@ class Node:
         if self.session is not None:
             self.session.close()
             self.session = None
+        self._count_unread()
         for sig, old in self._old_handlers.items():
             signal.signal(sig, old)
         self._old_handlers.clear()
@@ -503,9 +528,7 @@ class Node:
     def stop(self) -> None:
         """Ask the loop to end; wakes a blocked :meth:`receive`. Safe from any thread."""
         self._stop.set()
-        # A full inbox wakes receive() by itself.
-        with contextlib.suppress(queue.Full):
-            self._inbox.put_nowait(_STOP)
+        self._inbox.wake()
 
     @property
     def running(self) -> bool:
@@ -555,18 +578,42 @@ class Node:
                 log.debug("undeclare failed: %s", err)
 
     def _enqueue(self, key: str, sample: Any) -> None:
-        try:
-            now_ns = time.time_ns()
-            item = (key, str(sample.key_expr), sample.payload.to_bytes(), now_ns,
-                    stamp_ns(sample))
-            self._inbox.put_nowait(item)
-        except queue.Full:
-            self._count(key, "dropped")
-            self._ratelog.warning(f"full:{key}", f"inbox full, dropped a sample on {key}")
+        now_ns = time.time_ns()
+        sample_key = str(sample.key_expr)
+        payload = sample.payload.to_bytes()
+        item = (key, sample_key, payload, now_ns, stamp_ns(sample))
+        self._dropped(self._inbox.put(sample_key, item, len(payload)))
+
+    def _dropped(self, dropped: Sequence[tuple[Any, str]]) -> None:
+        """Count and log (rate-limited) inbox items let go on purpose (services.inbox)."""
+        for item, reason in dropped:
+            sub_key, sample_key = item[0], item[1]
+            with self._lock:
+                c = self._counters.setdefault(sub_key, KeyCounters())
+                c.dropped += 1
+                c.dropped_by[reason] = c.dropped_by.get(reason, 0) + 1
+            if reason == "behind":
+                message = (f"{self.service}: falling behind on {sample_key}: dropped its oldest "
+                           f"input (waited over {self.conf.max_lag_s:g} s, newer ones queued)")
+            else:
+                message = (f"{self.service}: inbox full ({reason}): dropped the oldest sample, "
+                           f"on {sample_key}")
+            self._ratelog.warning(f"drop:{reason}:{sub_key}", message)
+
+    def _count_unread(self) -> None:
+        """Count what is still in the inbox as dropped at ``shutdown`` and say so."""
+        items = self._inbox.take_all()
+        if not items:
             return
-        depth = self._inbox.qsize()
-        if depth > self._inbox_peak:
-            self._inbox_peak = depth
+        per_key: dict[str, int] = {}
+        with self._lock:
+            for item in items:
+                c = self._counters.setdefault(item[0], KeyCounters())
+                c.dropped += 1
+                c.dropped_by["shutdown"] = c.dropped_by.get("shutdown", 0) + 1
+                per_key[item[1]] = per_key.get(item[1], 0) + 1
+        log.warning("%s: stopped with %d inputs unread, dropped: %s", self.service, len(items),
+                    ", ".join(f"{k} {n}" for k, n in sorted(per_key.items())))
 
     def _open(self, item: tuple[str, str, bytes, int, int | None]) -> Received[Any] | None:
         """An inbox item as handed to the loop: decoded (None if rejected), or raw."""
@@ -588,6 +635,9 @@ class Node:
             sent = getattr(msg, "stamp", None)
             if isinstance(sent, float) and abs(sent - received_ns / 1e9) > STAMP_SKEW_S:
                 self._count(sub_key, "far_stamps")
+            seq = getattr(msg, "seq", None)
+            if isinstance(seq, int) and seq >= 0:
+                self._latency.input(seq, received_ns)
         self._count(sub_key, "received")
         return Received(sample_key, msg, received_ns / 1e9, received_ns, stamp)
 
@@ -627,15 +677,9 @@ class Node:
         """
         deadline = time.monotonic() + timeout_s
         while self.running:
-            remaining = deadline - time.monotonic()
-            try:
-                if remaining > 0:
-                    item = self._inbox.get(timeout=remaining)
-                else:
-                    item = self._inbox.get_nowait()
-            except queue.Empty:
-                return None
-            if item is _STOP:
+            item, dropped = self._inbox.get(max(0.0, deadline - time.monotonic()))
+            self._dropped(dropped)
+            if item is None:
                 return None
             got = self._open(item)
             if got is not None:
@@ -646,12 +690,10 @@ class Node:
         """Every valid message already in the inbox, as :meth:`receive` gives them, without
         waiting and also after a stop (a recorder's last read; :meth:`unsubscribe` first)."""
         while True:
-            try:
-                item = self._inbox.get_nowait()
-            except queue.Empty:
+            item, dropped = self._inbox.get(0.0)
+            self._dropped(dropped)
+            if item is None:
                 return
-            if item is _STOP:
-                continue
             got = self._open(item)
             if got is not None:
                 yield got
@@ -659,7 +701,7 @@ class Node:
     @property
     def inbox_depth(self) -> int:
         """Samples received and not yet taken by :meth:`receive` / :meth:`drain`."""
-        return self._inbox.qsize()
+        return self._inbox.depth
 
     def publisher(self, key: str, block: bool = True) -> Outlet:
         """An encoding publisher on `key`.
@@ -708,7 +750,17 @@ class Node:
         self._ratelog.warning(key, f"{self.service}: {message}")
 
     def status(self) -> dict[str, Any]:
+        """The ``admin/{service}/status`` reply: per-key counters, errors, and overload:
+        ``inbox`` (depth and bytes now and peak, bounds), ``dropped`` (on purpose, per
+        reason, all keys), ``latency_ms`` (input-to-output p50/p99/max/n over the last
+        ``window_s``, None without outputs of a received seq; services.inbox)."""
+        inbox = self._inbox.summary()
+        latency = self._latency.summary()
         with self._lock:
+            dropped = dict.fromkeys(DROP_REASONS, 0)
+            for c in self._counters.values():
+                for reason, n in c.dropped_by.items():
+                    dropped[reason] = dropped.get(reason, 0) + n
             return {
                 "service": self.service,
                 "robot": self.robot,
@@ -717,8 +769,11 @@ class Node:
                 "keys": {k: dataclasses.asdict(c) for k, c in self._counters.items()},
                 "errors": self._errors,
                 "last_error": self._last_error,
-                "inbox_depth": self._inbox.qsize(),
-                "inbox_peak": self._inbox_peak,
+                "inbox_depth": inbox["depth"],
+                "inbox_peak": inbox["peak"],
+                "inbox": inbox,
+                "dropped": dropped,
+                "latency_ms": latency,
                 **self._extra,
             }
 

@@ -115,9 +115,12 @@ def test_node_counts_rejects_garbage_and_serves_status_and_config() -> None:
         status = query_json(other, keys.admin("probe", "status"), 2.0)[keys.admin("probe")]
         assert status["keys"][keys.scan()] == {
             "received": 1, "published": 0, "rejected": 2, "dropped": 0,
-            "rejected_by": {"decode": 2}, "far_stamps": 0,
+            "rejected_by": {"decode": 2}, "far_stamps": 0, "dropped_by": {},
         }
         assert status["keys"][keys.pose()]["published"] == 1
+        # pose 3 answers scan 3: one input-to-output latency sample, and nothing dropped.
+        assert status["latency_ms"]["n"] == 1 and status["latency_ms"]["p50"] >= 0
+        assert sum(status["dropped"].values()) == 0 and status["inbox"]["depth"] == 0
         assert "Scan.ranges" in status["last_error"] or "missing" in status["last_error"]
         assert status["uptime_s"] >= 0
         config = query_json(other, keys.admin("probe", "config"), 2.0)
@@ -198,7 +201,7 @@ def test_never_drop_raw_inbox_keeps_every_payload_byte_for_byte() -> None:
     st = node.status()
     assert st["keys"][f"{keys.robot_prefix()}/**"] == {
         "received": n, "published": 0, "rejected": 0, "dropped": 0, "rejected_by": {},
-        "far_stamps": 0,
+        "far_stamps": 0, "dropped_by": {},
     }
     assert st["inbox_depth"] == 0
 

@@ -1,0 +1,249 @@
+"""A node's inbox and its latency window: visible overload (design §10 status, issue #16).
+
+:class:`Inbox` sits between Zenoh's threads (:meth:`Inbox.put`, never blocks) and the node's
+loop (:meth:`Inbox.get`). It is bounded three ways, and every sample it lets go is handed
+back to the caller with its reason, so that the node counts it per key and logs it
+(decision: docs/decisions/inbox-overload.md):
+
+- ``samples``: at most `max_samples` samples wait; one more pushes out the OLDEST.
+- ``bytes``: at most `max_bytes` payload bytes wait; one more pushes out the oldest until
+  it fits (a payload alone larger than the bound is itself dropped).
+- ``behind``: the loop takes samples in arrival order; one that has waited more than
+  `max_lag_s` while a newer sample of the same key waits behind it is dropped instead of
+  handed over: the stage has fallen behind in real time and that input is superseded. The
+  newest sample of a key is always handed over, however old.
+
+In lockstep nothing is ever dropped for ``behind``: the source publishes sample t+1 only
+once every stage published t, so a key never has a newer sample queued behind an unread
+one, except after a lockstep timeout. `unbounded` (the recorders' ``never_drop``) drops
+nothing at all.
+
+:class:`LatencyWindow` keeps, per seq, the receive time of the latest input of that seq and,
+per output, the time from it to the publish; :meth:`LatencyWindow.summary` gives p50/p99 of
+the outputs of the last `window_s` seconds.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import OrderedDict, deque
+from collections.abc import Hashable
+from dataclasses import dataclass
+from typing import Any
+
+INBOX_SAMPLES = 4096
+"""Samples an inbox holds at most (``NodeConfig.inbox_size``)."""
+INBOX_BYTES = 64 * 1024 * 1024
+"""Payload bytes an inbox holds at most (``NodeConfig.inbox_bytes``): four of the largest
+message the codec takes (``protocol.codec.MAX_MESSAGE_BYTES``, 16 MiB)."""
+MAX_LAG_S = 0.5
+"""An input superseded by a newer one of its key is dropped once it waited this long
+(``NodeConfig.max_lag_s``): five samples at the default 10 Hz."""
+LATENCY_WINDOW_S = 5.0
+"""Status latency percentiles are over the outputs of this many recent seconds."""
+LATENCY_SEQS = 4096
+"""Seqs whose input receive time is remembered (older ones are forgotten first)."""
+LATENCY_SAMPLES = 16384
+"""Latency samples kept at most (the window's, at up to 3 kHz of outputs)."""
+
+WAKE_SLICE_S = 0.25
+"""Longest single wait inside :meth:`Inbox.get` (see there)."""
+
+DROP_REASONS = ("behind", "inbox_samples", "inbox_bytes", "shutdown")
+"""Why a sample was dropped on purpose: fell behind (superseded and older than the lag),
+the inbox was full by count, by bytes, or the node stopped with it unread."""
+
+
+@dataclass
+class _Entry:
+    key: Hashable
+    """What the backlog is counted by (the sample's concrete key)."""
+    item: Any
+    nbytes: int
+    queued_at: float
+    """time.monotonic() when it entered the inbox."""
+
+
+Dropped = list[tuple[Any, str]]
+"""(item, reason) of every sample let go by one call."""
+
+
+class Inbox:
+    """A FIFO bounded in samples and bytes that drops the oldest (module docstring).
+
+    Thread-safe: :meth:`put` from any thread, :meth:`get` from the node's loop.
+    """
+
+    def __init__(self, max_samples: int = INBOX_SAMPLES, max_bytes: int = INBOX_BYTES,
+                 max_lag_s: float = MAX_LAG_S, unbounded: bool = False) -> None:
+        if max_samples <= 0:
+            raise ValueError(f"max_samples: must be positive, got {max_samples}")
+        if max_bytes <= 0:
+            raise ValueError(f"max_bytes: must be positive, got {max_bytes}")
+        if not max_lag_s > 0:
+            raise ValueError(f"max_lag_s: must be positive, got {max_lag_s}")
+        self.max_samples = max_samples
+        self.max_bytes = max_bytes
+        self.max_lag_s = max_lag_s
+        self.unbounded = unbounded
+        self._queue: deque[_Entry] = deque()
+        self._per_key: dict[Hashable, int] = {}
+        self._bytes = 0
+        self._cond = threading.Condition()
+        self._woken = False
+        """Set by :meth:`wake` for good: a waiting :meth:`get` returns (the node stopped)."""
+        self.peak = 0
+        self.peak_bytes = 0
+
+    # -- producer side
+
+    def put(self, key: Hashable, item: Any, nbytes: int) -> Dropped:
+        """Queue `item` (counted under `key` for the backlog, `nbytes` for the byte bound);
+        returns what was dropped to make room, possibly `item` itself."""
+        dropped: Dropped = []
+        with self._cond:
+            if not self.unbounded:
+                if nbytes > self.max_bytes:
+                    return [(item, "inbox_bytes")]
+                while len(self._queue) >= self.max_samples:
+                    dropped.append((self._pop().item, "inbox_samples"))
+                while self._bytes + nbytes > self.max_bytes:
+                    dropped.append((self._pop().item, "inbox_bytes"))
+            self._queue.append(_Entry(key, item, nbytes, time.monotonic()))
+            self._per_key[key] = self._per_key.get(key, 0) + 1
+            self._bytes += nbytes
+            self.peak = max(self.peak, len(self._queue))
+            self.peak_bytes = max(self.peak_bytes, self._bytes)
+            self._cond.notify()
+        return dropped
+
+    def wake(self) -> None:
+        """Make a blocked :meth:`get` return now (a stop); safe from any thread or signal
+        handler (it takes no lock a loop could hold: a flag, then a best-effort notify)."""
+        self._woken = True
+        if self._cond.acquire(blocking=False):
+            try:
+                self._cond.notify_all()
+            finally:
+                self._cond.release()
+
+    # -- consumer side
+
+    def get(self, timeout_s: float | None = None) -> tuple[Any, Dropped]:
+        """The oldest sample still worth handing over, or None after `timeout_s` (0: do not
+        wait; None: wait until one comes) or, when there is none, once woken (:meth:`wake`);
+        with what was dropped as ``behind`` on the way."""
+        dropped: Dropped = []
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        with self._cond:
+            while True:
+                while self._queue:
+                    entry = self._pop()
+                    if self.unbounded or self._per_key.get(entry.key, 0) == 0:
+                        return entry.item, dropped  # the newest of its key: always handed over
+                    if time.monotonic() - entry.queued_at <= self.max_lag_s:
+                        return entry.item, dropped
+                    dropped.append((entry.item, "behind"))
+                if self._woken:
+                    return None, dropped
+                remaining = WAKE_SLICE_S if deadline is None else deadline - time.monotonic()
+                if remaining <= 0:
+                    return None, dropped
+                # In slices: a wake() from a signal handler that found the lock held (so
+                # could not notify) is seen within one slice.
+                self._cond.wait(min(remaining, WAKE_SLICE_S))
+
+    def take_all(self) -> list[Any]:
+        """Empty the inbox; every item still in it, oldest first (a stop's count)."""
+        with self._cond:
+            items = [e.item for e in self._queue]
+            self._queue.clear()
+            self._per_key.clear()
+            self._bytes = 0
+            return items
+
+    def _pop(self) -> _Entry:
+        entry = self._queue.popleft()
+        left = self._per_key[entry.key] - 1
+        if left:
+            self._per_key[entry.key] = left
+        else:
+            del self._per_key[entry.key]
+        self._bytes -= entry.nbytes
+        return entry
+
+    # -- status
+
+    @property
+    def depth(self) -> int:
+        return len(self._queue)
+
+    @property
+    def nbytes(self) -> int:
+        return self._bytes
+
+    def summary(self) -> dict[str, Any]:
+        """Status ``inbox``: depth and bytes now, their peaks, and the bounds."""
+        with self._cond:
+            return {
+                "depth": len(self._queue), "peak": self.peak,
+                "bytes": self._bytes, "peak_bytes": self.peak_bytes,
+                "max_samples": None if self.unbounded else self.max_samples,
+                "max_bytes": None if self.unbounded else self.max_bytes,
+                "max_lag_s": None if self.unbounded else self.max_lag_s,
+            }
+
+
+def percentile(sorted_values: list[float], q: float) -> float:
+    """Nearest-rank percentile `q` (0..100) of a non-empty sorted list."""
+    rank = max(1, -(-len(sorted_values) * q // 100))  # ceil(n q / 100), at least 1
+    return sorted_values[int(rank) - 1]
+
+
+class LatencyWindow:
+    """Input-to-output latency of one node (design §10 status; decision inbox-overload).
+
+    The latency of an output with seq s is its publish time minus the receive time (Zenoh
+    handing the sample over, before the inbox) of the latest input with seq s the node took
+    before publishing: for a stage that joins parts by seq that is the input that completed
+    s. An output whose seq no input had (a source's samples) has no latency.
+    """
+
+    def __init__(self, window_s: float = LATENCY_WINDOW_S) -> None:
+        self.window_s = window_s
+        self._received: OrderedDict[int, int] = OrderedDict()
+        self._samples: deque[tuple[float, float]] = deque(maxlen=LATENCY_SAMPLES)
+        self._lock = threading.Lock()
+
+    def input(self, seq: int, received_ns: int) -> None:
+        with self._lock:
+            if seq in self._received:
+                self._received[seq] = max(self._received[seq], received_ns)
+                self._received.move_to_end(seq)
+                return
+            self._received[seq] = received_ns
+            while len(self._received) > LATENCY_SEQS:
+                self._received.popitem(last=False)
+
+    def output(self, seq: int, published_ns: int) -> float | None:
+        """Record the output `seq` published at `published_ns`; its latency in s, if any."""
+        with self._lock:
+            received = self._received.get(seq)
+            if received is None:
+                return None
+            latency_s = max(0.0, (published_ns - received) / 1e9)
+            self._samples.append((time.monotonic(), latency_s))
+            return latency_s
+
+    def summary(self) -> dict[str, Any] | None:
+        """Status ``latency_ms``: p50, p99, max and n of the last `window_s`, or None."""
+        since = time.monotonic() - self.window_s
+        with self._lock:
+            values = sorted(v for t, v in self._samples if t >= since)
+        if not values:
+            return None
+        return {"p50": round(percentile(values, 50) * 1000.0, 3),
+                "p99": round(percentile(values, 99) * 1000.0, 3),
+                "max": round(values[-1] * 1000.0, 3),
+                "n": len(values), "window_s": self.window_s}
