@@ -128,8 +128,14 @@ def _service_of_admin_key(key: str) -> str:
     return parts[-2] if len(parts) >= 2 else key
 
 
+OWN_LINES = frozenset({"service", "robot", "keys", "pid", "uptime_s", "last_error", "inbox",
+                       "inbox_depth", "inbox_peak", "dropped", "latency_ms"})
+"""Status fields ``dynobs status`` shows on lines of their own, not as ``k=v``."""
+
+
 def status(args: argparse.Namespace) -> int:
     from deploy.secure import operator_session
+    from deploy.status import overload_text
     from protocol import keys
     from transport.session import alive_services, query_json
 
@@ -158,10 +164,10 @@ def status(args: argparse.Namespace) -> int:
             print(f"{name}: alive, no status reply")
             continue
         flag = "" if name in names else " (no liveliness token)"
-        extra = {k: v for k, v in st.items()
-                 if k not in ("service", "robot", "keys", "pid", "uptime_s", "last_error")}
+        extra = {k: v for k, v in st.items() if k not in OWN_LINES}
         print(f"{name}{flag}: pid {st.get('pid')} up {st.get('uptime_s')} s "
               + " ".join(f"{k}={v}" for k, v in extra.items()))
+        print(f"  {overload_text(st)}")
         prefix = keys.robot_prefix(args.robot) + "/"
         for key, c in sorted(st.get("keys", {}).items()):
             print(f"  {key.removeprefix(prefix):<28} received {c['received']:>6}  "

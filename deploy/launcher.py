@@ -74,7 +74,7 @@ from deploy.run_plan import (
     scored_methods,
 )
 from deploy.secure import UNSECURED, open_listen_warning, run_router, secured_note
-from deploy.status import counts_table, status_line
+from deploy.status import counts_table, overload_table, status_line
 from deploy.supervisor import (
     ServiceFailed,
     Supervisor,
@@ -131,6 +131,7 @@ def report_end(
 
     if statuses:
         say(counts_table(statuses))
+        say(overload_table(statuses))
     if recorded is not None:
         say(score_table(recorded))
         if missing:
