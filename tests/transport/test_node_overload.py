@@ -4,6 +4,7 @@ logged, shown in status; unread input at shutdown is counted and logged (issue #
 from __future__ import annotations
 
 import logging
+import re
 import time
 from typing import Any
 
@@ -124,3 +125,29 @@ def test_never_drop_counts_nothing_dropped_even_when_late() -> None:
     assert all(g is not None for g in got)
     assert st["keys"][keys.scan()]["dropped"] == 0 and sum(st["dropped"].values()) == 0
     assert st["inbox"]["max_bytes"] is None
+
+
+def test_dynobs_status_shows_queue_drops_and_latency(capsys: pytest.CaptureFixture[str]) -> None:
+    from deploy import cli
+
+    port = 28214
+    conf = NodeConfig(connect=(endpoint(port),), max_lag_s=0.1)
+    with router(port), client(port) as other, Node("slow", conf, handle_signals=False) as node:
+        node.subscribe(keys.scan(), Scan)
+        out = node.publisher(keys.pose())
+        node.announce()
+        pub = _publisher(other, keys.scan())
+        for seq in range(8):
+            pub.put(encode(_scan(seq)))
+        assert wait_until(lambda: node.inbox_depth == 8, 10.0), node.inbox_depth
+        time.sleep(0.3)
+        got = node.receive(timeout_s=5.0)
+        assert got is not None and got.msg.seq == 7
+        out.put(Pose(robot="r1", seq=7, stamp=time.time(), x=1.0))
+        pub.put(encode(_scan(8)))
+        assert wait_until(lambda: node.inbox_depth == 1, 10.0)
+        assert cli.main(["status", "--connect", endpoint(port), "--timeout-s", "2"]) == 0
+    text = capsys.readouterr().out
+    line = next(ln for ln in text.splitlines() if ln.strip().startswith("inbox "))
+    assert re.search(r"inbox 1 \(peak 8, ", line), line
+    assert "dropped behind 7" in line and re.search(r"latency p50 \d+ ms p99 \d+ ms \(n 1,", line)
