@@ -9,7 +9,8 @@ and two looping walkers, and poll ``admin/*/status`` from a client once a second
   bounded instead of growing with the run;
 - 10x the default scan rate (100 Hz, the paper's 24-sonar ring) for 10 s: latency stays
   bounded, every scan is accounted for (received, rejected, dropped on purpose or still
-  queued) and every service's RSS stays within 20 % of its value after the warm-up.
+  queued) and every service's RSS stays within 20 % of its value after the warm-up;
+- the same laser in lockstep: nothing is dropped, every stage answers every sample.
 
 "Bounded" is a behaviour, not a speed: the p99 stays below a generous multiple of the lag
 window (``services.inbox.MAX_LAG_S``), and the late latency is no more than twice the early
@@ -145,11 +146,11 @@ def _rss_kb(pid: int) -> int | None:
     return int(found.group(1)) if found else None
 
 
-def run_polled(scenario: Path, port: int) -> Run:
-    """``dynobs run --realtime`` of `scenario`, its status polled once a second."""
+def run_polled(scenario: Path, port: int, pace: str = "--realtime") -> Run:
+    """``dynobs run --realtime`` (or `pace`) of `scenario`, its status polled once a second."""
     lines: list[str] = []
     polls: list[Poll] = []
-    with process(["-m", "deploy", "run", str(scenario), "--realtime", "--no-score",
+    with process(["-m", "deploy", "run", str(scenario), pace, "--no-score",
                   "--listen", endpoint(port), "--wait-for", "probe",
                   "--start-timeout-s", "90"]) as proc:
         assert proc.stdout is not None
@@ -289,6 +290,25 @@ def test_ten_times_the_scan_rate_for_10_s_keeps_latency_bounded_and_memory_flat(
         if "keys" in st:
             assert sum(c["dropped"] for c in st["keys"].values()) == sum(
                 st["dropped"].values()), (name, st)
+
+
+def test_the_same_laser_in_lockstep_drops_nothing(tmp_path: Path) -> None:
+    """Lockstep waits for the slowest stage instead: nothing falls behind, nothing is dropped,
+    every stage answers every sample (design §2: lockstep equals the in-process run)."""
+    samples = 30
+    run = run_polled(scene(tmp_path, "laser_lockstep", samples, 0.02, LASER), 28203,
+                     pace="--lockstep")
+    assert run.returncode == 0, run.log
+    assert f"{samples} samples published, 0 lockstep timeouts" in run.log, run.log
+    counts = run.table(COUNTS_HEADER)
+    for service, key, _received, published, _rejected, dropped in counts:
+        assert dropped == "0", (service, key, run.log)
+        own = "perception/fused/tracks" if service == "fusion" else f"perception/{service}/objects"
+        if key == own:
+            assert published == str(samples), (service, key, run.log)
+    overload = run.table(OVERLOAD_HEADER)
+    assert len(overload) >= 9 and all(row[3] == "0" for row in overload), run.log
+    assert {"cba1", "cba2"} <= {row[0] for row in overload if row[4] != "-"}, run.log
 
 
 if __name__ == "__main__":
