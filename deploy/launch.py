@@ -22,8 +22,11 @@ other hosts wait for the simulator's status ``done``. Each launcher declares
 ``alive/launch-{host}`` and serves ``admin/launch-{host}/status``; when the simulator is done
 the other hosts stop their services and leave, and the simulator's host, once they are gone
 (or after a timeout), reads the final counts, prints them and the score table, and stops its
-own. A host whose launcher token vanishes before the run is done (it crashed, or was
-stopped) fails the run on every other host.
+own. A host whose launcher token vanishes before the run is done (it crashed, was stopped,
+or lost the network) fails the run on every other host once it has been gone for
+:data:`HOST_AWAY_GRACE_S`; one back sooner (a dropout: the routers link again by themselves)
+is waited for. Each host's router has a fresh Zenoh id, the run id its services join and no
+other router (:mod:`services.run_guard`).
 
 ``dynobs launch --add classifier:METHOD`` attaches one more service to a running pipeline
 (:mod:`deploy.attach`); ``--make-certs`` is :mod:`deploy.certs`. The launch file's schema is
@@ -50,14 +53,20 @@ from deploy.attach import launch_add, resolve
 from deploy.certs import run_make_certs
 from deploy.graph import DEFAULT_GRAPH
 from deploy.host_plan import HostPlan, plan_host
-from deploy.launch_file import LAUNCHER_PREFIX, SIMULATOR, load_launch
+from deploy.launch_file import LAUNCHER_PREFIX, SIMULATOR, LaunchFile, load_launch
 from deploy.launcher import report_end
 from deploy.run_plan import process_specs, scored_methods
-from deploy.secure import UNSECURED, add_secure_arguments, identity_from, secured_note
+from deploy.secure import (
+    UNSECURED,
+    add_secure_arguments,
+    identity_from,
+    open_listen_warning,
+    secured_note,
+)
 from deploy.status import status_line
 from deploy.supervisor import ServiceFailed, Supervisor, say, warn
 from protocol import keys
-from transport.config import DEFAULT_ROUTER_ENDPOINT
+from transport.config import DEFAULT_ROUTER_ENDPOINT, RUN_ID_ENV, new_run_id
 from transport.session import alive_services, open_session, query_json
 
 if TYPE_CHECKING:
@@ -69,6 +78,7 @@ class _HostState:
     """What ``admin/launch-{host}/status`` answers (read by other hosts and dynobs status)."""
 
     plan: HostPlan
+    run_id: str
     state: str = "starting"
     started: float = field(default_factory=time.monotonic)
 
@@ -81,6 +91,7 @@ class _HostState:
             "host": self.plan.host.name,
             "launch": self.plan.launch.name,
             "state": self.state,
+            "run": self.run_id,
             "services": [s.name for s in self.plan.local],
         }
 
@@ -90,41 +101,65 @@ def _without_launchers(statuses: Mapping[str, Any]) -> dict[str, Any]:
             if not str(v.get("service", "")).startswith(LAUNCHER_PREFIX)}
 
 
+HOST_AWAY_GRACE_S = 10.0
+"""How long another host's launcher token (or, seen from the other hosts, the simulator's)
+may be gone before the run fails: a link dropout longer than the host lease but shorter than
+this is ridden out, the routers link again by themselves (docs/decisions/host-away-grace.md)."""
+
+
 @dataclass
 class _Timeouts:
     start_s: float
     peer_s: float
     quit_s: float
     status_interval_s: float
+    away_s: float = HOST_AWAY_GRACE_S
 
 
 class _HostRun:
     """One host's share while it runs: its router session, its launcher token and status,
     its supervisor, and what it has seen of the other hosts."""
 
-    def __init__(self, plan_: HostPlan, session: Any, timeouts: _Timeouts) -> None:
+    def __init__(self, plan_: HostPlan, session: Any, timeouts: _Timeouts,
+                 run_id: str) -> None:
         self.plan = plan_
         self.launch = plan_.launch
         self.robot = plan_.launch.robot
         self.session = session
         self.timeouts = timeouts
-        self.state = _HostState(plan_)
+        self.state = _HostState(plan_, run_id)
         self.other_hosts = {h.launcher: h.name for h in self.launch.hosts if h is not plan_.host}
         self.sim_host = self.launch.host_of(SIMULATOR).name
         self.remote = plan_.remote_services()
         self.seen_hosts: set[str] = set()
+        self.away_since: dict[str, float] = {}
+        """Seen before, missing now: since when (:data:`HOST_AWAY_GRACE_S`)."""
         self.finished = False
         width = max(len(s.name) for s in plan_.local) if plan_.local else 8
-        self.sup = Supervisor(self.alive, width)
+        self.sup = Supervisor(self.alive, width, env={RUN_ID_ENV: run_id})
 
     def alive(self) -> set[str]:
         names = alive_services(self.session, self.robot, timeout_s=0.5)
         self.seen_hosts.update(names & set(self.other_hosts))
         return names
 
+    def away_too_long(self, name: str, present: bool, what: str) -> bool:
+        """Whether `name`, seen before, has been missing for longer than the grace."""
+        now = time.monotonic()
+        if present:
+            if self.away_since.pop(name, None) is not None:
+                say(f"{what} is back")
+            return False
+        if name not in self.away_since:
+            self.away_since[name] = now
+            warn(f"warning: {what} is out of sight; waiting up to {self.timeouts.away_s:g} s "
+                 "for it")
+        return now - self.away_since[name] > self.timeouts.away_s
+
     def check_hosts(self, names: set[str]) -> None:
         """ServiceFailed when a host seen before is gone while the run is not done."""
-        gone = sorted(self.other_hosts[n] for n in self.seen_hosts - names)
+        gone = sorted(self.other_hosts[n] for n in self.seen_hosts
+                      if self.away_too_long(n, n in names, f"host {self.other_hosts[n]}"))
         if gone and not self.finished:
             raise ServiceFailed(f"host {', '.join(gone)} went away before the run finished")
 
@@ -164,11 +199,14 @@ class _HostRun:
         if self.sup.failed:
             raise ServiceFailed(f"{', '.join(self.sup.failed)} failed")
         self.check_hosts(names)
+        sim = f"the simulator (host {self.sim_host})"
         if SIMULATOR in names:
+            self.away_too_long(SIMULATOR, True, sim)
             return True
         if sim_seen and not self.plan.runs_simulator:
-            raise ServiceFailed(f"the simulator (host {self.sim_host}) went away before it "
-                                "was done")
+            if self.away_too_long(SIMULATOR, False, sim):
+                raise ServiceFailed(f"{sim} went away before it was done")
+            return True
         if not self.plan.runs_simulator and time.monotonic() - started > self.timeouts.peer_s:
             raise ServiceFailed(f"the simulator (host {self.sim_host}) did not start within "
                                 f"{self.timeouts.peer_s:g} s")
@@ -263,9 +301,10 @@ def launch_host(plan_: HostPlan, start_timeout_s: float = 60.0, peer_timeout_s: 
     """
     del grace_s
     say(_banner(plan_))
-    session = open_session(plan_.router)
+    run_id = new_run_id()  # this host's router's Zenoh id: its services join it and no other
+    session = open_session({**plan_.router, "id": run_id})
     run = _HostRun(plan_, session, _Timeouts(start_timeout_s, peer_timeout_s, quit_timeout_s,
-                                             status_interval_s))
+                                             status_interval_s), run_id)
     admin_key = keys.admin(plan_.host.launcher, "status", run.robot)
     declared = [session.liveliness().declare_token(keys.alive(plan_.host.launcher, run.robot)),
                 session.declare_queryable(
@@ -313,6 +352,17 @@ def launch_host(plan_: HostPlan, start_timeout_s: float = 60.0, peer_timeout_s: 
     return 0
 
 
+def _warn_open_listen(launch: LaunchFile, host: str | None, secure: Path | None) -> None:
+    """``dynobs run --listen``'s warning for each of this host's listen endpoints that other
+    hosts can reach, unless ``--secure``."""
+    spec = launch.host(host)
+    for endpoint in spec.listen:
+        warning = open_listen_warning(endpoint, secure, f"{launch.source}: host.{spec.name}"
+                                      ".listen")
+        if warning is not None:
+            warn(warning)
+
+
 def run(args: argparse.Namespace) -> int:
     if args.make_certs is not None:
         given = [flag for flag, value in (("--add", args.add), ("--host", args.host),
@@ -337,6 +387,7 @@ def run(args: argparse.Namespace) -> int:
             return 2
         try:
             launch = load_launch(args.launch_file, args.graph)
+            _warn_open_listen(launch, args.host, args.secure)
             host_plan = plan_host(launch, args.host, args.scenario, args.connect or (),
                                   args.graph, secure=args.secure,
                                   with_services=tuple(args.with_services))
