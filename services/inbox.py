@@ -35,8 +35,9 @@ from typing import Any
 INBOX_SAMPLES = 4096
 """Samples an inbox holds at most (``NodeConfig.inbox_size``)."""
 INBOX_BYTES = 64 * 1024 * 1024
-"""Payload bytes an inbox holds at most (``NodeConfig.inbox_bytes``): four of the largest
-message the codec takes (``protocol.codec.MAX_MESSAGE_BYTES``, 16 MiB)."""
+"""Payload bytes an inbox holds at most (``NodeConfig.inbox_bytes``): several of the largest
+message the codec takes (``protocol.codec.MAX_MESSAGE_BYTES``, 8 MiB with the message
+budgets; a test keeps the inbox above it), so the largest legal message always fits."""
 MAX_LAG_S = 0.5
 """An input superseded by a newer one of its key is dropped once it waited this long
 (``NodeConfig.max_lag_s``): five samples at the default 10 Hz."""

@@ -116,3 +116,10 @@ def test_percentile_nearest_rank() -> None:
     values = [float(v) for v in range(1, 101)]
     assert percentile(values, 50) == 50.0 and percentile(values, 99) == 99.0
     assert percentile([3.0], 99) == 3.0
+
+
+def test_the_largest_legal_message_fits_an_inbox() -> None:
+    from protocol.codec import MAX_MESSAGE_BYTES
+    from services.inbox import INBOX_BYTES
+
+    assert INBOX_BYTES >= 2 * MAX_MESSAGE_BYTES
