@@ -6,7 +6,9 @@ Per sample, exactly what the nodes do over Zenoh:
 2. the odometry/map builder integrates the odometry and projects the scan
    (``MapBuilder.update``) into a pose and the point window of the last W samples;
 3. the feature extractor runs on the window rows of *this* sample (``t == seq``), placed back
-   on their beams as the ``(B, 2)`` array ``extract_features`` expects (NaN = no echo);
+   on their beams as the ``(B, 2)`` array ``extract_features`` expects (NaN = no echo); the
+   segments' centres are kept for the reference rows of scoring (``all-dynamic``, ``oracle``,
+   design §7), as the recorder keeps those of ``features/objects``;
 4. every classifier gets ``classify(Observation(...))`` and its time is measured;
 5. fusion (optional) votes across this sample's reports and tracks them, fed the estimated
    turn rate (``pose.omega_rad``; fusion never sees ground truth). Its tracks are recorded as
@@ -43,6 +45,7 @@ from services.convert import (
     observation,
     sample_to_scan_data,
     scenario_start_pose,
+    segments_centers,
     track_to_detection,
     truth_frame,
     window_points_xy,
@@ -115,6 +118,7 @@ def run_scenario(
     mapper = MapBuilder(map_config)
 
     frames: list[TruthFrame] = []
+    segment_centers: list[tuple[tuple[float, float], ...]] = []
     detections: dict[str, list[tuple[Detection, ...]]] = {n: [] for n in names}
     compute_ms: dict[str, list[float]] = {n: [] for n in names}
     collisions = 0
@@ -130,6 +134,7 @@ def run_scenario(
         pose, window = mapper.update(sample.seq, sample.d_forward_px, sample.d_theta_rad, scan)
         points_xy = window_points_xy(window, sample.seq, scan.ranges_px.shape[0])
         segments = extract_features(scan, points_xy)
+        segment_centers.append(segments_centers(segments))
 
         values = {"scan": scan, "pose": pose, "points": window, "features": segments}
         this_sample: dict[str, tuple[Detection, ...]] = {}
@@ -159,4 +164,5 @@ def run_scenario(
         compute_ms={n: tuple(v) for n, v in compute_ms.items()},
         collisions=collisions,
         min_clearance_px=min_clearance_px,
+        segment_centers=tuple(segment_centers),
     )

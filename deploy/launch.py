@@ -52,7 +52,7 @@ from deploy.graph import DEFAULT_GRAPH
 from deploy.host_plan import HostPlan, plan_host
 from deploy.launch_file import LAUNCHER_PREFIX, SIMULATOR, load_launch
 from deploy.launcher import report_end
-from deploy.run_plan import process_specs, scored_methods
+from deploy.run_plan import has_features, process_specs, scored_methods
 from deploy.secure import UNSECURED, add_secure_arguments, identity_from, secured_note
 from deploy.status import status_line
 from deploy.supervisor import ServiceFailed, Supervisor, say, warn
@@ -231,7 +231,7 @@ def _recorder_for(plan_: HostPlan) -> Recorder | None:
 
     scene = load_scenario(plan_.opts.scenario)
     accumulator = RunAccumulator(scene.name, scene.samples, tuple(scored_methods(plan_.graph)),
-                                 float(scene.robot.radius))
+                                 float(scene.robot.radius), features=has_features(plan_.graph))
     recorder = Recorder(accumulator, plan_.local_endpoint, plan_.launch.robot,
                         secrets=plan_.opts.secure)
     recorder.__enter__()

@@ -66,6 +66,7 @@ from deploy.run_plan import (
     SIMULATOR,
     RunOptions,
     connect_endpoint,
+    has_features,
     loadable_methods,
     observer_specs,
     parse_service_sets,
@@ -170,7 +171,7 @@ def _scoring_recorder(opts: RunOptions, scenario: Scenario, g: Graph) -> Recorde
     from deploy.recorder import Recorder, RunAccumulator
 
     accumulator = RunAccumulator(scenario.name, scenario.samples, tuple(scored_methods(g)),
-                                 float(scenario.robot.radius))
+                                 float(scenario.robot.radius), features=has_features(g))
     recorder = Recorder(accumulator, connect_endpoint(opts.listen), opts.robot,
                         secrets=opts.secure)
     recorder.__enter__()

@@ -1,7 +1,8 @@
 """Record a pipeline run over Zenoh into the :class:`~deploy.inprocess.RunResult` scoring reads.
 
 The recorder is a Zenoh client beside the services: it subscribes to ``sim/truth``, every
-``perception/{method}/objects`` and ``perception/fused/tracks``, then declares the liveliness
+``perception/{method}/objects``, ``perception/fused/tracks`` and (when the graph has a feature
+extractor) ``features/objects``, then declares the liveliness
 token ``alive/recorder`` (after its subscriptions, so a launcher that waits for the token
 before starting the simulator can rely on nothing being missed, design §2, §8). The messages
 are decoded by the one codec and gathered per seq by :class:`RunAccumulator`, which is pure
@@ -25,6 +26,10 @@ Choices of this module (docs/design.md is silent on them):
   the in-process runner uses (position, label, confidence, track id), every published track
   whatever its state; truth frames by :func:`services.convert.truth_frame`, likewise.
   The fused ``compute_ms`` is the ``Tracks`` message's.
+- With ``features=True`` the centres of each seq's ``features/objects`` segments are kept
+  (:func:`services.convert.segments_centers`, as the in-process runner keeps its own) for the
+  reference rows of scoring (design §7); a seq without them is listed in ``missing`` under
+  ``"features"`` and has no segments in the result.
 - Collisions and the minimum clearance are recomputed from the truth (the ``GroundTruth``
   message has neither): the robot's disc of the scenario's radius against every object's
   signed distance, in seq order, counted the way :class:`sim.simulation.Simulation` counts
@@ -45,8 +50,13 @@ from typing import Any
 import numpy as np
 
 from deploy.results import FUSED, RunResult
-from protocol import GroundTruth, ObjectReport, Tracks, keys
-from services.convert import reported_to_detection, track_to_detection, truth_frame
+from protocol import Features, GroundTruth, ObjectReport, Tracks, keys
+from services.convert import (
+    reported_to_detection,
+    segments_centers,
+    track_to_detection,
+    truth_frame,
+)
 from services.runtime import Node, NodeConfig
 from services.types import Detection
 from sim.geometry import signed_distance_circle, signed_distance_polygon
@@ -56,6 +66,8 @@ SERVICE = "recorder"
 """The recorder's liveliness name: ``alive/recorder``; pass it to the launcher's wait_for."""
 TRUTH = "truth"
 """The :meth:`RunAccumulator.missing` entry for seqs without ground truth."""
+FEATURES = "features"
+"""The :meth:`RunAccumulator.missing` entry for seqs without the feature extractor's segments."""
 
 
 @dataclass(frozen=True)
@@ -119,12 +131,17 @@ class RunAccumulator:
     """The methods expected, in result order (classifiers, then ``fused`` if fused)."""
     robot_radius_px: float
     """The scenario's robot radius, for collisions and clearance."""
+    features: bool = False
+    """Expect ``features/objects`` and keep its segment centres (the reference rows)."""
     duplicates: int = 0
     """Messages for a (method, seq) or truth seq already recorded; the first one is kept."""
     unexpected: int = 0
     """Messages of a method not in ``methods`` or with a seq outside the run."""
     _truth: dict[int, GroundTruth] = field(default_factory=dict, repr=False)
     _reports: dict[str, dict[int, tuple[tuple[Detection, ...], float]]] = field(
+        default_factory=dict, repr=False
+    )
+    _centers: dict[int, tuple[tuple[float, float], ...]] = field(
         default_factory=dict, repr=False
     )
 
@@ -152,6 +169,18 @@ class RunAccumulator:
             self.duplicates += 1
             return
         self._truth[msg.seq] = msg
+
+    def add_features(self, msg: Features) -> None:
+        """The feature extractor's segments of one seq (only their centres are kept)."""
+        if not self.features:
+            self.unexpected += 1
+            return
+        if not self._in_run(msg.seq):
+            return
+        if msg.seq in self._centers:
+            self.duplicates += 1
+            return
+        self._centers[msg.seq] = segments_centers(msg.objects)
 
     def add_detections(
         self, method: str, seq: int, detections: tuple[Detection, ...], compute_ms: float
@@ -183,6 +212,10 @@ class RunAccumulator:
         truth = [s for s in range(self.samples) if s not in self._truth]
         if truth:
             out[TRUTH] = truth
+        if self.features:
+            lost = [s for s in range(self.samples) if s not in self._centers]
+            if lost:
+                out[FEATURES] = lost
         for m in self.methods:
             lost = [s for s in range(self.samples) if s not in self._reports[m]]
             if lost:
@@ -214,6 +247,9 @@ class RunAccumulator:
             compute_ms=compute_ms,
             collisions=clearance.collisions,
             min_clearance_px=clearance.min_clearance_px,
+            segment_centers=tuple(self._centers.get(s, ()) for s in seqs)
+            if self.features
+            else None,
         )
 
 
@@ -256,6 +292,8 @@ class Recorder:
             for key in (keys.truth(self.robot), keys.perception("*", self.robot),
                         keys.tracks(self.robot)):
                 node.subscribe(key)
+            if self.accumulator.features:
+                node.subscribe(keys.features(self.robot))
             node.announce()
         except BaseException:
             self.close()
@@ -294,6 +332,8 @@ class Recorder:
                 acc.add_truth(msg)
             elif isinstance(msg, Tracks):
                 acc.add_tracks(msg)
+            elif isinstance(msg, Features):
+                acc.add_features(msg)
             elif isinstance(msg, ObjectReport) and method is not None:
                 acc.add_report(method, msg)
             else:

@@ -8,7 +8,9 @@ Files written into DIR:
 - ``time_to_detect.png``: per method, the distribution of samples from an object's first
   observation to its first detection, pooled over all scenarios, with the missed count;
 - ``compute.png``: per method, the distribution of per-sample compute time (ms);
-- ``report.md``: the summary table and a per-scenario F1 table, linking the plots.
+- ``report.md``: the summary table (each method, then the ``all-dynamic`` floor and the
+  ``oracle`` ceiling, design §7), the tracking metrics of ``kf`` and ``fused`` (CLEAR-MOT:
+  MOTA, MOTP, ID switches; velocity RMSE) and a per-scenario F1 table, linking the plots.
 """
 
 from __future__ import annotations
@@ -139,11 +141,16 @@ def _fmt(value: float | None, digits: int = 2) -> str:
 def markdown(doc: Mapping[str, Any], results: Sequence[RunResult]) -> str:
     """The report text: summary table (same columns as the console table), per-scenario F1."""
     methods = list(doc["methods"])
+    references = list(doc.get("references", []))
     lines = [
         "# dynobs evaluation",
         "",
         f"{len(doc['scenarios'])} scenarios, methods: {', '.join(methods)}. "
-        "Scoring: design §7 (match radius 15 px; rotating = |true ω| > 2°/sample).",
+        "Scoring: design §7 (dynamic reports and dynamic objects assigned one to one within "
+        "15 px of the object's boundary, so a second report on one object is a false positive; "
+        "rotating = |true ω| > 2°/sample). Reference rows on the same samples: `all-dynamic` "
+        "(every segment reported dynamic, the floor) and `oracle` (every segment labelled as "
+        "its true object from that object's second observed sample, the ceiling).",
         "",
         "## Summary (pooled)",
         "",
@@ -151,9 +158,9 @@ def markdown(doc: Mapping[str, Any], results: Sequence[RunResult]) -> str:
         "| time to detect | missed | ms/sample |",
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    for m in methods:
+    for m in [*methods, *references]:
         s = doc["summary"][m]
-        times = [t for r in results for t in r.compute_ms[m]]
+        times = [t for r in results for t in r.compute_ms[m]] if m in methods else []
         ms = float(np.mean(times)) if times else None
         lines.append(
             f"| {m} | {s['tp']} | {s['fp']} | {s['fn']} | {s['tn']} | {_fmt(s['precision'])} "
@@ -161,6 +168,7 @@ def markdown(doc: Mapping[str, Any], results: Sequence[RunResult]) -> str:
             f"| {_fmt(s['rotating']['f1'])} | {_fmt(s['time_to_detect'], 1)} | {s['missed']} "
             f"| {_fmt(ms, 3)} |"
         )
+    lines += tracking_markdown(doc)
     lines += [
         "",
         "![precision, recall, F1 straight vs rotating](scores.png)",
@@ -171,12 +179,34 @@ def markdown(doc: Mapping[str, Any], results: Sequence[RunResult]) -> str:
         "",
         "## Per scenario (F1; collisions; min clearance px)",
         "",
-        "| scenario | " + " | ".join(methods) + " | collisions | min clearance |",
-        "|---|" + "---:|" * (len(methods) + 2),
+        "| scenario | " + " | ".join([*methods, *references]) + " | collisions | min clearance |",
+        "|---|" + "---:|" * (len(methods) + len(references) + 2),
     ]
     for sc in doc["scenarios"]:
-        f1s = " | ".join(_fmt(sc["metrics"][m]["f1"]) for m in methods)
+        f1s = " | ".join(_fmt(sc["metrics"][m]["f1"]) for m in [*methods, *references])
         lines.append(
             f"| {sc['name']} | {f1s} | {sc['collisions']} | {_fmt(sc['min_clearance'], 1)} |"
         )
     return "\n".join(lines) + "\n"
+
+
+def tracking_markdown(doc: Mapping[str, Any]) -> list[str]:
+    """The pooled tracking metrics (design §7) as a markdown table; none without trackers."""
+    tracking = doc.get("tracking", {})
+    if not tracking:
+        return []
+    lines = [
+        "",
+        "## Tracking (pooled; dynamic tracks against observed dynamic objects)",
+        "",
+        "| method | MOTA | MOTP px | ID switches | objects | misses | FP | velocity RMSE "
+        "px/sample |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for m, t in tracking.items():
+        lines.append(
+            f"| {m} | {_fmt(t['mota'])} | {_fmt(t['motp'])} | {t['id_switches']} "
+            f"| {t['objects']} | {t['misses']} | {t['false_positives']} "
+            f"| {_fmt(t['velocity_rmse'])} |"
+        )
+    return lines

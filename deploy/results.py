@@ -16,10 +16,27 @@ from typing import Any
 
 from services.classifiers import registry
 from services.types import Detection
-from sim.scoring import ReportedPoint, Score, ScoringConfig, TruthFrame, pool, score_run
+from sim.scoring import (
+    ReportedPoint,
+    Score,
+    ScoringConfig,
+    TruthFrame,
+    all_dynamic_reports,
+    oracle_reports,
+    pool,
+    score_run,
+)
+from sim.tracking_metrics import TrackingScore, pool_tracking, track_run
 
 FUSED = "fused"
 """The method name under which fusion's tracks are recorded and scored (design §8)."""
+ALL_DYNAMIC = "all-dynamic"
+"""Reference row: every feature-extractor segment reported dynamic, the floor (design §7)."""
+ORACLE = "oracle"
+"""Reference row: every segment labelled as its true object, the ceiling (design §7)."""
+REFERENCES = (ALL_DYNAMIC, ORACLE)
+TRACKED = ("kf", FUSED)
+"""Methods whose reports are tracks (ids, velocities): they get tracking metrics (design §7)."""
 
 PAPER_ORDER = ("sta", "mba", "cba1", "cba2")
 """Built-ins in the paper's order (§2.1-2.4); plugins follow, sorted by name."""
@@ -50,18 +67,59 @@ class RunResult:
     """Collisions counted by the simulator over the whole run."""
     min_clearance_px: float
     """Smallest robot-rim-to-obstacle distance over the run (``inf`` with no obstacles)."""
+    segment_centers: tuple[tuple[tuple[float, float], ...], ...] | None = None
+    """Per sample, the centres of the feature extractor's segments (the reference rows are
+    built from them); None when the run had no feature extractor."""
 
     def reports(self, method: str) -> list[list[ReportedPoint]]:
-        """Method `method`'s detections reduced to what scoring reads (centre, label)."""
+        """Method `method`'s detections reduced to what scoring reads (centre, label, and the
+        track id and velocity the tracking metrics read)."""
         return [
-            [ReportedPoint((float(d.center[0]), float(d.center[1])), d.label) for d in sample]
+            [
+                ReportedPoint(
+                    (float(d.center[0]), float(d.center[1])),
+                    d.label,
+                    d.track,
+                    (float(d.velocity[0]), float(d.velocity[1]))
+                    if d.velocity is not None
+                    else None,
+                )
+                for d in sample
+            ]
             for sample in self.detections[method]
         ]
 
+    @property
+    def references(self) -> tuple[str, ...]:
+        """The reference rows this run can score: both with segments, none without."""
+        return REFERENCES if self.segment_centers is not None else ()
+
+    def reference_reports(self, name: str, config: ScoringConfig) -> list[list[ReportedPoint]]:
+        """The per-sample reports of reference row `name` (``all-dynamic`` or ``oracle``)."""
+        if self.segment_centers is None:
+            raise ValueError(f"{name}: the run has no feature-extractor segments")
+        if name == ALL_DYNAMIC:
+            return all_dynamic_reports(self.segment_centers)
+        if name == ORACLE:
+            return oracle_reports(self.frames, self.segment_centers, config.match_radius_px)
+        raise ValueError(f"reference row: expected one of {list(REFERENCES)}, got {name!r}")
+
     def score(self, config: ScoringConfig | None = None) -> dict[str, Score]:
-        """design §7 score of every method of this run (default scoring parameters)."""
+        """design §7 score of every method of this run, then of each reference row."""
         config = config if config is not None else ScoringConfig()
-        return {m: score_run(self.frames, self.reports(m), config) for m in self.methods}
+        out = {m: score_run(self.frames, self.reports(m), config) for m in self.methods}
+        for name in self.references:
+            out[name] = score_run(self.frames, self.reference_reports(name, config), config)
+        return out
+
+    def tracking(self, config: ScoringConfig | None = None) -> dict[str, TrackingScore]:
+        """CLEAR-MOT and velocity error of each tracked method of this run (``TRACKED``)."""
+        config = config if config is not None else ScoringConfig()
+        return {
+            m: track_run(self.frames, self.reports(m), config)
+            for m in TRACKED
+            if m in self.methods
+        }
 
 
 def clean_json(value: Any, digits: int = 6) -> Any:
@@ -76,20 +134,29 @@ def clean_json(value: Any, digits: int = 6) -> Any:
 def eval_json(
     results: Sequence[RunResult], methods: Sequence[str], config: ScoringConfig | None = None
 ) -> dict[str, Any]:
-    """The design §8 document: methods, per-scenario metrics, and the pooled summary."""
+    """The design §8 document: methods, reference rows, per-scenario metrics and tracking,
+    and the pooled summary. The reference rows are there when every run has segments."""
     scores = [r.score(config) for r in results]
+    tracks = [r.tracking(config) for r in results]
+    references = [n for n in REFERENCES if all(n in r.references for r in results)]
+    rows = [*methods, *references]
+    tracked = [m for m in TRACKED if m in methods]
     return {
         "methods": list(methods),
+        "references": references,
         "scenarios": [
             {
                 "name": r.scenario,
                 "collisions": r.collisions,
                 "min_clearance": clean_json(r.min_clearance_px, 3),
-                "metrics": {m: clean_json(s[m].as_dict()) for m in methods},
+                "metrics": {m: clean_json(s[m].as_dict()) for m in rows},
+                "tracking": {m: clean_json(t[m].as_dict()) for m in tracked},
             }
-            for r, s in zip(results, scores, strict=True)
+            for r, s, t in zip(results, scores, tracks, strict=True)
         ],
-        "summary": {m: clean_json(pool(s[m] for s in scores).as_dict()) for m in methods},
+        "summary": {m: clean_json(pool(s[m] for s in scores).as_dict()) for m in rows},
+        "tracking": {m: clean_json(pool_tracking(t[m] for t in tracks).as_dict())
+                     for m in tracked},
     }
 
 
@@ -102,23 +169,47 @@ def mean_compute_ms(results: Iterable[RunResult], method: str) -> float:
 def format_table(doc: Mapping[str, Any], results: Sequence[RunResult] = ()) -> str:
     """The summary as a fixed-width text table (the markdown report has the same columns)."""
     header = (
-        f"{'method':<8} {'tp':>5} {'fp':>5} {'fn':>5} {'tn':>6} {'prec':>5} {'rec':>5} "
+        f"{'method':<11} {'tp':>5} {'fp':>5} {'fn':>5} {'tn':>6} {'prec':>5} {'rec':>5} "
         f"{'f1':>5} {'f1 str':>6} {'f1 rot':>6} {'ttd':>5} {'missed':>6} {'ms/smp':>7}"
     )
     lines = [header, "-" * len(header)]
-    for method in doc["methods"]:
+    references = list(doc.get("references", []))
+    for method in [*doc["methods"], *references]:
         s = doc["summary"][method]
         ttd = "-" if s["time_to_detect"] is None else f"{s['time_to_detect']:.1f}"
-        ms = mean_compute_ms(results, method) if results else math.nan
+        ms = mean_compute_ms(results, method) if results and method in doc["methods"] else None
+        ms_text = f"{ms:.3f}" if ms is not None and math.isfinite(ms) else "-"
         lines.append(
-            f"{method:<8} {s['tp']:>5} {s['fp']:>5} {s['fn']:>5} {s['tn']:>6} "
+            f"{method:<11} {s['tp']:>5} {s['fp']:>5} {s['fn']:>5} {s['tn']:>6} "
             f"{s['precision']:>5.2f} {s['recall']:>5.2f} {s['f1']:>5.2f} "
             f"{s['straight']['f1']:>6.2f} {s['rotating']['f1']:>6.2f} {ttd:>5} "
-            f"{s['missed']:>6} {ms:>7.3f}"
+            f"{s['missed']:>6} {ms_text:>7}"
         )
     collisions = sum(sc["collisions"] for sc in doc["scenarios"])
     clearances = [sc["min_clearance"] for sc in doc["scenarios"] if sc["min_clearance"] is not None]
     clearance = f"{min(clearances):.1f} px" if clearances else "-"
     lines.append(f"{len(doc['scenarios'])} scenarios, {collisions} collisions, "
                  f"min clearance {clearance}")
+    lines += tracking_table(doc)
     return "\n".join(lines)
+
+
+def _opt(value: float | None, spec: str) -> str:
+    return "-" if value is None else format(value, spec)
+
+
+def tracking_table(doc: Mapping[str, Any]) -> list[str]:
+    """The tracking metrics of the summary as text lines; none without tracked methods."""
+    tracking = doc.get("tracking", {})
+    if not tracking:
+        return []
+    header = (f"{'tracking':<11} {'mota':>6} {'motp px':>7} {'idsw':>5} {'objects':>7} "
+              f"{'misses':>6} {'fp':>5} {'vel rmse':>8}")
+    lines = ["", header, "-" * len(header)]
+    for method, t in tracking.items():
+        lines.append(
+            f"{method:<11} {_opt(t['mota'], '6.2f'):>6} {_opt(t['motp'], '7.2f'):>7} "
+            f"{t['id_switches']:>5} {t['objects']:>7} {t['misses']:>6} "
+            f"{t['false_positives']:>5} {_opt(t['velocity_rmse'], '8.2f'):>8}"
+        )
+    return lines

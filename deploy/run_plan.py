@@ -240,6 +240,12 @@ def scored_methods(g: Graph) -> list[str]:
     return [*g.methods, *([FUSED] if "fusion" in names else [])]
 
 
+def has_features(g: Graph) -> bool:
+    """Whether graph `g` runs the feature extractor, whose segments a recorder keeps for the
+    reference rows of scoring (design §7)."""
+    return any(s.name == "features" for s in g.services)
+
+
 def connect_endpoint(listen: str) -> str:
     """Where a client on this host reaches a router listening on `listen` (a wildcard
     address is not something to connect to)."""

@@ -208,6 +208,7 @@ class ReportedObject(Struct, frozen=True, gc=False):
     endpoints: tuple[Point2, Point2] | None = None
     beams: Annotated[tuple[int, ...], _LONG] | None = None
     track: int | None = None
+    velocity: Point2 | None = None
 
 
 class ObjectReport(Message, frozen=True, gc=False, tag="ObjectReport"):

@@ -160,6 +160,12 @@ def features_to_segments(msg: Features) -> tuple[Segment, ...]:
     return tuple(feature_to_segment(f) for f in msg.objects)
 
 
+def segments_centers(segments: Iterable[Segment | Feature]) -> tuple[tuple[float, float], ...]:
+    """The centres of a sample's segments (or of a ``Features`` message's objects), as
+    float pairs: what scoring's reference rows read (design §7), the same on both paths."""
+    return tuple(_p2(s.center) for s in segments)
+
+
 # ---------------------------------------------------------------------------- detections
 
 
@@ -171,6 +177,7 @@ def detection_to_reported(d: Detection) -> ReportedObject:
         endpoints=(_p2(d.endpoints[0]), _p2(d.endpoints[1])) if d.endpoints else None,
         beams=tuple(int(b) for b in d.beams) if d.beams is not None else None,
         track=int(d.track) if d.track is not None else None,
+        velocity=_p2(d.velocity) if d.velocity is not None else None,
     )
 
 
@@ -182,6 +189,7 @@ def reported_to_detection(o: ReportedObject) -> Detection:
         endpoints=(_p2(o.endpoints[0]), _p2(o.endpoints[1])) if o.endpoints else None,
         beams=tuple(o.beams) if o.beams is not None else None,
         track=o.track,
+        velocity=_p2(o.velocity) if o.velocity is not None else None,
     )
 
 
@@ -204,14 +212,15 @@ def detections_to_report(
 
 
 def track_to_detection(track: Track | FusedTrack) -> Detection:
-    """A fused track as a report: its position, label, confidence and id (every track, whatever
-    its state). The same for a ``protocol.Track`` off the wire and fusion's own ``FusedTrack``,
-    so the recorder and the in-process runner score fusion alike."""
+    """A fused track as a report: its position, label, confidence, id and velocity (every
+    track, whatever its state). The same for a ``protocol.Track`` off the wire and fusion's own
+    ``FusedTrack``, so the recorder and the in-process runner score fusion alike."""
     return Detection(
         center=_p2(track.position),
         label=track.label,
         confidence=float(track.confidence),
         track=int(track.id),
+        velocity=_p2(track.velocity),
     )
 
 
@@ -332,6 +341,7 @@ def truth_frame(truth: GroundTruth | SimSample) -> scoring.TruthFrame:
             circle=(float(o.circle[0]), float(o.circle[1]), float(o.circle[2]))
             if o.circle is not None
             else None,
+            velocity=_p2(o.velocity),
         )
         for o in truth.objects
     ]

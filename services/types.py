@@ -85,3 +85,6 @@ class Detection:
     endpoints: tuple[Point2, Point2] | None = None
     beams: tuple[int, ...] | None = None
     track: int | None = None
+    """The id of the method's own track this object belongs to, if it tracks."""
+    velocity: Point2 | None = None
+    """That track's velocity estimate, px/sample, world frame, if it has one."""

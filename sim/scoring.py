@@ -8,28 +8,37 @@ a Zenoh pipeline both fill these in, so both paths are scored by the same code.
 Rules (design §7), per sample:
 
 - a truth object is *observed* when at least one beam's echo came from it;
-- each report is matched to the truth object whose boundary is nearest its centre if that
-  distance is at most ``match_radius_px``, else it is a *phantom*;
-- TP = an observed dynamic object matched by at least one ``dynamic`` report;
-  FN = an observed dynamic object matched by none;
-  FP = a ``dynamic`` report matched to a static object, or a phantom ``dynamic`` report;
-  TN = an observed static object matched by no ``dynamic`` report.
+- the distance from a report to an object is from the report's centre to the object's region
+  (0 inside, else to its boundary; docs/decisions/scoring-one-to-one.md says why not the
+  object's centre); the gate is ``match_radius_px`` (15 px);
+- the ``dynamic`` reports and the dynamic objects are assigned **one to one**
+  (:func:`assign_dynamic`, ``scipy.optimize.linear_sum_assignment``): a report may take an
+  object within the gate unless a static object is strictly nearer to it (then the report is
+  on the static object); the assignment has as many pairs as possible and, among those, the
+  least total distance;
+- TP = an observed dynamic object assigned a ``dynamic`` report; FN = an observed dynamic
+  object assigned none; FP = a ``dynamic`` report assigned no object: on a static object, a
+  phantom (nothing within the gate), or a second report on an object another report took;
+  TN = an observed static object that no unassigned ``dynamic`` report is nearest to (within
+  the gate).
 
 TP, FN and TN count objects; FP counts reports (two dynamic reports on one static box are two
-false alarms). ``static`` reports never count: a method only claims motion through ``dynamic``.
+false alarms; five on one walker are one TP and four FPs). ``static`` reports never count: a
+method only claims motion through ``dynamic``.
 
 Choices where design §7 and the paper (§3.2 compares the methods only qualitatively) are silent:
 
-- A ``dynamic`` report matched to a dynamic object that no beam echoed from this sample is
+- A ``dynamic`` report assigned to a dynamic object that no beam echoed from this sample is
   neither TP nor FP: the object is there and moving, so the report is not a false alarm (a
   method with memory, e.g. a track, may legitimately carry it), but nothing was sensed, so it is
-  no detection either. Such reports are counted in ``unsensed`` for diagnosis only.
-- A ``dynamic`` report matched to an *unobserved static* object is an FP: the claim "this
-  moves" is wrong whether or not the object was echoed.
-- A report centre inside a polygon or circle is at distance 0 from it (outside, the distance to
-  the region is the distance to its boundary), so a centre that lands inside an object still
-  matches it even if the object is wider than twice the match radius. Ties go to the object
-  listed first.
+  no detection either. Such reports are counted in ``unsensed`` for diagnosis only. Unobserved
+  dynamic objects take part in the assignment like observed ones (the geometry decides, not
+  what scoring would prefer), so a second report on one is an FP too.
+- A ``dynamic`` report on an *unobserved static* object is an FP: the claim "this moves" is
+  wrong whether or not the object was echoed.
+- A report at the same distance from a static and a dynamic object may take the dynamic one
+  (only a *strictly* nearer static object excludes it). For TN, an unassigned report claims the
+  object nearest to it, ties to the object listed first.
 - Ratios whose denominator is 0 are 1.0: precision with no dynamic claims (nothing claimed,
   nothing wrong), recall with no observed dynamic objects (nothing to find), and F1, taken as
   2TP / (2TP + FP + FN), when all three are 0. F1 is then 0 exactly when TP is 0 but FP or FN
@@ -46,6 +55,12 @@ Choices where design §7 and the paper (§3.2 compares the methods only qualitat
   "rotating" when the robot rotated in at least half of those samples. So the splits partition
   every figure, and a detection that took long because the robot turned half the time is
   charged to rotation, the paper's concern (§2.2, §3.2.1).
+
+Reference rows (design §7), built from the feature extractor's segment centres of each sample
+and scored by the same rule: :func:`all_dynamic_reports` (every segment ``dynamic``: the floor
+a method must clear) and :func:`oracle_reports` (every segment labelled as the object it lies
+on, within the gate, dynamic from that object's second observed sample: the ceiling the
+segments allow).
 """
 
 from __future__ import annotations
@@ -57,6 +72,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
+from scipy.optimize import linear_sum_assignment
 
 Label = Literal["dynamic", "static"]
 Point2 = tuple[float, float]
@@ -67,7 +83,8 @@ class ScoringConfig:
     """Parameters of the scoring rules (design §7)."""
 
     match_radius_px: float = 15.0
-    """A report farther than this from every object boundary is a phantom (design §7)."""
+    """The gate: a report takes an object only within this distance of its region (0 inside,
+    else to its boundary); beyond it of every object it is a phantom (design §7)."""
     rotating_omega_rad: float = math.radians(2.0)
     """The robot counts as rotating at a sample when |true omega| exceeds this, rad/sample
     (design §7: 2 deg/sample)."""
@@ -94,6 +111,9 @@ class TruthObject:
     """Vertices in px, world frame, in order (either winding)."""
     circle: tuple[float, float, float] | None = None
     """Centre x, y and radius, px."""
+    velocity: Point2 = (0.0, 0.0)
+    """Its true velocity at this sample, px/sample (the displacement since the previous one);
+    only the tracking metrics read it."""
 
     def __post_init__(self) -> None:
         if (self.polygon is None) == (self.circle is None):
@@ -166,6 +186,10 @@ class ReportedPoint:
 
     center: Point2
     label: Label
+    track: int | None = None
+    """The id of the method's track this report comes from, if it tracks (tracking metrics)."""
+    velocity: Point2 | None = None
+    """The track's velocity estimate, px/sample, if it has one (tracking metrics)."""
 
 
 @dataclass(frozen=True)
@@ -249,7 +273,11 @@ class Score:
 def match_reports(
     frame: TruthFrame, reports: Sequence[ReportedPoint], match_radius_px: float = 15.0
 ) -> list[str | None]:
-    """The id of the truth object each report matches, ``None`` for a phantom (design §7)."""
+    """The id of the object nearest each report within the gate, ``None`` for a phantom.
+
+    Nearest by region distance (0 inside, else to the boundary), ties to the object listed
+    first. Scoring uses it for what an unassigned report claims (TN) and for the oracle.
+    """
     matches: list[str | None] = []
     for report in reports:
         best_id: str | None = None
@@ -260,6 +288,87 @@ def match_reports(
                 best_id, best_distance = obj.id, distance
         matches.append(best_id if best_distance <= match_radius_px else None)
     return matches
+
+
+def assign_dynamic(
+    frame: TruthFrame, reports: Sequence[ReportedPoint], match_radius_px: float = 15.0
+) -> dict[int, str]:
+    """One-to-one assignment of `reports`' ``dynamic`` entries to `frame`'s dynamic objects.
+
+    Returns ``{index into reports: object id}``. A pair is feasible when the report is within
+    `match_radius_px` of the object's region and no static object is strictly nearer to the
+    report. Among feasible pairs, ``scipy.optimize.linear_sum_assignment`` picks as many pairs
+    as possible and, among those, the least total distance: an infeasible pair costs more than
+    any sum of feasible ones, so trading one for another never pays, and infeasible pairs the
+    solver had to fill a square with are dropped. Design §7; choices in
+    docs/decisions/scoring-one-to-one.md.
+    """
+    indices = [i for i, r in enumerate(reports) if r.label == "dynamic"]
+    movers = [o for o in frame.objects if o.dynamic]
+    if not indices or not movers:
+        return {}
+    statics = [o for o in frame.objects if not o.dynamic]
+    distance = np.array(
+        [[o.distance_px(reports[i].center) for o in movers] for i in indices], dtype=float
+    )
+    nearest_static = np.array(
+        [min((o.distance_px(reports[i].center) for o in statics), default=math.inf)
+         for i in indices],
+        dtype=float,
+    )
+    feasible = (distance <= match_radius_px) & (distance <= nearest_static[:, None])
+    if not feasible.any():
+        return {}
+    pairs = min(len(indices), len(movers))
+    infeasible_cost = match_radius_px * (pairs + 1) + 1.0
+    rows, cols = linear_sum_assignment(np.where(feasible, distance, infeasible_cost))
+    return {
+        indices[r]: movers[c].id
+        for r, c in zip(rows.tolist(), cols.tolist(), strict=True)
+        if feasible[r, c]
+    }
+
+
+def all_dynamic_reports(centers: Sequence[Sequence[Point2]]) -> list[list[ReportedPoint]]:
+    """The ``all-dynamic`` reference: every segment centre of every sample reported dynamic.
+
+    The floor of design §7: a method that does not beat it has learnt nothing about motion.
+    """
+    return [[ReportedPoint(_point(c), "dynamic") for c in sample] for sample in centers]
+
+
+def oracle_reports(
+    frames: Sequence[TruthFrame],
+    centers: Sequence[Sequence[Point2]],
+    match_radius_px: float = 15.0,
+) -> list[list[ReportedPoint]]:
+    """The ``oracle`` reference: each segment labelled as the true object it lies on.
+
+    A segment centre takes the label of its nearest object within the gate
+    (:func:`match_reports`); it is ``dynamic`` when that object is dynamic at this sample and
+    was observed at an earlier sample (so from its second observed sample on: one sight shows
+    no motion), else ``static`` (also with no object within the gate: a phantom segment is no
+    claim). The ceiling of design §7: what a method labelling the feature extractor's segments
+    could at best score.
+    """
+    if len(frames) != len(centers):
+        raise ValueError(f"centers: {len(centers)} samples of segments for {len(frames)} frames")
+    seen_before: set[str] = set()
+    out: list[list[ReportedPoint]] = []
+    for frame, sample in zip(frames, centers, strict=True):
+        points = [ReportedPoint(_point(c), "static") for c in sample]
+        dynamic = {o.id for o in frame.objects if o.dynamic} & seen_before
+        matches = match_reports(frame, points, match_radius_px)
+        out.append([
+            ReportedPoint(p.center, "dynamic" if m in dynamic else "static")
+            for p, m in zip(points, matches, strict=True)
+        ])
+        seen_before |= frame.observed
+    return out
+
+
+def _point(c: Sequence[float]) -> Point2:
+    return (float(c[0]), float(c[1]))
 
 
 @dataclass
@@ -286,22 +395,18 @@ def score_run(
         rotating = abs(frame.omega_rad) > config.rotating_omega_rad
         rotating_at[frame.seq] = rotating
         c = counts[rotating]
-        by_id = {obj.id: obj for obj in frame.objects}
-        dynamic_reports = [r for r in frame_reports if r.label == "dynamic"]
-        claimed: set[str] = set()
-        for matched in match_reports(frame, dynamic_reports, config.match_radius_px):
-            if matched is None:
-                c.fp += 1
-                continue
-            claimed.add(matched)
-            if not by_id[matched].dynamic:
-                c.fp += 1
-            elif matched not in frame.observed:
-                c.unsensed += 1
+        assigned = assign_dynamic(frame, frame_reports, config.match_radius_px)
+        unassigned = [
+            r for i, r in enumerate(frame_reports) if r.label == "dynamic" and i not in assigned
+        ]
+        c.fp += len(unassigned)
+        c.unsensed += sum(1 for oid in assigned.values() if oid not in frame.observed)
+        detected = set(assigned.values())
+        claimed = set(match_reports(frame, unassigned, config.match_radius_px))
         for obj in frame.objects:
             if obj.id not in frame.observed:
                 continue
-            hit = obj.id in claimed
+            hit = obj.id in (detected if obj.dynamic else claimed)
             if obj.dynamic:
                 track = tracks.setdefault(obj.id, _Track(frame.seq, frame.seq))
                 track.last_seen = frame.seq

@@ -13,6 +13,7 @@ from sim.scoring import (
     SplitScore,
     TruthFrame,
     TruthObject,
+    assign_dynamic,
     match_reports,
     pool,
     score_run,
@@ -132,9 +133,78 @@ def test_dynamic_report_on_unobserved_dynamic_object_is_neither_tp_nor_fp() -> N
     assert s.missed == 0 and s.time_to_detect is None
 
 
-def test_several_dynamic_reports_on_one_dynamic_object_are_one_tp() -> None:
+def test_a_second_dynamic_report_on_one_dynamic_object_is_a_false_positive() -> None:
     s = score_run([frame(0, {"walker"})], [[dyn(100.0, 0.0), dyn(104.0, 3.0)]]).overall
-    assert (s.tp, s.fp) == (1, 0)
+    assert (s.tp, s.fp, s.fn) == (1, 1, 0)
+    five = score_run([frame(0, {"walker"})], [[dyn(100.0 + k, 0.0) for k in range(5)]]).overall
+    assert (five.tp, five.fp) == (1, 4)
+
+
+def test_a_second_report_on_an_unobserved_dynamic_object_is_a_false_positive() -> None:
+    s = score_run([frame(0, set())], [[dyn(100.0, 0.0), dyn(103.0, 0.0)]]).overall
+    assert (s.tp, s.fp, s.unsensed) == (0, 1, 1)
+
+
+A = TruthObject("a", dynamic=True, circle=(0.0, 0.0, 5.0))
+B = TruthObject("b", dynamic=True, circle=(30.0, 0.0, 5.0))
+
+
+def test_assignment_gives_each_object_its_own_report_when_both_are_nearest_one() -> None:
+    # Both reports are nearest to A (boundary distances 0 and 8 px), but the second is also
+    # within the gate of B (12 px): one to one, A takes the first and B the second, whereas a
+    # nearest-object rule would give A two reports and B none.
+    reports = [dyn(5.0, 0.0), dyn(13.0, 0.0)]
+    f = frame(0, {"a", "b"}, objects=(A, B))
+    assert assign_dynamic(f, reports) == {0: "a", 1: "b"}
+    s = score_run([f], [reports]).overall
+    assert (s.tp, s.fp, s.fn) == (2, 0, 0)
+
+
+def test_assignment_picks_the_least_total_distance() -> None:
+    # Both pairings are feasible: p at x=10 is 5 px from A's rim and 15 from B's, q at x=12 is
+    # 7 and 13. {p: a, q: b} costs 18 px, {p: b, q: a} 22 px; the report order does not matter.
+    f = frame(0, {"a", "b"}, objects=(A, B))
+    p, q = dyn(10.0, 0.0), dyn(12.0, 0.0)
+    assert assign_dynamic(f, [p, q]) == {0: "a", 1: "b"}
+    assert assign_dynamic(f, [q, p]) == {0: "b", 1: "a"}
+    # As many pairs as possible first: r (inside A) can only take A, so p takes B at 15 px
+    # although A is 10 px nearer to it.
+    r = dyn(4.0, 0.0)
+    assert assign_dynamic(f, [p, r]) == {0: "b", 1: "a"}
+    s = score_run([f], [[p, r]]).overall
+    assert (s.tp, s.fp, s.fn) == (2, 0, 0)
+
+
+def test_gate_edges_inclusive_at_the_radius_and_measured_to_the_boundary() -> None:
+    f = frame(0, {"walker"})
+    on_edge = score_run([f], [[dyn(120.0, 0.0)]]).overall  # 20 px from the centre, 15 from rim
+    assert (on_edge.tp, on_edge.fp) == (1, 0)
+    beyond = score_run([f], [[dyn(120.001, 0.0)]]).overall
+    assert (beyond.tp, beyond.fp, beyond.fn) == (0, 1, 1)
+    tight = ScoringConfig(match_radius_px=0.0)
+    inside = score_run([f], [[dyn(102.0, 1.0)]], tight).overall  # inside: distance 0
+    assert (inside.tp, inside.fp) == (1, 0)
+
+
+def test_a_report_nearer_a_static_object_never_takes_a_dynamic_one() -> None:
+    # 4 px from the box's right edge, 11 px from the walker's rim: on the box, an FP, and the
+    # walker (observed) is missed; the box loses its TN.
+    walker = TruthObject("walker", dynamic=True, circle=(40.0, 5.0, 5.0))
+    f = frame(0, {"box", "walker"}, objects=(BOX, walker))
+    assert assign_dynamic(f, [dyn(24.0, 5.0)]) == {}
+    s = score_run([f], [[dyn(24.0, 5.0)]]).overall
+    assert (s.tp, s.fp, s.fn, s.tn) == (0, 1, 1, 0)
+    # At equal distance (the walker's rim touches the box) the walker may take it.
+    touching = TruthObject("walker", dynamic=True, circle=(33.0, 5.0, 5.0))
+    g = frame(0, {"box", "walker"}, objects=(BOX, touching))
+    assert assign_dynamic(g, [dyn(24.0, 5.0)]) == {0: "walker"}
+    s = score_run([g], [[dyn(24.0, 5.0)]]).overall
+    assert (s.tp, s.fp, s.fn, s.tn) == (1, 0, 0, 1)
+
+
+def test_static_reports_and_no_dynamic_objects_assign_nothing() -> None:
+    assert assign_dynamic(frame(0, {"walker"}), [sta(100.0, 0.0)]) == {}
+    assert assign_dynamic(frame(0, {"box"}, objects=(BOX,)), [dyn(5.0, 5.0)]) == {}
 
 
 def test_ratios() -> None:

@@ -10,7 +10,9 @@ robotics-upo/dynamic_obstacle_detector), not a method of the paper. Every sample
    ``|v| - z * sigma_|v|``, exceeds ``speed_threshold`` px/sample, after at least
    ``min_hits`` updates (a new track's velocity is unknown).
 
-Unmatched segments start tracks; tracks unseen for ``max_misses`` samples are dropped.
+Unmatched segments start tracks; tracks unseen for ``max_misses`` samples are dropped. Each
+report carries its track's id and filtered velocity (px/sample), which the tracking metrics
+score (design §7).
 """
 
 from __future__ import annotations
@@ -127,5 +129,9 @@ class KfClassifier(Classifier):
                 margin = (lcb - cfg.speed_threshold) / cfg.speed_threshold
                 label = "dynamic" if margin > 0 else "static"
                 confidence = 0.5 + 0.5 * float(np.tanh(abs(margin)))
-            out.append(Detection(seg.center, label, confidence, seg.endpoints, seg.beams, track.id))
+            velocity = (float(track.x[2]), float(track.x[3]))
+            out.append(
+                Detection(seg.center, label, confidence, seg.endpoints, seg.beams, track.id,
+                          velocity)
+            )
         return out
