@@ -141,7 +141,11 @@ def test_pipeline_metrics_equal_in_process_metrics() -> None:
         assert p.frames == q.frames
         for m in names:
             assert _reports(p, m) == _reports(q, m), (p.scenario, m)
+        # The reference rows come from the same segments (features/objects on the wire).
+        assert p.segment_centers == q.segment_centers and p.references == q.references
+        assert p.references == ("all-dynamic", "oracle")
         assert p.score() == q.score(), p.scenario
+        assert p.tracking() == q.tracking(), p.scenario
         assert (p.collisions, p.min_clearance_px) == (q.collisions, q.min_clearance_px)
     assert eval_json(piped, names) == eval_json(local, names)
     # Not vacuous: fig19's walkers are detected by someone, and fusion reported objects.

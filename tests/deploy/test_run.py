@@ -90,12 +90,13 @@ def test_dynobs_run_lockstep_end_to_end_seen_by_a_plain_msgpack_client(tmp_path:
     local = run_all([load_scenario(scenario)], methods, show_progress=False)
     expected = format_table(eval_json(local, methods.names), local).splitlines()
     printed = score_lines(log)
-    assert len(printed) == len(expected) == len(methods.names) + 3, log
+    rows = [*methods.names, "all-dynamic", "oracle"]  # the reference rows (design §7) too
+    assert len(printed) == len(expected) == len(rows) + 3, log
     assert printed[0] == expected[0] and printed[-1] == expected[-1]
     assert printed[-1].startswith("1 scenarios, 0 collisions, min clearance "), log
     for got, want in zip(printed[2:-1], expected[2:-1], strict=True):
         assert got.rsplit(maxsplit=1)[0] == want.rsplit(maxsplit=1)[0], (got, want)
-    assert [row.split()[0] for row in printed[2:-1]] == methods.names
+    assert [row.split()[0] for row in printed[2:-1]] == rows
     assert "the recorder did not receive everything" not in log, log
 
 

@@ -64,10 +64,12 @@ def hand_result() -> RunResult:
 
 def test_eval_json_shape_and_values() -> None:
     doc = eval_json([hand_result(), hand_result()], ["a"])
-    assert set(doc) == {"methods", "scenarios", "summary"}
+    assert set(doc) == {"methods", "references", "scenarios", "summary", "tracking"}
     assert doc["methods"] == ["a"]
+    # Hand-made runs have no segments (no reference rows) and "a" is no tracker.
+    assert (doc["references"], doc["tracking"]) == ([], {})
     sc = doc["scenarios"][0]
-    assert set(sc) == {"name", "collisions", "min_clearance", "metrics"}
+    assert set(sc) == {"name", "collisions", "min_clearance", "metrics", "tracking"}
     assert (sc["name"], sc["collisions"], sc["min_clearance"]) == ("hand", 2, None)
     m = sc["metrics"]["a"]
     assert set(m) == KEYS | {"rotating", "straight"}
@@ -156,11 +158,21 @@ def test_cli_json_on_paper_scenarios_is_design_shape_and_deterministic(
             metrics = sc["metrics"][method]
             assert set(metrics) == KEYS | {"rotating", "straight"}
             assert metrics["tp"] == metrics["rotating"]["tp"] + metrics["straight"]["tp"]
-    for method in doc["methods"]:
+    assert doc["references"] == ["all-dynamic", "oracle"]
+    for method in [*doc["methods"], *doc["references"]]:
         pooled = doc["summary"][method]
+        assert set(pooled) == KEYS | {"rotating", "straight"}
         assert pooled["fp"] == sum(sc["metrics"][method]["fp"] for sc in doc["scenarios"])
+    tracked = [m for m in ("kf", "fused") if m in doc["methods"]]
+    assert tracked and list(doc["tracking"]) == tracked
+    for method in tracked:
+        pooled = doc["tracking"][method]
+        assert pooled["objects"] == sum(sc["tracking"][method]["objects"]
+                                        for sc in doc["scenarios"])
+        assert pooled["objects"] > 0 and pooled["mota"] is not None
     table = capsys.readouterr().out
-    assert all(m in table for m in doc["methods"]) and "2 scenarios" in table
+    assert all(m in table for m in [*doc["methods"], *doc["references"]])
+    assert "2 scenarios" in table and "vel rmse" in table
 
 
 def test_cli_explicit_methods_and_report(

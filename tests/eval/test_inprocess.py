@@ -47,8 +47,10 @@ def tiny_scenario(turn_deg: float = 3.0) -> Scenario:
 
 
 class LeftIsMoving(Classifier):
-    """Reports every echo point of this sample; dynamic when it lies left of the robot (world
-    x below the robot's estimated x). Silent on its first sample, like a windowed method."""
+    """Reports the echo points of this sample: those left of the robot (world x below the
+    robot's estimated x) as one dynamic object at their mean (one report per object, as
+    design §7 scores one to one), every other point as static. Silent on its first sample,
+    like a windowed method."""
 
     name: ClassVar[str] = "left"
     inputs: ClassVar[frozenset[Input]] = frozenset({"pose", "points"})
@@ -66,15 +68,16 @@ class LeftIsMoving(Classifier):
         self.segments_seen.append(len(obs.segments))
         if self.seen == 1:
             return []
-        rows = obs.points[obs.points[:, 2] == obs.seq]
-        return [
-            Detection(
-                center=(float(x), float(y)),
-                label="dynamic" if x < obs.pose.x else "static",
-                confidence=1.0,
-            )
-            for x, y in rows[:, :2]
+        rows = obs.points[obs.points[:, 2] == obs.seq][:, :2]
+        left = rows[rows[:, 0] < obs.pose.x]
+        out = [
+            Detection(center=(float(x), float(y)), label="static", confidence=1.0)
+            for x, y in rows[rows[:, 0] >= obs.pose.x]
         ]
+        if len(left):
+            mean = left.mean(axis=0)
+            out.append(Detection((float(mean[0]), float(mean[1])), "dynamic", 1.0))
+        return out
 
 
 class SegmentsAreStatic(Classifier):
