@@ -88,8 +88,13 @@ def test_dynobs_run_lockstep_end_to_end_seen_by_a_plain_msgpack_client(tmp_path:
     # scripted, so no controller ran): every figure but the compute time column.
     methods = resolve_methods(None, lambda _text: None)
     local = run_all([load_scenario(scenario)], methods, show_progress=False)
-    expected = format_table(eval_json(local, methods.names), local).splitlines()
+    table = format_table(eval_json(local, methods.names), local)
+    expected = score_lines(table)
     printed = score_lines(log)
+    # After it, the tracking table (kf and fused; no compute times, so exactly equal).
+    tracking = table.splitlines()[len(expected):]
+    assert any(line.startswith("tracking ") for line in tracking)
+    assert "\n".join(tracking) in log, log
     rows = [*methods.names, "all-dynamic", "oracle"]  # the reference rows (design §7) too
     assert len(printed) == len(expected) == len(rows) + 3, log
     assert printed[0] == expected[0] and printed[-1] == expected[-1]
