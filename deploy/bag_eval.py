@@ -84,7 +84,7 @@ def run_inprocess(playback: BagPlayback, classifiers: Sequence[Classifier],
     poses: list[PoseEstimate] = []
     for seq, (bag_scan, inc) in enumerate(zip(playback.scans, playback.increments, strict=True)):
         scan = bag_scan.scan
-        pose, window = mapper.update(seq, float(inc[0]), float(inc[1]), scan)
+        pose, window = mapper.update(seq, float(inc[0]), float(inc[1]), scan, float(inc[2]))
         poses.append(pose)
         segments = extract_features(scan, window_points_xy(window, seq, scan.ranges_px.shape[0]))
         values = {"scan": scan, "pose": pose, "points": window, "features": segments}

@@ -13,9 +13,13 @@ DEFAULT_RULE = "evidence"
 
 
 def fusion_settings(playback: BagPlayback, rule: str | None = None) -> dict[str, Any]:
-    """Fusion's config fields for a bag run (``--set`` names): the vote rule, and the
-    background model when the scanner is stationary."""
-    return {"vote_rule": rule or DEFAULT_RULE, "background.enabled": playback.stationary}
+    """Fusion's config fields for a bag run (``--set`` names): the vote rule, the background
+    model (for a moving scanner in its current frame, where it marks the robot's own body)
+    and, for a moving scanner, the free-space gate (docs/decisions/bag-free-space-gate.md:
+    on positive_1's parked scanner it cost recall and removed no false alarm)."""
+    return {"vote_rule": rule or DEFAULT_RULE, "background.enabled": True,
+            "background.follow_scanner": not playback.stationary,
+            "free_space.enabled": not playback.stationary}
 
 
 def make_fusion(playback: BagPlayback, rule: str | None = None) -> Any:

@@ -130,10 +130,12 @@ class Scan(Message, frozen=True, gc=False, tag="Scan"):
 
 
 class Odometry(Message, frozen=True, gc=False, tag="Odometry"):
-    """Noisy wheel increments for this sample: forward distance px, heading change rad."""
+    """Noisy wheel increments for this sample: forward distance px, heading change rad; and
+    a sideways step px (to the left), 0 for wheels, which a bag's measured motion may carry."""
 
     d_forward: Finite = 0.0
     d_theta_rad: Finite = 0.0
+    d_lateral: Finite = 0.0
 
     TYPE: ClassVar[str] = "Odometry"
 

@@ -13,7 +13,12 @@ Two uses:
 - **fusion** (``FusionConfig.background``): fed every scan as it comes (causal: scan k's
   decision knows scans 0..k), it turns a fused candidate on the background static. It only
   applies while the scanner stays where it started (the pose within ``still_px`` and
-  ``still_rad`` of the first); once the scanner moves the model is off for the rest of the run;
+  ``still_rad`` of the first); once the scanner moves the model is off for the rest of the run,
+  unless ``follow_scanner``: then it keeps counting and reads positions in the scanner's
+  *current* frame. What stays on one beam at one range while the scanner moves travels with
+  the scanner: the robot's own body at the edges of the laser's view (``negative_2``'s
+  right_scan sees it at 0.17–0.7 m on about 25 beams in nearly every scan), which every method
+  otherwise sees move through the world. For a parked scanner both readings are the same;
 - **scoring** unlabelled recordings (``dynobs eval --bag`` on ``demo_stationary_...``):
   fitted on the whole recording (:meth:`BackgroundModel.fit`), it marks the static structure on
   which any dynamic output is a false alarm.
@@ -55,6 +60,9 @@ class BackgroundConfig:
     """The scanner counts as parked while its pose stays this close to the first ..."""
     still_rad: float = math.radians(1.0)
     """... and turned less than this."""
+    follow_scanner: bool = False
+    """Keep the model on when the scanner moves, read in its current frame (module docstring;
+    bag runs of a moving scanner turn it on)."""
 
     def __post_init__(self) -> None:
         if not (self.bin_px > 0 and math.isfinite(self.bin_px)):
@@ -79,6 +87,7 @@ class BackgroundModel:
         self._counts: np.ndarray | None = None
         self._bearings: np.ndarray | None = None
         self._start: PoseEstimate | None = None
+        self._latest: PoseEstimate | None = None
         self.scans = 0
         self.moved = False
         """True once the scanner left its start pose: the model marks nothing any more."""
@@ -91,7 +100,9 @@ class BackgroundModel:
     def add(self, scan: ScanData, pose: PoseEstimate | None = None) -> None:
         """Count `scan`'s echoes; `pose` (world frame) tells whether the scanner still stands
         where it started (None: it does)."""
-        if pose is not None and not self.moved:
+        if pose is not None:
+            self._latest = pose
+        if pose is not None and not self.moved and not self.config.follow_scanner:
             if self._start is None:
                 self._start = pose
             else:
@@ -124,15 +135,16 @@ class BackgroundModel:
 
     def on_background(self, xy_px: np.ndarray, pose: PoseEstimate | None = None) -> np.ndarray:
         """(K,) bool: whether each world position (K, 2) lies on the background, seen from
-        the start pose (`pose` is unused but for symmetry: the model is in the start frame).
-        All False while the model is not :attr:`ready`."""
+        the start pose (with ``follow_scanner``, from `pose`, else the latest pose
+        :meth:`add` got). All False while the model is not :attr:`ready`."""
         pts = np.asarray(xy_px, dtype=np.float64).reshape(-1, 2)
         out = np.zeros(pts.shape[0], dtype=bool)
         if not self.ready or pts.shape[0] == 0:
             return out
         assert self._counts is not None and self._bearings is not None
         cfg = self.config
-        s = self._start or PoseEstimate(0.0, 0.0, 0.0)
+        frame = (pose or self._latest) if cfg.follow_scanner else self._start
+        s = frame or PoseEstimate(0.0, 0.0, 0.0)
         dx, dy = pts[:, 0] - s.x, pts[:, 1] - s.y
         r = np.hypot(dx, dy)
         phi = np.arctan2(dy, dx) - s.theta_rad

@@ -13,10 +13,14 @@ the same increments from one of these, chosen once per run (:func:`choose`):
   frame of the first scan (x forward, y left) and a position / ``px_per_m`` is metres in it.
 
 Increments are the motion from scan k-1 to scan k; scan 0's are 0 (design §3: sample 0 is the
-initial sensing). A pose's sideways motion has no place in the (forward, turn) model and is
-dropped: the forward step is the displacement projected on the mid-step heading. The laser's
-mounting offset on the base is not applied (the recordings at hand have a parked or
-scan-matched laser, where it does not matter).
+initial sensing): the displacement projected on the mid-step heading (forward) and on its
+left normal (sideways, ``d_lateral``), and the turn. Integrated by design §3's kinematics with
+the sideways term (``MapBuilder.update``) they give back the poses exactly. The sideways step
+matters for a laser mounted off the robot's turning centre (``negative_2``'s right_scan):
+while the robot turns, the laser moves sideways, and dropping that step drifted the
+integrated pose 1–2 m from the scan-matched one over the recording
+(docs/decisions/bag-scan-matching.md). The laser's mounting offset on the base is not applied
+(the poses are the laser's own).
 
 Pure numpy; :class:`ScanMatcher` uses ``small_gicp`` (PyPI), imported when it runs.
 """
@@ -64,17 +68,19 @@ def interpolate_poses(table: np.ndarray, stamps_s: Sequence[float] | np.ndarray)
 
 
 def increments_from_poses(poses_m: np.ndarray, px_per_m: float) -> np.ndarray:
-    """(N, 2) ``[d_forward px, d_theta rad]`` per scan of (N, 3) poses ``[x m, y m, yaw]``;
-    row 0 is zeros (see the module docstring)."""
+    """(N, 3) ``[d_forward px, d_theta rad, d_lateral px]`` per scan of (N, 3) poses
+    ``[x m, y m, yaw]``; row 0 is zeros (see the module docstring)."""
     p = np.asarray(poses_m, dtype=np.float64).reshape(-1, 3)
-    out = np.zeros((p.shape[0], 2))
+    out = np.zeros((p.shape[0], 3))
     if p.shape[0] < 2:
         return out
     d_theta = _wrap(np.diff(p[:, 2]))
     heading = p[:-1, 2] + 0.5 * d_theta
     dx, dy = np.diff(p[:, 0]), np.diff(p[:, 1])
-    out[1:, 0] = (dx * np.cos(heading) + dy * np.sin(heading)) * px_per_m
+    c, s = np.cos(heading), np.sin(heading)
+    out[1:, 0] = (dx * c + dy * s) * px_per_m
     out[1:, 1] = d_theta
+    out[1:, 2] = (-dx * s + dy * c) * px_per_m
     return out
 
 

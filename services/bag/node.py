@@ -111,7 +111,7 @@ def play(playback: BagPlayback, conf: NodeConfig, config: BagNodeConfig) -> int:
         missing: dict[str, int] = {}
         started = time.monotonic()
         t0 = playback.scans[0].stamp_s
-        for seq, (bag_scan, (d_forward, d_theta)) in enumerate(
+        for seq, (bag_scan, (d_forward, d_theta, d_lateral)) in enumerate(
                 zip(playback.scans, playback.increments, strict=True)):
             if not node.running:
                 break
@@ -121,7 +121,7 @@ def play(playback: BagPlayback, conf: NodeConfig, config: BagNodeConfig) -> int:
                     node.wait(min(remaining, 0.05))
             stamp = bag_scan.stamp_s
             odom_out.put(Odometry(robot=robot, seq=seq, stamp=stamp, d_forward=float(d_forward),
-                                  d_theta_rad=float(d_theta)))
+                                  d_theta_rad=float(d_theta), d_lateral=float(d_lateral)))
             scan_out.put(data_to_scan(bag_scan.scan, robot, seq, stamp))
             node.set_status(published_samples=seq + 1)
             if config.pacing == "lockstep" and not _await(node, seq, config, missing):

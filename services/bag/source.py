@@ -77,7 +77,7 @@ class BagPlayback:
     topic: str
     scans: tuple[BagScan, ...]
     increments: np.ndarray
-    """(N, 2) ``[d_forward px, d_theta rad]`` per played scan (row 0 zeros)."""
+    """(N, 3) ``[d_forward px, d_theta rad, d_lateral px]`` per played scan (row 0 zeros)."""
     odometry: str
     """Where the motion came from: ``topic /odom``, ``tf odom->base_link``,
     ``scan-matching``, or ``stationary (no odometry in the bag)``."""
@@ -165,7 +165,7 @@ def load_bag(config: BagConfig) -> BagPlayback:
     else:
         described = "stationary (no odometry in the bag)" if config.odom == "auto" \
             else "stationary"
-    increments = (np.zeros((len(scans), 2)) if poses is None
+    increments = (np.zeros((len(scans), 3)) if poses is None
                   else increments_from_poses(poses, config.px_per_m))
     return BagPlayback(
         path=path, topic=topic, scans=tuple(scans), increments=increments,

@@ -53,6 +53,7 @@ import numpy as np
 
 from services import tracking
 from services.background import BackgroundConfig, BackgroundModel
+from services.free_space import FreeSpaceConfig, FreeSpaceGrid
 from services.types import Detection, Label, PoseEstimate, ScanData
 
 VoteRule = Literal["evidence", "majority", "weighted", "any", "unanimous"]
@@ -124,6 +125,11 @@ class FusionConfig:
     """An addition for real scans of a parked scanner (:mod:`services.background`): when
     enabled and :meth:`Fusion.update` gets the scan, a candidate on the background is voted
     static (its log-odds set to ``-evidence_cap``). Off by default; bag runs turn it on."""
+    free_space: FreeSpaceConfig = field(default_factory=FreeSpaceConfig)
+    """An addition for real scans of a moving or parked scanner (:mod:`services.free_space`):
+    when enabled and :meth:`Fusion.update` gets the scan and pose, a candidate that did not
+    enter space earlier rays saw free, or lies next to structure, is voted static (log-odds
+    ``-evidence_cap``). Off by default; bag runs turn it on."""
 
     def __post_init__(self) -> None:
         if self.vote_rule not in VOTE_RULES:
@@ -303,6 +309,7 @@ class Fusion:
         self._tracks: list[_Track] = []
         self._next_id = 1
         self._background = BackgroundModel(self.config.background)
+        self._free_space = FreeSpaceGrid(self.config.free_space)
 
     def set_rule(self, rule: VoteRule) -> None:
         """Change the vote rule from the next sample on (the admin queryable calls this)."""
@@ -314,6 +321,7 @@ class Fusion:
         self._tracks = []
         self._next_id = 1
         self._background.reset()
+        self._free_space.reset()
 
     def _weights(self, methods: Sequence[str], omega_rad: float) -> dict[str, float]:
         cfg = self.config
@@ -348,10 +356,16 @@ class Fusion:
             decided.append(_Decision(center, votes, label, conf, score))
         if cfg.background.enabled and scan is not None:
             self._background.add(scan, pose)
-            on_bg = self._background.on_background(np.array([d.center for d in decided]))
+            on_bg = self._background.on_background(np.array([d.center for d in decided]), pose)
             for d, static in zip(decided, on_bg, strict=True):
                 if static:
                     d.label, d.confidence, d.score = "static", 1.0, -cfg.evidence_cap
+        if cfg.free_space.enabled and scan is not None and pose is not None:
+            entered = self._free_space.entered_free_space(np.array([d.center for d in decided]))
+            for d, moved_in in zip(decided, entered, strict=True):
+                if not moved_in:
+                    d.label, d.confidence, d.score = "static", 1.0, -cfg.evidence_cap
+            self._free_space.add(scan, pose)  # after the decision: only earlier rays count
 
         self._predict()
         pairs = self._assign([d.center for d in decided])

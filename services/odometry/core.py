@@ -321,9 +321,15 @@ class MapBuilder:
         return np.concatenate(tuple(self._window), axis=0)
 
     def update(
-        self, seq: int, d_forward_px: float, d_theta_rad: float, scan: ScanData
+        self, seq: int, d_forward_px: float, d_theta_rad: float, scan: ScanData,
+        d_lateral_px: float = 0.0,
     ) -> tuple[PoseEstimate, np.ndarray]:
         """Integrate sample ``seq``'s odometry, project its scan, return (pose, window points).
+
+        Design §3's kinematics; `d_lateral_px` (to the left of the mid-step heading, 0 for
+        wheels and the simulator) is the sideways step a bag's measured motion may carry
+        (a laser mounted off the turning centre moves sideways while the robot turns):
+        ``x += d cos h - s sin h``, ``y += d sin h + s cos h`` with ``h = θ + dθ/2``.
 
         ``v`` and ``omega_rad`` of the pose are the means of the increments of the last
         ``velocity_window_samples`` updates, counting sample 0's zero increments (the robot is
@@ -335,13 +341,16 @@ class MapBuilder:
         """
         if self._last_seq is not None and seq <= self._last_seq:
             raise ValueError(f"seq: {seq} does not follow {self._last_seq}; reset() first")
-        if not (math.isfinite(d_forward_px) and math.isfinite(d_theta_rad)):
+        if not (math.isfinite(d_forward_px) and math.isfinite(d_theta_rad)
+                and math.isfinite(d_lateral_px)):
             raise ValueError(
-                f"d_forward_px/d_theta_rad: need finite numbers, got {d_forward_px}, {d_theta_rad}"
+                f"d_forward_px/d_theta_rad/d_lateral_px: need finite numbers, got "
+                f"{d_forward_px}, {d_theta_rad}, {d_lateral_px}"
             )
         heading = self._theta + 0.5 * d_theta_rad
-        self._x += d_forward_px * math.cos(heading)
-        self._y += d_forward_px * math.sin(heading)
+        c, s = math.cos(heading), math.sin(heading)
+        self._x += d_forward_px * c - d_lateral_px * s
+        self._y += d_forward_px * s + d_lateral_px * c
         self._theta += d_theta_rad
         self._increments.append((float(d_forward_px), float(d_theta_rad)))
         k = len(self._increments)

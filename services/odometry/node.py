@@ -76,7 +76,7 @@ def run(config: MapBuilderConfig, conf: NodeConfig) -> int:
             cpu_started = time.thread_time()
             try:
                 pose, window = builder.update(
-                    seq, odom.d_forward, odom.d_theta_rad, scan_to_data(scan)
+                    seq, odom.d_forward, odom.d_theta_rad, scan_to_data(scan), odom.d_lateral
                 )
             except ValueError as exc:
                 node.record_error(f"seq {seq}: {exc}", key="update")

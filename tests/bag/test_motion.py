@@ -14,7 +14,25 @@ from services.types import ScanData
 def test_increments_follow_design_kinematics() -> None:
     poses = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 0.0, math.pi / 2]])
     inc = increments_from_poses(poses, px_per_m=20)
-    np.testing.assert_allclose(inc, [[0, 0], [20, 0], [0, math.pi / 2]], atol=1e-12)
+    np.testing.assert_allclose(inc, [[0, 0, 0], [20, 0, 0], [0, math.pi / 2, 0]], atol=1e-12)
+
+
+def test_increments_keep_the_sideways_step_so_the_poses_come_back() -> None:
+    """A laser off the turning centre moves sideways while the robot turns: with the sideways
+    step the map builder's integrated pose is the measured pose at every scan."""
+    from services.odometry.core import MapBuilder
+
+    k = np.arange(40)
+    yaw = np.radians(4.0) * k                     # the robot turns 4 deg a scan
+    poses = np.column_stack([0.03 * k + 0.4 * np.sin(yaw), 0.4 * (1 - np.cos(yaw)), yaw])
+    inc = increments_from_poses(poses, px_per_m=20)
+    assert np.abs(inc[1:, 2]).max() > 0.5         # px: a real sideways component
+    mapper = MapBuilder()
+    scan = ScanData(np.full(3, np.inf), np.array([-0.1, 0.0, 0.1]), 0.0, 100.0, 0.0)
+    for seq, (d, w, s) in enumerate(inc):
+        pose, _ = mapper.update(seq, float(d), float(w), scan, float(s))
+        assert math.hypot(pose.x / 20 - poses[seq, 0], pose.y / 20 - poses[seq, 1]) < 1e-9
+        assert abs(pose.theta_rad - poses[seq, 2]) < 1e-9
 
 
 def test_interpolation_at_scan_stamps() -> None:

@@ -1,0 +1,173 @@
+"""A world-frame free-space gate: a mover enters space that earlier rays saw free (issue #11).
+
+An addition of dynobs for real laser scans, not part of any of the paper's methods. A laser
+ray that ends at range r says the space before r along it is empty. A walker steps into such
+space; a static wall does not, however the scanner moves: where the scanner sees a wall for the
+first time, no earlier ray crossed it (it was out of range, behind something, or out of
+view), and where it had seen the wall before, earlier rays ended on it. So a fused candidate is
+let stay dynamic only where the world-frame grid says (before this scan's rays are added):
+
+- the candidate's cell was crossed by rays of at least ``min_free_scans`` earlier scans, and
+- no cell within ``structure_radius_px`` of it is *occupied*: echoes ended in it in at least
+  ``min_hits`` scans and in at least ``occupied_fraction`` of the scans that observed it
+  (ended in or crossed it).
+
+Otherwise the candidate is voted static, as the background model does
+(:mod:`services.background`). Unlike that per-beam model, the grid is in the world frame, so it
+holds for a moving scanner as long as its poses are right; ``structure_radius_px`` absorbs a
+few centimetres of pose error (a wall seen again a little off its place is near its own
+occupied cells).
+
+Per scan each echo's ray marks every cell it crosses up to ``end_margin_px`` before the echo
+(the cells at the echo, and those a grazing ray passes just in front of a surface, are not
+claimed free), and the echo's cell one hit; a beam without an echo marks nothing (a dark or
+far surface gives no echo, which says nothing about what is in between). Each cell counts at
+most once per scan. Units: px and the robot's world frame (design §3), as the map builder's
+pose; the ray starts at the pose (a bag's laser is the robot's origin, ``sensor_radius`` 0).
+
+Pure numpy. Decision: docs/decisions/bag-free-space-gate.md.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from services.types import PoseEstimate, ScanData
+
+__all__ = ["FreeSpaceConfig", "FreeSpaceGrid"]
+
+
+@dataclass(frozen=True)
+class FreeSpaceConfig:
+    """The gate's settings (decision: docs/decisions/bag-free-space-gate.md)."""
+
+    enabled: bool = False
+    """Fusion: use the gate (bag runs turn it on)."""
+    cell_px: float = 2.0
+    """Grid cell side: 10 cm at px_per_m 20, about a leg's width."""
+    end_margin_px: float = 2.0
+    """A ray claims free only the cells more than this before its echo (10 cm)."""
+    min_free_scans: int = 2
+    """A candidate's cell must have been crossed by rays of this many earlier scans."""
+    structure_radius_px: float = 3.0
+    """Cells within this of a candidate are checked for structure (15 cm: a cell and a half,
+    plus the few centimetres a scan-matched pose may be off)."""
+    min_hits: int = 2
+    """A cell is occupied once echoes ended in it in this many scans ..."""
+    occupied_fraction: float = 0.2
+    """... and in this share of the scans that observed it."""
+
+    def __post_init__(self) -> None:
+        for name in ("cell_px", "end_margin_px", "structure_radius_px"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name}: must be a finite number >= 0, got {value!r}")
+        if not self.cell_px > 0:
+            raise ValueError(f"cell_px: must be > 0, got {self.cell_px!r}")
+        if self.min_free_scans < 0 or self.min_hits < 1:
+            raise ValueError("min_free_scans: must be >= 0; min_hits: must be >= 1")
+        if not 0.0 < self.occupied_fraction <= 1.0:
+            raise ValueError(f"occupied_fraction: must be in (0, 1], got "
+                             f"{self.occupied_fraction!r}")
+
+
+class FreeSpaceGrid:
+    """Per-cell counts of the scans whose rays crossed (``free``) or ended in (``hits``) each
+    world cell; see the module docstring."""
+
+    def __init__(self, config: FreeSpaceConfig | None = None) -> None:
+        self.config = config or FreeSpaceConfig()
+        self.reset()
+
+    def reset(self) -> None:
+        self._free: np.ndarray = np.zeros((0, 0), dtype=np.int32)
+        self._hits: np.ndarray = np.zeros((0, 0), dtype=np.int32)
+        self._origin: np.ndarray = np.zeros(2, dtype=np.int64)   # cell index of array [0, 0]
+        self.scans = 0
+
+    def _cells(self, xy_px: np.ndarray) -> np.ndarray:
+        return np.floor(np.asarray(xy_px, dtype=np.float64) / self.config.cell_px).astype(np.int64)
+
+    def _grow(self, cells: np.ndarray) -> None:
+        """Make the arrays cover `cells` (K, 2), keeping their counts."""
+        if cells.shape[0] == 0:
+            return
+        lo, hi = cells.min(axis=0), cells.max(axis=0) + 1
+        if self._free.size:
+            lo = np.minimum(lo, self._origin)
+            hi = np.maximum(hi, self._origin + np.array(self._free.shape))
+            if (lo == self._origin).all() and (hi == self._origin + self._free.shape).all():
+                return
+        pad = 32  # cells of slack on each side, so a moving scanner grows the arrays rarely
+        lo, hi = lo - pad, hi + pad
+        shape = tuple(int(v) for v in hi - lo)
+        free, hits = np.zeros(shape, np.int32), np.zeros(shape, np.int32)
+        if self._free.size:
+            o = self._origin - lo
+            sx, sy = self._free.shape
+            free[o[0]:o[0] + sx, o[1]:o[1] + sy] = self._free
+            hits[o[0]:o[0] + sx, o[1]:o[1] + sy] = self._hits
+        self._free, self._hits, self._origin = free, hits, lo
+
+    def add(self, scan: ScanData, pose: PoseEstimate) -> None:
+        """Count `scan`'s rays from `pose` (world frame)."""
+        cfg = self.config
+        r = np.asarray(scan.ranges_px, dtype=np.float64)
+        echo = np.flatnonzero(np.isfinite(r) & (r > 0))
+        self.scans += 1
+        if echo.size == 0:
+            return
+        a = np.asarray(scan.bearings_rad, dtype=np.float64)[echo] + pose.theta_rad
+        ca, sa = np.cos(a), np.sin(a)
+        rng = r[echo]
+        ends = np.column_stack([pose.x + rng * ca, pose.y + rng * sa])
+        step = 0.5 * cfg.cell_px
+        reach = np.maximum(rng - cfg.end_margin_px, 0.0)
+        n = np.floor(reach / step).astype(np.int64)
+        total = int(n.sum())
+        ray = np.repeat(np.arange(echo.size), n)
+        starts = np.repeat(np.cumsum(n) - n, n)
+        t = (np.arange(total) - starts + 0.5) * step
+        along = np.column_stack([pose.x + t * ca[ray], pose.y + t * sa[ray]])
+        free_cells = np.unique(self._cells(along), axis=0) if total else np.zeros((0, 2), int)
+        hit_cells = np.unique(self._cells(ends), axis=0)
+        self._grow(np.concatenate([free_cells, hit_cells]))
+        if free_cells.shape[0]:
+            f = free_cells - self._origin
+            self._free[f[:, 0], f[:, 1]] += 1
+        h = hit_cells - self._origin
+        self._hits[h[:, 0], h[:, 1]] += 1
+
+    def _lookup(self, counts: np.ndarray, cells: np.ndarray) -> np.ndarray:
+        if counts.size == 0:
+            return np.zeros(cells.shape[0], dtype=np.int32)
+        rel = cells - self._origin
+        inside = ((rel >= 0) & (rel < np.array(counts.shape))).all(axis=1)
+        out = np.zeros(cells.shape[0], dtype=np.int32)
+        out[inside] = counts[rel[inside, 0], rel[inside, 1]]
+        return out
+
+    def entered_free_space(self, xy_px: np.ndarray) -> np.ndarray:
+        """(K,) bool: whether each world position (K, 2) lies where earlier rays saw free space
+        and no structure is near (the module docstring's two conditions)."""
+        cfg = self.config
+        pts = np.asarray(xy_px, dtype=np.float64).reshape(-1, 2)
+        out = np.zeros(pts.shape[0], dtype=bool)
+        if pts.shape[0] == 0:
+            return out
+        centre = self._cells(pts)
+        out = self._lookup(self._free, centre) >= cfg.min_free_scans
+        reach = int(math.ceil(cfg.structure_radius_px / cfg.cell_px))
+        offsets = np.array([(i, j) for i in range(-reach, reach + 1)
+                            for j in range(-reach, reach + 1)
+                            if math.hypot(i, j) * cfg.cell_px <= cfg.structure_radius_px + 1e-9])
+        for k in np.flatnonzero(out):
+            near = centre[k] + offsets
+            hits = self._lookup(self._hits, near)
+            seen = hits + self._lookup(self._free, near)
+            occupied = (hits >= cfg.min_hits) & (hits >= cfg.occupied_fraction * seen)
+            out[k] = not bool(occupied.any())
+        return out
