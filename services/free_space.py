@@ -97,10 +97,10 @@ class FreeSpaceGrid:
             return
         lo, hi = cells.min(axis=0), cells.max(axis=0) + 1
         if self._free.size:
-            lo = np.minimum(lo, self._origin)
-            hi = np.maximum(hi, self._origin + np.array(self._free.shape))
-            if (lo == self._origin).all() and (hi == self._origin + self._free.shape).all():
+            end = self._origin + np.array(self._free.shape)
+            if (lo >= self._origin).all() and (hi <= end).all():
                 return
+            lo, hi = np.minimum(lo, self._origin), np.maximum(hi, end)
         pad = 32  # cells of slack on each side, so a moving scanner grows the arrays rarely
         lo, hi = lo - pad, hi + pad
         shape = tuple(int(v) for v in hi - lo)
@@ -132,14 +132,13 @@ class FreeSpaceGrid:
         starts = np.repeat(np.cumsum(n) - n, n)
         t = (np.arange(total) - starts + 0.5) * step
         along = np.column_stack([pose.x + t * ca[ray], pose.y + t * sa[ray]])
-        free_cells = np.unique(self._cells(along), axis=0) if total else np.zeros((0, 2), int)
-        hit_cells = np.unique(self._cells(ends), axis=0)
+        free_cells, hit_cells = self._cells(along), self._cells(ends)
         self._grow(np.concatenate([free_cells, hit_cells]))
-        if free_cells.shape[0]:
-            f = free_cells - self._origin
-            self._free[f[:, 0], f[:, 1]] += 1
-        h = hit_cells - self._origin
-        self._hits[h[:, 0], h[:, 1]] += 1
+        for counts, cells in ((self._free, free_cells), (self._hits, hit_cells)):
+            rel = cells - self._origin
+            once = np.zeros(counts.size, dtype=bool)      # each cell once per scan
+            once[rel[:, 0] * counts.shape[1] + rel[:, 1]] = True
+            counts.reshape(-1)[once] += 1
 
     def _lookup(self, counts: np.ndarray, cells: np.ndarray) -> np.ndarray:
         if counts.size == 0:
