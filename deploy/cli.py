@@ -28,6 +28,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "status": ("deploy.cli", "status of every live service of a robot"),
     "train": ("deploy.cli", "regenerate a learned model from simulated experience"),
     "eval": ("deploy.evaluate", "score the methods against ground truth (design §7)"),
+    "fit": ("deploy.fit", "fit a number the code loads, on dev scenes only"),
     "bench": ("bench.cli", "measure compute cost, scaling and Zenoh latency"),
     "sta": ("services.classifiers.sta.train", "ask the STA network about one experience"),
     "swap": ("deploy.swap", "swap a running classifier for another, or reload its weights"),

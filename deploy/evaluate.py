@@ -35,6 +35,7 @@ from deploy.inprocess import avoidance_controller, run_scenario
 from deploy.results import FUSED, RunResult, default_order, eval_json, format_table
 from services.classifiers import registry
 from services.classifiers.base import Classifier
+from sim import suites
 from sim.scenario import Scenario, ScenarioError, load_scenario
 
 if TYPE_CHECKING:
@@ -44,8 +45,9 @@ ClassifierFactory = Callable[[], Classifier]
 FusionFactory = Callable[[], Any]
 """Returns a fresh ``services.fusion.core.Fusion``."""
 
-SUITES = ("paper", "rotation", "random")
-"""The suites of ``sim.suites`` (design §8 ``--suite NAME``)."""
+SUITES = suites.SUITES
+"""The suites of ``sim.suites`` (design §8 ``--suite NAME``; which are dev and which are
+reported: docs/evaluation.md)."""
 FUSION_RULES = ("majority", "evidence", "weighted", "any", "unanimous")
 """The vote rules of services.fusion.core (not imported here: it is only needed to run)."""
 
@@ -125,11 +127,10 @@ def _creator(name: str) -> ClassifierFactory:
 
 
 def suite_scenarios(name: str, count: int | None, seed: int | None) -> list[Scenario]:
-    """The scenarios of suite `name` (``sim.suites.get_suite``; count/seed for random only)."""
-    from sim.suites import get_suite
-
+    """The scenarios of suite `name` (``sim.suites.get_suite``; count/seed for the generated
+    suites only)."""
     try:
-        return get_suite(name, count, seed)
+        return suites.get_suite(name, count, seed)
     except ValueError as exc:  # ScenarioError is a ValueError too
         raise EvalError(f"--suite {name}: {exc}") from exc
 
@@ -259,8 +260,10 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         "--scenario", nargs="+", action="extend", type=Path, metavar="FILE",
         help="scenario TOML files instead of a suite",
     )
-    parser.add_argument("--count", type=int, help="number of scenarios (suite random)")
-    parser.add_argument("--seed", type=int, help="generator seed (suite random)")
+    parser.add_argument("--count", type=int,
+                        help="number of scenarios (generated suites: random, dev, families)")
+    parser.add_argument("--seed", type=int,
+                        help="generator seed (generated suites; seeds >= 1000 are dev data)")
     parser.add_argument(
         "--methods", type=_method_list, metavar="a,b,...",
         help="comma-separated methods (default: every registered classifier, plus fused)",

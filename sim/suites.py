@@ -7,6 +7,17 @@
 - ``random``: :func:`sim.generator.random_suite` with a count and a seed. The spec string
   ``"random:COUNT"`` or ``"random:COUNT:SEED"`` sets them inline, so a command line can pass
   one word.
+- ``dev``: the random generator with seeds >= :data:`DEV_MIN_SEED` (default
+  :data:`DEV_SEED`, :data:`DEV_COUNT` scenes). The only data any number may be fitted or
+  chosen on (docs/evaluation.md).
+- ``test``: random seeds 2 and 3 (100 scenes each), then ``paper`` and ``rotation``. Only
+  reported, never fitted or chosen on (docs/evaluation.md).
+- ``crossing``, ``long-edge``, ``turning``: the failure-class families of
+  :mod:`sim.families`, :data:`FAMILY_COUNT` scenes of seed :data:`FAMILY_SEED` by default
+  (reported); their seeds >= :data:`DEV_MIN_SEED` are dev data.
+
+Every suite but ``paper``, ``rotation`` and ``test`` takes a count and a seed, as arguments
+or inline (``"crossing:10:1000"``).
 """
 
 from __future__ import annotations
@@ -14,28 +25,51 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+from sim.families import FAMILIES, family_suite
 from sim.generator import random_suite
 from sim.scenario import Scenario, load_scenario
 
 __all__ = [
     "DEFAULT_RANDOM_COUNT",
     "DEFAULT_RANDOM_SEED",
+    "DEV_COUNT",
+    "DEV_MIN_SEED",
+    "DEV_SEED",
+    "FAMILY_COUNT",
+    "FAMILY_SEED",
     "SCENARIO_DIR",
     "SUITES",
+    "TEST_RANDOM",
     "get_suite",
+    "is_dev",
     "scenario_paths",
 ]
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 """Where the scenario files live (``paper/`` and ``rotation/`` below it)."""
-SUITES = ("paper", "rotation", "random")
+SUITES = ("paper", "rotation", "random", "dev", "test", *FAMILIES)
 """Every suite name :func:`get_suite` accepts."""
 DEFAULT_RANDOM_COUNT = 20
 """Scenarios in the ``random`` suite when no count is given (paper silent)."""
 DEFAULT_RANDOM_SEED = 0
 """Seed of the ``random`` suite when none is given."""
 
+DEV_MIN_SEED = 1000
+"""Generator seeds from this one up are dev data: the only data a number may be fitted or
+chosen on (docs/evaluation.md; decision: docs/decisions/held-out-protocol.md)."""
+DEV_SEED = 1000
+"""The ``dev`` suite's seed when none is given."""
+DEV_COUNT = 40
+"""The ``dev`` suite's size when no count is given."""
+TEST_RANDOM: tuple[tuple[int, int], ...] = ((100, 2), (100, 3))
+"""The random part of ``test``: (count, seed) pairs, reported only."""
+FAMILY_COUNT = 30
+"""Scenes of a failure-class family when no count is given."""
+FAMILY_SEED = 2
+"""A family's seed when none is given: its reported (test) scenes."""
+
 _FILE_SUITES = {"paper", "rotation"}
+_SEEDED = {"random", "dev", *FAMILIES}
 
 
 def _natural_key(path: Path) -> tuple[object, ...]:
@@ -53,34 +87,53 @@ def scenario_paths(name: str) -> list[Path]:
 
 def _parse_spec(spec: str, count: int | None, seed: int | None) -> tuple[str, int, int]:
     name, *args = spec.split(":")
-    if args and name != "random":
-        raise ValueError(f"suite: only 'random' takes ':COUNT[:SEED]', got {spec!r}")
+    if args and name not in _SEEDED:
+        raise ValueError(f"suite: only {sorted(_SEEDED)} take ':COUNT[:SEED]', got {spec!r}")
     if len(args) > 2 or not all(a.isdigit() for a in args):
-        raise ValueError(f"suite: expected 'random:COUNT' or 'random:COUNT:SEED', got {spec!r}")
+        raise ValueError(f"suite: expected '{name}:COUNT' or '{name}:COUNT:SEED', got {spec!r}")
+    default_count, default_seed = {"dev": (DEV_COUNT, DEV_SEED)}.get(
+        name, (FAMILY_COUNT, FAMILY_SEED) if name in FAMILIES
+        else (DEFAULT_RANDOM_COUNT, DEFAULT_RANDOM_SEED))
     if args and count is not None:
         raise ValueError(f"count: given both in {spec!r} and as an argument")
     if len(args) == 2 and seed is not None:
         raise ValueError(f"seed: given both in {spec!r} and as an argument")
-    n = int(args[0]) if args else (DEFAULT_RANDOM_COUNT if count is None else count)
-    s = int(args[1]) if len(args) == 2 else (DEFAULT_RANDOM_SEED if seed is None else seed)
+    n = int(args[0]) if args else (default_count if count is None else count)
+    s = int(args[1]) if len(args) == 2 else (default_seed if seed is None else seed)
     return name, n, s
 
 
-def get_suite(spec: str, count: int | None = None, seed: int | None = None) -> list[Scenario]:
-    """The scenarios of suite ``spec`` (a name from :data:`SUITES`, or ``random:COUNT[:SEED]``).
+def is_dev(spec: str, count: int | None = None, seed: int | None = None) -> bool:
+    """Whether suite ``spec`` (with ``count``/``seed``) is dev data, i.e. may be fitted on:
+    a seeded suite whose seed is at least :data:`DEV_MIN_SEED` (``dev`` always is)."""
+    name, _, s = _parse_spec(spec, count, seed)
+    return name in _SEEDED and s >= DEV_MIN_SEED
 
-    ``count`` and ``seed`` apply to ``random`` only; file-backed suites refuse them rather than
-    silently ignoring them.
+
+def get_suite(spec: str, count: int | None = None, seed: int | None = None) -> list[Scenario]:
+    """The scenarios of suite ``spec`` (a name from :data:`SUITES`, or ``NAME:COUNT[:SEED]``).
+
+    ``count`` and ``seed`` apply to the generated suites only; ``paper``, ``rotation`` and
+    ``test`` refuse them rather than silently ignoring them, and ``dev`` refuses a seed below
+    :data:`DEV_MIN_SEED` (that would not be dev data).
     """
     name, n, s = _parse_spec(spec, count, seed)
-    if name in _FILE_SUITES:
+    if name in _FILE_SUITES or name == "test":
         if count is not None or seed is not None:
-            raise ValueError(f"suite: {name!r} is a fixed set of files; count/seed do not apply")
+            raise ValueError(f"suite: {name!r} is a fixed set; count/seed do not apply")
+        if name == "test":
+            return [*(sc for c, sd in TEST_RANDOM for sc in random_suite(c, sd)),
+                    *get_suite("paper"), *get_suite("rotation")]
         return [load_scenario(path) for path in scenario_paths(name)]
-    if name == "random":
+    if name in _SEEDED:
         if n < 0:
             raise ValueError(f"count: must be >= 0, got {n}")
         if s < 0:
             raise ValueError(f"seed: must be >= 0, got {s}")
+        if name == "dev" and s < DEV_MIN_SEED:
+            raise ValueError(f"seed: dev seeds are >= {DEV_MIN_SEED}, got {s} "
+                             "(lower seeds are not dev data)")
+        if name in FAMILIES:
+            return family_suite(name, n, s)
         return random_suite(n, s)
     raise ValueError(f"suite: unknown suite {spec!r} (known: {', '.join(SUITES)})")

@@ -33,20 +33,25 @@ while turning, as its weight is under ``weighted``. The confidence is ``sigmoid(
 
 The evidence rule exists because the majority vote does worse than the ``kf`` baseline:
 STA's silence (it reports only dynamic objects, paper §2.1) says almost nothing, and CBA-I and
-CBA-II, sharing the clustering, err together. Its default table holds per-method likelihood
-ratios measured on procedural scenes: kf and MBA ``dynamic`` are strong (MBA is the least
-*sensitive* method, paper §3.2, but rarely wrong when it claims motion), STA ``dynamic`` is
-strong and its silence is 0, CBA ``dynamic`` adds little beyond what the other CBA says while
-their ``static`` is informative (paper §3.2 finds CBA-I the most reliable under rotation; here
-that shows as its static vote). Plugins get ``default_evidence`` (decision:
-docs/decisions/fusion-evidence-table.md). The other rules are unchanged and selectable at
-runtime.
+CBA-II, sharing the clustering, err together. Its default table is a joint logistic fit of
+the truth on the votes (so methods that err together are not counted twice), fitted on dev
+scenes only (``dynobs fit fusion --suite dev`` writes ``services/fusion/evidence.toml``,
+:mod:`services.fusion.fit`; docs/evaluation.md). As fitted: kf and MBA ``dynamic`` are the
+strongest (MBA is the least *sensitive* method, paper §3.2, but rarely wrong when it claims
+motion), STA's silence is 0 by construction, and the CBA methods' ``static`` is informative
+(paper §3.2 finds CBA-I the most reliable under rotation). Plugins get ``default_evidence``
+(decision: docs/decisions/fusion-evidence-table.md). The other rules are unchanged and
+selectable at runtime.
 """
 
 from __future__ import annotations
 
+import functools
+import math
+import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -54,6 +59,39 @@ import numpy as np
 from services import tracking
 from services.background import BackgroundConfig, BackgroundModel
 from services.types import Detection, Label, PoseEstimate, ScanData
+
+EVIDENCE_FILE = Path(__file__).resolve().with_name("evidence.toml")
+"""The evidence rule's fitted table, written by ``dynobs fit fusion --suite dev``
+(``deploy/fit.py``, ``services/fusion/fit.py``) and read by :func:`fitted_evidence`."""
+
+
+def load_evidence(path: Path) -> tuple[dict[str, tuple[float, float]], float]:
+    """The ``[evidence]`` table of `path`: per method (dynamic, static) log-likelihood
+    ratios, and the bias; ValueError naming the file and the field if it is broken."""
+    try:
+        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+        section = doc["evidence"]
+        bias = section["bias"]
+        methods = section["methods"]
+        if not isinstance(bias, int | float) or not isinstance(methods, dict):
+            raise TypeError("evidence.bias must be a number, evidence.methods a table")
+        table: dict[str, tuple[float, float]] = {}
+        for name, pair in methods.items():
+            if (not isinstance(pair, list) or len(pair) != 2
+                    or not all(isinstance(v, int | float) and math.isfinite(v) for v in pair)):
+                raise TypeError(f"evidence.methods.{name} must be [dynamic, static] numbers")
+            table[name] = (float(pair[0]), float(pair[1]))
+    except (OSError, tomllib.TOMLDecodeError, KeyError, TypeError) as exc:
+        detail = f"missing {exc}" if isinstance(exc, KeyError) else str(exc)
+        raise ValueError(f"{path}: not a fusion evidence table: {detail}") from None
+    return table, float(bias)
+
+
+@functools.cache
+def fitted_evidence() -> tuple[dict[str, tuple[float, float]], float]:
+    """The shipped table (:data:`EVIDENCE_FILE`), read once per process."""
+    return load_evidence(EVIDENCE_FILE)
+
 
 VoteRule = Literal["evidence", "majority", "weighted", "any", "unanimous"]
 VOTE_RULES: tuple[VoteRule, ...] = ("evidence", "majority", "weighted", "any", "unanimous")
@@ -80,22 +118,17 @@ class FusionConfig:
     rotation_weight_factor: float = 0.3
     """Multiplier on a rotation-sensitive method's weight while rotating."""
     evidence: Mapping[str, tuple[float, float]] = field(
-        default_factory=lambda: {
-            "sta": (2.0, 0.0),
-            "mba": (1.5, -0.4),
-            "cba1": (0.2, -0.8),
-            "cba2": (0.0, -1.0),
-            "kf": (2.0, -1.0),
-        }
+        default_factory=lambda: dict(fitted_evidence()[0])
     )
     """Evidence rule: per method, the log-likelihood ratio (dynamic : static) that a
-    ``dynamic`` and a ``static`` report carry; silence carries 0 (decision:
-    docs/decisions/fusion-evidence-table.md). The second entry of a dynamic-only method is what
-    its silence carries."""
+    ``dynamic`` and a ``static`` report carry; silence carries 0. The second entry of a
+    dynamic-only method is what its silence carries. Default: the table fitted on the dev
+    suite, ``services/fusion/evidence.toml`` (decision: docs/decisions/fusion-evidence-table.md)."""
     default_evidence: tuple[float, float] = (1.0, -1.0)
     """Evidence of a method not listed in ``evidence`` (a plugin): a symmetric, moderate vote."""
-    evidence_bias: float = -0.5
-    """Evidence rule: prior log-odds of a candidate being dynamic, added once per sample."""
+    evidence_bias: float = field(default_factory=lambda: fitted_evidence()[1])
+    """Evidence rule: prior log-odds of a candidate being dynamic, added once per sample
+    (fitted with the table, ``evidence.toml``)."""
     evidence_decay: float = 0.7
     """Evidence rule: factor on a track's accumulated log-odds per sample (memory ~3 samples)."""
     evidence_cap: float = 4.0

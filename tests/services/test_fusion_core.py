@@ -10,7 +10,11 @@ import pytest
 from services.fusion.core import Fusion, FusionConfig, associate, log_odds, vote
 from services.types import Detection, Label
 
-EVIDENCE = FusionConfig(vote_rule="evidence")
+HAND_TABLE = {"sta": (2.0, 0.0), "mba": (1.5, -0.4), "cba1": (0.2, -0.8), "cba2": (0.0, -1.0),
+              "kf": (2.0, -1.0)}
+"""A fixed table for the tests of the evidence rule's mechanics (the first, hand-made one):
+the shipped table is fitted on dev (services/fusion/evidence.toml) and may change."""
+EVIDENCE = FusionConfig(vote_rule="evidence", evidence=HAND_TABLE, evidence_bias=-0.5)
 
 
 def det(x: float, y: float, label: str = "dynamic") -> Detection:
@@ -132,7 +136,7 @@ def test_evidence_one_dissent_does_not_flip_a_dynamic_track() -> None:
 
 
 def test_evidence_silence_of_sta_adds_nothing_and_cba_agreement_alone_is_not_motion() -> None:
-    cfg = FusionConfig()
+    cfg = EVIDENCE
     assert log_odds({"sta": "static"}, cfg.evidence, cfg.evidence_bias) == cfg.evidence_bias
     # Both CBA methods claim motion, kf and MBA see a static object: the measured FP pattern.
     votes: dict[str, Label] = {
@@ -176,7 +180,7 @@ def test_evidence_accumulates_over_a_track() -> None:
         assert w[0].label == "static"
         assert s[0].label == "dynamic"
     # 1.5 per sample with decay 0.7 would settle at 5; the cap holds it at 4.
-    cap = FusionConfig().evidence_cap
+    cap = EVIDENCE.evidence_cap
     assert s[0].confidence == pytest.approx(1 / (1 + math.exp(-cap)))
 
 

@@ -358,7 +358,8 @@ def test_rotation_scene_turns_a_lot_among_static_and_dynamic(path: Path) -> None
 
 
 def test_suites() -> None:
-    assert SUITES == ("paper", "rotation", "random")
+    assert SUITES == ("paper", "rotation", "random", "dev", "test", "crossing", "long-edge",
+                      "turning")
     assert [sc.name for sc in get_suite("paper")] == [p.stem for p in scenario_paths("paper")]
     assert len(get_suite("rotation")) == len(scenario_paths("rotation"))
     assert get_suite("random:3:5") == get_suite("random", count=3, seed=5)

@@ -1,0 +1,126 @@
+"""``dynobs fit fusion``: fit the fusion evidence table on dev scenes and write the shipped file.
+
+Held-out protocol (docs/evaluation.md): a number may be fitted on dev data only, so the
+command refuses any suite that is not dev (``sim.suites.is_dev``: ``dev``, or a generated
+suite with a seed >= 1000). Every scene runs in process (:func:`deploy.inprocess.run_scenario`)
+open loop, with every default classifier and a fusion whose inputs are recorded: the reports
+of the methods do not depend on fusion's table then, so the fit is not chasing itself. The
+table comes from :func:`services.fusion.fit.fit_evidence`, rounded, and is written as TOML to
+``--out`` (default ``services/fusion/evidence.toml``, the file fusion loads).
+
+``tests/eval/test_fit.py`` reruns the shipped command (:data:`SHIPPED_ARGS`) and compares
+its output with the shipped file byte for byte.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+SHIPPED_ARGS = ("fusion", "--suite", "dev", "--count", "12")
+"""The arguments of ``dynobs fit`` that wrote the shipped ``evidence.toml``: 12 dev scenes
+keep its rerun in the test near a minute (decision: docs/decisions/fusion-evidence-table.md)."""
+
+
+FIT_METHODS = ("sta", "mba", "cba1", "cba2", "kf")
+"""The methods the table is fitted for (the shipped ones; a plugin gets ``default_evidence``)."""
+
+
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Register ``fit`` (with its one model, ``fusion``) on the ``dynobs`` subparsers."""
+    parser: argparse.ArgumentParser = subparsers.add_parser(
+        "fit", help="fit a number the code loads, on dev scenes only",
+        description=__doc__.split("\n\n")[0] if __doc__ else None)
+    sub = parser.add_subparsers(dest="what", metavar="WHAT", required=True)
+    fusion = sub.add_parser("fusion", help="the fusion evidence table (services/fusion/"
+                            "evidence.toml)")
+    fusion.add_argument("--suite", default="dev",
+                        help="a dev suite: dev, or a generated suite with --seed >= 1000")
+    fusion.add_argument("--count", type=int, default=None, help="scenes (default the suite's)")
+    fusion.add_argument("--seed", type=int, default=None, help="generator seed (>= 1000)")
+    fusion.add_argument("--out", type=Path, default=None,
+                        help="where to write the table (default the shipped file)")
+    fusion.set_defaults(func=run_fusion)
+    return parser
+
+
+def _recording_fusion() -> Any:
+    """A real Fusion that also keeps what it was fed each sample: (reports, omega_rad)."""
+    from services.fusion.core import Fusion
+
+    class RecordingFusion(Fusion):
+        def __init__(self) -> None:
+            super().__init__()
+            self.fed: list[tuple[dict[str, tuple[Any, ...]], float]] = []
+
+        def update(self, reports: Mapping[str, Sequence[Any]], omega_rad: float = 0.0,
+                   **kwargs: Any) -> Any:
+            self.fed.append(({m: tuple(d) for m, d in reports.items()}, omega_rad))
+            return super().update(reports, omega_rad, **kwargs)
+
+    return RecordingFusion()
+
+
+def collect(scenarios: Sequence[Any], methods: Sequence[str]) -> list[Any]:
+    """Every sample of `scenarios` as :class:`services.fusion.fit.FitSample`, open loop."""
+    from tqdm import tqdm
+
+    from deploy.inprocess import run_scenario
+    from services.classifiers import registry
+    from services.fusion.fit import FitSample
+
+    samples = []
+    for scenario in tqdm(scenarios, desc="fit", unit="scenario", file=sys.stderr,
+                         disable=None):
+        fusion = _recording_fusion()
+        result = run_scenario(scenario, [registry.create(m) for m in methods], fusion=fusion)
+        for (reports, omega), frame in zip(fusion.fed, result.frames, strict=True):
+            samples.append(FitSample(reports=reports, omega_rad=omega, frame=frame))
+    return samples
+
+
+def table_toml(fit: Any, command: str, scenes: int) -> str:
+    """The evidence file's text (fixed order and rounding: the same fit gives the same bytes)."""
+    lines = [
+        "# The evidence rule's table (services/fusion/core.py), fitted on dev scenes only.",
+        f"# Written by `{command}` (deploy/fit.py); do not edit by hand.",
+        f"# {scenes} scenes, {fit.candidates} fused candidates ({fit.dynamic} dynamic), "
+        f"mean log-loss {fit.log_loss:.4f}.",
+        "[evidence]",
+        f"bias = {fit.bias:.2f}",
+        "",
+        "[evidence.methods]",
+    ]
+    lines += [f"{m} = [{d:.2f}, {s:.2f}]" for m, (d, s) in fit.evidence.items()]
+    return "\n".join(lines) + "\n"
+
+
+def run_fusion(args: argparse.Namespace) -> int:
+    """Carry out ``dynobs fit fusion``; exit 2 for a suite that is not dev."""
+    from services.fusion.core import EVIDENCE_FILE
+    from services.fusion.fit import fit_evidence
+    from sim.suites import get_suite, is_dev
+
+    try:
+        if not is_dev(args.suite, args.count, args.seed):
+            raise ValueError(f"{args.suite!r} (seed {args.seed}) is not dev data: fit only on "
+                             "dev (docs/evaluation.md)")
+        scenarios = get_suite(args.suite, args.count, args.seed)
+        if not scenarios:
+            raise ValueError("no scenes to fit on")
+    except ValueError as exc:
+        print(f"dynobs fit fusion: --suite: {exc}", file=sys.stderr)
+        return 2
+    methods = list(FIT_METHODS)
+    fit = fit_evidence(collect(scenarios, methods), methods)
+    parts = ["dynobs fit fusion", "--suite", args.suite]
+    parts += [] if args.count is None else ["--count", str(args.count)]
+    parts += [] if args.seed is None else ["--seed", str(args.seed)]
+    text = table_toml(fit, " ".join(parts), len(scenarios))
+    out = args.out if args.out is not None else EVIDENCE_FILE
+    out.write_text(text, encoding="utf-8")
+    print(text, end="")
+    return 0

@@ -1,0 +1,134 @@
+"""Fit the evidence rule's table (services/fusion/core.py) from recorded per-method reports.
+
+The evidence rule is naive Bayes over the methods (core module docstring): a candidate's
+log-odds of being dynamic is ``bias + sum_m evidence[m][vote_m]``, a silent method adding 0.
+That is a logistic model with, per method, one indicator for a ``dynamic`` and one for a
+``static`` vote; this module fits it by maximum likelihood on candidates built exactly as
+fusion builds them (:func:`services.fusion.core.associate`, a dynamic-only method's silence a
+``static`` vote, a rotation-sensitive method's ratios scaled by ``rotation_weight_factor``
+while |omega| exceeds ``rotation_threshold_rad``). The joint fit (not one likelihood ratio per
+method) accounts for methods that err together, as CBA-I and CBA-II do (shared clustering).
+
+A candidate's truth is the label of the true object whose boundary is nearest its centre
+(design §7's 15 px gate, ``association_gate_px``), ``static`` when none is that near (a
+dynamic claim there is a false alarm). Constraints and conventions: a ``dynamic`` vote
+carries >= 0 and a ``static`` one <= 0 (FusionConfig's own check); a dynamic-only method's
+silence carries 0 (its silence and its report always sum to one, so with the bias the
+silence is not identifiable; paper §2.1: STA reports only dynamic objects); a small L2
+penalty (``l2``) keeps a rarely seen vote finite. Everything is rounded to ``DECIMALS``
+places, so the written table is the same on every run and machine the optimiser agrees to
+that precision on (decision: docs/decisions/fusion-evidence-table.md).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import minimize
+
+from services.fusion.core import FusionConfig, associate
+from services.types import Detection
+from sim.scoring import TruthFrame
+
+__all__ = ["DECIMALS", "EvidenceFit", "FitSample", "candidate_rows", "fit_evidence"]
+
+DECIMALS = 2
+"""Places the fitted log-likelihood ratios are rounded to."""
+
+
+@dataclass(frozen=True)
+class FitSample:
+    """One sample's inputs to fusion and its ground truth."""
+
+    reports: Mapping[str, Sequence[Detection]]
+    """Exactly the methods that answered, with the objects each reported."""
+    omega_rad: float
+    """The estimated turn rate fusion is fed (the map builder's, never the truth)."""
+    frame: TruthFrame
+
+
+@dataclass(frozen=True)
+class EvidenceFit:
+    """The fitted table and what it was fitted on."""
+
+    evidence: dict[str, tuple[float, float]]
+    bias: float
+    candidates: int
+    dynamic: int
+    log_loss: float
+    """Mean negative log-likelihood of the rounded table on the candidates."""
+
+
+def _truth_dynamic(frame: TruthFrame, center: np.ndarray, gate_px: float) -> bool:
+    best, best_d = None, math.inf
+    for obj in frame.objects:
+        d = obj.distance_px((float(center[0]), float(center[1])))
+        if d < best_d:
+            best, best_d = obj, d
+    return best is not None and best_d <= gate_px and best.dynamic
+
+
+def candidate_rows(samples: Sequence[FitSample], methods: Sequence[str],
+                   config: FusionConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 2M) design matrix (per method: dynamic vote, static vote, scaled while turning)
+    and (N,) truth (1 = dynamic) of every fused candidate of `samples`."""
+    index = {m: i for i, m in enumerate(methods)}
+    rows: list[np.ndarray] = []
+    truth: list[float] = []
+    for s in samples:
+        rotating = abs(s.omega_rad) > config.rotation_threshold_rad
+        answered = sorted(s.reports)
+        for center, members in associate(s.reports, config.association_gate_px):
+            x = np.zeros(2 * len(methods))
+            votes = {m: d.label for m, d in members.items()}
+            for m in answered:
+                if m not in votes and m in config.dynamic_only:
+                    votes[m] = "static"
+            for m, label in votes.items():
+                scale = (config.rotation_weight_factor
+                         if rotating and m in config.rotation_sensitive else 1.0)
+                x[2 * index[m] + (0 if label == "dynamic" else 1)] = scale
+            rows.append(x)
+            truth.append(1.0 if _truth_dynamic(s.frame, center, config.association_gate_px)
+                         else 0.0)
+    width = 2 * len(methods)
+    return (np.array(rows).reshape(-1, width), np.array(truth))
+
+
+def _loss(theta: np.ndarray, X: np.ndarray, y: np.ndarray, l2: float
+          ) -> tuple[float, np.ndarray]:
+    z = theta[0] + X @ theta[1:]
+    # log(1 + e^z) - y z, stably; its gradient is sigmoid(z) - y.
+    nll = np.logaddexp(0.0, z) - y * z
+    p = 1.0 / (1.0 + np.exp(-z))
+    n = len(y)
+    grad = np.concatenate([[np.sum(p - y)], X.T @ (p - y)]) / n
+    grad[1:] += 2.0 * l2 * theta[1:]
+    return float(np.mean(nll) + l2 * np.sum(theta[1:] ** 2)), grad
+
+
+def fit_evidence(samples: Sequence[FitSample], methods: Sequence[str],
+                 config: FusionConfig | None = None, l2: float = 1e-4) -> EvidenceFit:
+    """The maximum-likelihood table for `methods` on `samples` (see the module docstring)."""
+    cfg = config or FusionConfig()
+    X, y = candidate_rows(samples, methods, cfg)
+    if len(y) == 0 or y.min() == y.max():
+        raise ValueError(f"fit: need candidates of both labels, got {len(y)} candidates of "
+                         f"which {int(y.sum())} dynamic")
+    bounds: list[tuple[float | None, float | None]] = [(None, None)]
+    for m in methods:
+        bounds.append((0.0, None))
+        bounds.append((0.0, 0.0) if m in cfg.dynamic_only else (None, 0.0))
+    theta0 = np.zeros(1 + X.shape[1])
+    result = minimize(_loss, theta0, args=(X, y, l2), jac=True, method="L-BFGS-B",
+                      bounds=bounds, options={"maxiter": 10_000, "gtol": 1e-10,
+                                              "ftol": 1e-14})
+    theta = np.round(result.x, DECIMALS) + 0.0  # + 0.0 turns -0.0 into 0.0
+    evidence = {m: (float(theta[1 + 2 * i]), float(theta[2 + 2 * i]))
+                for i, m in enumerate(methods)}
+    loss, _ = _loss(theta, X, y, 0.0)
+    return EvidenceFit(evidence=evidence, bias=float(theta[0]), candidates=len(y),
+                       dynamic=int(y.sum()), log_loss=round(loss, 4))

@@ -1,0 +1,80 @@
+"""``dynobs fit fusion``: the shipped evidence table is what the command writes on dev.
+
+The held-out protocol (docs/evaluation.md): the table fusion loads is fitted on dev scenes
+only, by a command; rerunning the command with the shipped arguments reproduces the file.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from deploy.cli import main
+from deploy.fit import SHIPPED_ARGS
+from services.fusion.core import EVIDENCE_FILE, FusionConfig, fitted_evidence, load_evidence
+from services.fusion.fit import FitSample, fit_evidence
+from services.types import Detection, Label
+from sim.scoring import TruthFrame, TruthObject
+
+
+def test_the_shipped_table_is_what_the_shipped_command_writes(tmp_path: Path) -> None:
+    out = tmp_path / "evidence.toml"
+    assert main(["fit", *SHIPPED_ARGS, "--out", str(out)]) == 0
+    assert out.read_text(encoding="utf-8") == EVIDENCE_FILE.read_text(encoding="utf-8")
+    table, bias = load_evidence(out)
+    assert (table, bias) == fitted_evidence()
+    cfg = FusionConfig()
+    assert dict(cfg.evidence) == table and cfg.evidence_bias == bias
+    assert "`dynobs fit " + " ".join(SHIPPED_ARGS) + "`" in out.read_text(encoding="utf-8")
+
+
+@pytest.mark.parametrize(
+    "suite", [["--suite", "random", "--seed", "2"], ["--suite", "test"], ["--suite", "paper"],
+              ["--suite", "crossing"], ["--suite", "random:5:999"], ["--suite", "dev",
+                                                                     "--seed", "3"]])
+def test_fitting_refuses_data_that_is_not_dev(suite: list[str], tmp_path: Path,
+                                              capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "evidence.toml"
+    assert main(["fit", "fusion", *suite, "--out", str(out)]) == 2
+    assert "--suite" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def det(x: float, label: Label) -> Detection:
+    return Detection(center=(x, 0.0), label=label, confidence=1.0)
+
+
+def synthetic(n: int) -> list[FitSample]:
+    """A walker at x=0 and a box at x=100: 'good' is always right, 'noisy' random."""
+    rng = np.random.default_rng(0)
+    objects = (TruthObject("w", True, circle=(0.0, 0.0, 3.0)),
+               TruthObject("b", False, circle=(100.0, 0.0, 3.0)))
+    samples = []
+    for t in range(n):
+        frame = TruthFrame(t, objects, frozenset({"w", "b"}), 0.0)
+        noisy: list[Detection] = [det(0.0, "dynamic" if rng.random() < 0.5 else "static"),
+                                  det(100.0, "dynamic" if rng.random() < 0.5 else "static")]
+        reports = {"good": [det(0.0, "dynamic"), det(100.0, "static")], "noisy": noisy}
+        samples.append(FitSample(reports=reports, omega_rad=0.0, frame=frame))
+    return samples
+
+
+def test_the_fit_reads_reliability_and_keeps_the_signs() -> None:
+    fit = fit_evidence(synthetic(200), ["good", "noisy"])
+    good, noisy = fit.evidence["good"], fit.evidence["noisy"]
+    assert good[0] > 2.0 and good[1] < -2.0  # always right: strong both ways
+    assert abs(noisy[0]) < 0.5 and abs(noisy[1]) < 0.5  # a coin: next to nothing
+    assert fit.candidates == 400 and fit.dynamic == 200
+    assert fit == fit_evidence(synthetic(200), ["good", "noisy"])
+    assert all(v == round(v, 2) for pair in fit.evidence.values() for v in pair)
+
+
+def test_a_broken_table_file_is_named(tmp_path: Path) -> None:
+    bad = tmp_path / "evidence.toml"
+    for text in ("[evidence]\nbias = -1\n", "[evidence]\nbias = 'x'\n[evidence.methods]\n",
+                 "[evidence]\nbias = 0\n[evidence.methods]\nkf = [1]\n", "not toml ="):
+        bad.write_text(text, encoding="utf-8")
+        with pytest.raises(ValueError, match="not a fusion evidence table"):
+            load_evidence(bad)
