@@ -44,6 +44,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     fusion.add_argument("--out", type=Path, default=None,
                         help="where to write the table (default the shipped file)")
     fusion.set_defaults(func=run_fusion)
+    from deploy import fit_cba
+
+    fit_cba.add_parser(sub)
     return parser
 
 
