@@ -42,6 +42,8 @@ class ClusterRecord:
     """What the threshold choices read of one reported CBA-I cluster."""
 
     dynamic: bool
+    several_owners: bool
+    """More than one truth object owns vectors of the cluster (a mixture)."""
     rule: str
     major_std_px: float
     speed_px: float
@@ -56,6 +58,9 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--suite", default="dev", help="a dev suite (see dynobs fit fusion)")
     p.add_argument("--count", type=int, default=None)
     p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--f1", metavar="SPEED,RATIO,STILL", action="append", default=[],
+                   help="instead: F1 of cba1 and cba2 with these pemd_min_speed_px_per_sample,"
+                   " pemd_max_scatter_ratio and still_max_scatter_px (repeatable)")
     p.set_defaults(func=run_cba)
 
 
@@ -98,7 +103,8 @@ def records(scenario: Any, first_seq: int = 5) -> list[ClusterRecord]:
             several = subdivides(xy[idx], t[idx], beams[idx], cfg.decouple_link_px, origin,
                                  cfg.decouple_link_rad)
             out.append(ClusterRecord(
-                dynamic=moving.get(owner, False), rule=r.rule,
+                dynamic=moving.get(owner, False), several_owners=len(set(ids)) > 1,
+                rule=r.rule,
                 major_std_px=float(math.sqrt(r.stats.eigvals_px2[0])), speed_px=speed,
                 scatter_px=scatter, line_scatter_px=line_scatter_px(scatter, t[idx]),
                 several=several))
@@ -114,6 +120,55 @@ def still_table(recs: list[ClusterRecord]) -> list[tuple[float, int, int]]:
             and r.speed_px < cfg.min_speed_px_per_sample]
     return [(b, sum(1 for r in slow if not r.dynamic and r.scatter_px <= b),
              sum(1 for r in slow if r.dynamic and r.scatter_px <= b)) for b in STILL_GRID]
+
+
+def scatter_medians(recs: list[ClusterRecord]) -> list[tuple[str, float, int]]:
+    """Median centroid scatter of slow, shaped clusters: static single-owner ones, dynamic
+    ones, and mixtures (several owners, or several objects at one instant)."""
+    import statistics
+
+    from services.classifiers.cba.classify import ClassifyConfig
+
+    cfg = ClassifyConfig()
+    slow = [r for r in recs if r.major_std_px >= cfg.min_shape_std_px
+            and r.speed_px < cfg.min_speed_px_per_sample]
+    groups = {
+        "static": [r.scatter_px for r in slow if not r.dynamic and not r.several_owners],
+        "dynamic": [r.scatter_px for r in slow if r.dynamic and not r.several_owners],
+        "mixtures": [r.scatter_px for r in slow if r.several_owners or r.several],
+    }
+    return [(k, statistics.median(v) if v else math.nan, len(v)) for k, v in groups.items()]
+
+
+def cba_f1(scenarios: Any, text: str) -> dict[str, float]:
+    """Pooled F1 (design §7, in process, open loop) of cba1 and cba2 with the settings
+    ``SPEED,RATIO,STILL``."""
+    import dataclasses
+
+    from deploy.inprocess import run_scenario
+    from services.classifiers.cba.classifier import (
+        Cba1Classifier,
+        Cba1Config,
+        Cba2Classifier,
+        Cba2Config,
+    )
+    from sim.scoring import pool
+
+    speed, ratio, still = (float(v) for v in text.split(","))
+
+    def tuned(cfg: Any) -> Any:
+        classify = dataclasses.replace(cfg.classify, pemd_min_speed_px_per_sample=speed,
+                                       pemd_max_scatter_ratio=ratio,
+                                       still_max_scatter_px=still)
+        return dataclasses.replace(cfg, classify=classify)
+
+    scores: dict[str, list[Any]] = {"cba1": [], "cba2": []}
+    for sc in scenarios:
+        result = run_scenario(sc, [Cba1Classifier(tuned(Cba1Config())),
+                                   Cba2Classifier(tuned(Cba2Config()))])
+        for m, score in result.score().items():
+            scores[m].append(score)
+    return {m: pool(v).overall.f1 for m, v in scores.items()}
 
 
 def pemd_table(recs: list[ClusterRecord]) -> list[tuple[float, float, int, int]]:
@@ -138,6 +193,11 @@ def run_cba(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"dynobs fit cba: --suite: {exc}", file=sys.stderr)
         return 2
+    if args.f1:
+        for text in args.f1:
+            print(f"{text}: " + "  ".join(f"{m} F1 {f:.3f}"
+                                          for m, f in cba_f1(scenarios, text).items()))
+        return 0
     recs = [r for sc in scenarios for r in records(sc)]
     fired = [r for r in recs if r.rule in ("pemd", "unsteady") and not r.several]
     print(f"{len(scenarios)} scenes, {len(recs)} CBA-I clusters")
@@ -145,7 +205,8 @@ def run_cba(args: argparse.Namespace) -> int:
     still = still_table(recs)
     for b, s, d in still:
         print(f"  {b:4.1f} px  {s:6d}  {d:6d}")
-    print(f"  pick: {max(still, key=lambda row: (row[1] - row[2], -row[0]))[0]}")
+    print("median centroid scatter of slow clusters with a shape (px): " + ", ".join(
+        f"{name} {median:.2f} (n={n})" for name, median, n in scatter_medians(recs)))
     right = sum(r.dynamic for r in fired)
     print(f"PEMD fired: {right} right, {len(fired) - right} wrong; kept by (speed, ratio):")
     pemd = pemd_table(recs)

@@ -78,3 +78,14 @@ def test_a_broken_table_file_is_named(tmp_path: Path) -> None:
         bad.write_text(text, encoding="utf-8")
         with pytest.raises(ValueError, match="not a fusion evidence table"):
             load_evidence(bad)
+
+
+def test_fit_cba_prints_the_threshold_figures_on_dev_only(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["fit", "cba", "--suite", "random", "--count", "1", "--seed", "2"]) == 2
+    assert "not dev data" in capsys.readouterr().err
+    assert main(["fit", "cba", "--suite", "dev", "--count", "1"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("1 scenes, ")
+    for bound in ("3.5 px", "PEMD fired", "pick: speed", "median centroid scatter"):
+        assert bound in out
