@@ -20,8 +20,10 @@ profile sets without opening a session.
 
 Every profile turns multicast scouting off: services find each other only through the
 endpoints they are given, so two test runs on one host (or two teams on one LAN) never meet
-by accident. The lease is short so that a dead process is noticed within ~2 s (the default
-10 s would keep a crashed service's liveliness token and routes alive for that long).
+by accident. Every profile caps the size of a message a link reassembles at just above the
+protocol's largest payload (:data:`RX_MAX_MESSAGE_BYTES`; Zenoh's default is 1 GiB). The
+lease is short so that a dead process is noticed within ~2 s (the default 10 s would keep a
+crashed service's liveliness token and routes alive for that long).
 """
 
 from __future__ import annotations
@@ -31,6 +33,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
+
+from protocol.codec import MAX_MESSAGE_BYTES
 
 DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
 """Where ``dynobs run`` listens and where nodes connect unless told otherwise."""
@@ -62,6 +66,17 @@ RUN_ID_ENV = "DYNOBS_RUN_ID"
 ``dynobs run`` or ``dynobs launch`` host that started it (:func:`new_run_id`). The service
 joins only that router and exits when it is gone for longer than :data:`ROUTER_GRACE_S`
 (services/run_guard.py)."""
+
+RX_MARGIN_BYTES = 64 * 1024
+"""What a Zenoh message may carry beyond our payload (key expression, timestamp, encoding,
+QoS and fragment headers: well under 1 KiB on our keys) (docs/decisions/rx-max-message-size.md)."""
+RX_MAX_MESSAGE_BYTES = MAX_MESSAGE_BYTES + RX_MARGIN_BYTES
+"""``transport/link/rx/max_message_size`` of every session: the largest Zenoh message
+(after defragmentation) a link accepts. Zenoh's default is 1 GiB; ours is the protocol's
+largest valid payload (:data:`protocol.MAX_MESSAGE_BYTES`) plus :data:`RX_MARGIN_BYTES`. A
+larger message is dropped by the first of our sessions it reaches (the router, for a client
+that is not ours), before it is reassembled, and the link it came on stays open
+(tests/transport/test_rx_limit.py)."""
 
 ROUTER_GRACE_S = 5.0
 """How long a service waits for its run's router to come back before it exits
@@ -97,6 +112,8 @@ _COMMON: dict[str, Any] = {
     "scouting/gossip/enabled": False,
     "transport/link/tx/lease": DEFAULT_LEASE_MS,
     "transport/link/tx/keep_alive": 4,
+    # Nothing longer than the protocol's largest message is reassembled (RX_MAX_MESSAGE_BYTES).
+    "transport/link/rx/max_message_size": RX_MAX_MESSAGE_BYTES,
     # Stamps on every sample let `dynobs echo` and the benchmarks read the send time.
     "timestamping/enabled": True,
 }
