@@ -241,10 +241,15 @@ class SeqJoiner(Generic[T]):
     :meth:`Node.watch_source`). After an announcement the next part with seq 0, or beyond
     the window, starts the new run: what was pending is discarded, not counted as dropped,
     and :attr:`restarts` goes up. An unannounced seq 0 is just late.
+
+    Before the first completed sample the window is measured from :attr:`start_seq`, the
+    stream's position when this stage joined (:meth:`Node.stream_start_seq`: the source's
+    next seq, or 0 before the source has published): a far-ahead seq is rejected then too,
+    never adopted as the stream's start (docs/decisions/seq-window.md).
     """
 
     def __init__(self, needed: Collection[str], max_pending: int = 64,
-                 window: int = SEQ_WINDOW) -> None:
+                 window: int = SEQ_WINDOW, start_seq: int = 0) -> None:
         if not needed:
             raise ValueError("needed: at least one part is required")
         if max_pending <= 0:
@@ -257,6 +262,8 @@ class SeqJoiner(Generic[T]):
         self.dropped = 0
         self.restarts = 0
         self.last_seq: int | None = None
+        self.start_seq = start_seq
+        """Where the window starts while no sample is complete yet (the class doc)."""
         self.late: dict[str, int] = dict.fromkeys(sorted(self.needed), 0)
         self.lost: dict[str, int] = dict.fromkeys(sorted(self.needed), 0)
         self.ahead: dict[str, int] = dict.fromkeys(sorted(self.needed), 0)
@@ -285,6 +292,7 @@ class SeqJoiner(Generic[T]):
         if self.starts_new_run(seq):
             self._pending.clear()
             self.last_seq = None
+            self.start_seq = seq  # the announced new run starts here
             self._announced = False
             self.restarts += 1
         if self.last_seq is not None and seq <= self.last_seq:
@@ -292,7 +300,7 @@ class SeqJoiner(Generic[T]):
             self.dropped += 1
             self.late[part] += 1
             return None
-        if self.last_seq is not None and seq > self.last_seq + self.window:
+        if seq > self.window_end:
             self.ahead[part] += 1
             return None
         parts = self._pending.setdefault(seq, {})
@@ -308,6 +316,12 @@ class SeqJoiner(Generic[T]):
             self._announced = False  # announced before any sample: nothing to reset
         self.last_seq = seq
         return seq, parts
+
+    @property
+    def window_end(self) -> int:
+        """The highest seq taken now: ``window`` beyond the last completed seq, or beyond
+        :attr:`start_seq` before the first."""
+        return (self.start_seq if self.last_seq is None else self.last_seq) + self.window
 
     @property
     def pending(self) -> int:
@@ -621,6 +635,22 @@ class Node:
         sub = self.session.liveliness().declare_subscriber(
             keys.alive(service, self.robot), on_sample, history=False)
         self._declared.append(sub)
+
+    def stream_start_seq(self, service: str = SOURCE_SERVICE, timeout_s: float = 2.0) -> int:
+        """The seq the source (``admin/{service}/status``, its ``published_samples``) will
+        publish next: where a stage that joins now starts its seq window
+        (:attr:`SeqJoiner.start_seq`). 0 when the source has not answered (not up yet: its
+        first seq is 0) or has published nothing. Call it before :meth:`announce`."""
+        from transport.session import query_json
+
+        key = keys.admin(service, robot=self.robot)
+        try:
+            st = query_json(self.session, key, timeout_s).get(key)
+        except zenoh.ZError as exc:
+            self.record_error(f"cannot read {service}'s status: {exc}", key="stream_start")
+            return 0
+        seq = st.get("published_samples") if isinstance(st, dict) else None
+        return seq if isinstance(seq, int) and not isinstance(seq, bool) and seq >= 0 else 0
 
     def receive(self, timeout_s: float = 0.5) -> Received[Any] | None:
         """The next valid message on any subscription, or None on timeout or stop.

@@ -235,6 +235,7 @@ class _Attachment:
                     keys.admin(self.method, what, robot))
             node.set_status(process=self._process, swaps=swaps, incomplete=0, resets=0)
             node.watch_source(self.joiner.announce_restart)
+            self.joiner.start_seq = node.stream_start_seq()  # the window before the first
             node.announce()
         except BaseException:
             self.close()
@@ -272,6 +273,7 @@ class _Attachment:
         break, so a sample skipped at the switch is no reason to reset or warn.
         """
         self.joiner.last_seq = old.joiner.last_seq
+        self.joiner.start_seq = old.joiner.start_seq
         self.started_after = old.last_classified
         quiet_since = time.monotonic()
         while time.monotonic() - quiet_since < DRAIN_QUIET_S:

@@ -39,7 +39,9 @@ Choices of this adapter (the paper shows avoidance only as an illustration, Fig.
   announced one (its liveliness token came back, ``Node.watch_source``): features and tracks
   of a higher seq (the old run) are forgotten. Unannounced, such a pose is late: counted
   (``late_poses``) and ignored. A pose, features or tracks more than ``SEQ_WINDOW`` beyond the
-  last planned seq is rejected (reason ``ahead``), never adopted.
+  last planned seq is rejected (reason ``ahead``), never adopted; before the first pose,
+  beyond the seq the source will publish next when the controller joined
+  (``Node.stream_start_seq``), announced or not.
 """
 
 from __future__ import annotations
@@ -152,6 +154,8 @@ class _State:
         self.features: Features | None = None
         self.tracks: Tracks | None = None
         self.last_planned: int | None = None
+        self.start_seq = 0
+        """Where the seq window starts before the first pose (``Node.stream_start_seq``)."""
         self.counts = {"planned": 0, "stale_pose": 0, "stale_tracks": 0, "by_deadline": 0,
                        "new_runs": 0}
         self.last_reason = ""
@@ -193,6 +197,7 @@ def run(
             st.announced = True
 
         node.watch_source(on_restart)
+        st.start_seq = node.stream_start_seq()  # the window before the first pose
         node.announce()
         _loop(node, out, goal, controller_config, node_config, st)
     return 0
@@ -240,9 +245,12 @@ def _loop(
         if got is not None:
             msg = got.msg
             newest = st.last_planned if st.held is None else st.held.seq
-            if newest is not None and msg.seq > newest + SEQ_WINDOW and not st.announced:
+            # Before the first pose the window starts where the stream was on joining, and an
+            # announcement (the source's first token) opens nothing.
+            ref = st.start_seq if newest is None else newest
+            if msg.seq > ref + SEQ_WINDOW and (newest is None or not st.announced):
                 node.reject(got.key, "ahead", f"seq {msg.seq} on {got.key} is over "
-                            f"{SEQ_WINDOW} beyond {newest}: ignored")
+                            f"{SEQ_WINDOW} beyond {ref}: ignored")
                 msg = None
             if isinstance(msg, Pose):
                 if newest is None:

@@ -39,6 +39,7 @@ def run(config: FeatureConfig, conf: NodeConfig) -> int:
         out = node.publisher(keys.features(robot))
         joiner: SeqJoiner[PointWindow | Scan] = SeqJoiner({"points", "scan"})
         node.watch_source(joiner.announce_restart)
+        joiner.start_seq = node.stream_start_seq()  # the window before the first sample
         node.announce()
         cpu_spent = 0.0  # this thread's CPU seconds extracting (status compute_cpu_s)
         while node.running:

@@ -22,7 +22,9 @@ Choices of this adapter (the paper has no fusion; design §1 and §5 fix only th
   answered s will never answer an older seq. A report for a seq at or below the last fused
   one is dropped and counted (``late_reports``); a second report of one method for one seq
   is dropped and counted (``duplicate_reports``); a report or pose more than ``SEQ_WINDOW``
-  beyond the last fused seq is rejected (reason ``ahead``), never adopted.
+  beyond the last fused seq is rejected (reason ``ahead``), never adopted; before the first
+  fused seq, beyond the seq the source will publish next when fusion joined
+  (``Node.stream_start_seq``).
 - A new run is never inferred from seq 0 alone: a report or pose with seq 0 (or beyond the
   window) starts one only after the source announced it (its ``alive/simulator`` token was
   declared again since the last fused seq) and once at least ``restart_after_seq`` samples
@@ -291,8 +293,9 @@ def run(fusion_config: FusionConfig, node_config: FusionNodeConfig, conf: NodeCo
             keys.alive("*", robot), live.on_sample, history=True
         )
         try:
+            start_seq = node.stream_start_seq()  # the window before the first fused seq
             node.announce()
-            _loop(node, fusion, lock, gather, live, registered, node_config, out)
+            _loop(node, fusion, lock, gather, live, registered, node_config, out, start_seq)
         finally:
             watcher.undeclare()
     return 0
@@ -307,6 +310,7 @@ def _loop(
     registered: set[str],
     node_config: FusionNodeConfig,
     out: Any,
+    start_seq: int = 0,
 ) -> None:
     robot = node.robot
     published_by: set[str] = set()
@@ -354,14 +358,17 @@ def _loop(
             last = gather.last_fused
             if last is None:
                 live.announced = False  # announced before any fused seq: nothing to reset
-            far = last is not None and msg.seq > last + SEQ_WINDOW
+            # Before the first fused seq the window starts where the stream was on joining.
+            far = msg.seq > (start_seq if last is None else last) + SEQ_WINDOW
             if (live.announced and last is not None and (msg.seq == 0 or far)
                     and last >= node_config.restart_after_seq):
                 live.announced = False
                 new_run()
+                start_seq = msg.seq  # the announced new run starts here
             elif far:
+                ref = f"the last fused {last}" if last is not None else f"the start {start_seq}"
                 node.reject(got.key, "ahead", f"seq {msg.seq} on {got.key} is over "
-                            f"{SEQ_WINDOW} beyond the last fused {last}: ignored")
+                            f"{SEQ_WINDOW} beyond {ref}: ignored")
                 msg = None
             if isinstance(msg, Pose | Scan) and fusion.config.background.enabled:
                 scene_of.setdefault(msg.seq, {})[type(msg).__name__] = msg

@@ -54,6 +54,7 @@ def run(config: MapBuilderConfig, conf: NodeConfig) -> int:
         builder = MapBuilder(config)
         joiner: SeqJoiner[Odometry | Scan] = SeqJoiner({"odom", "scan"})
         node.watch_source(joiner.announce_restart)
+        joiner.start_seq = node.stream_start_seq()  # the window before the first sample
         node.announce()
         cpu_spent = 0.0  # this thread's CPU seconds in the map builder (status compute_cpu_s)
         while node.running:

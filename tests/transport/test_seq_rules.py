@@ -80,6 +80,17 @@ def test_an_announcement_before_the_first_sample_resets_nothing() -> None:
     assert not j.starts_new_run(0)
 
 
+def test_before_the_first_sample_the_window_starts_where_the_stream_was_on_joining() -> None:
+    j: SeqJoiner[str] = SeqJoiner({"a"}, window=10)  # a stage up before the source: start 0
+    assert j.add("a", FAR, "hostile") is None and j.ahead == {"a": 1}  # never adopted
+    j.announce_restart()  # the source's first token opens nothing either
+    assert j.add("a", FAR, "hostile") is None and j.ahead == {"a": 2}
+    assert j.add("a", 0, "x") == (0, {"a": "x"})
+    late: SeqJoiner[str] = SeqJoiner({"a"}, window=10, start_seq=5000)  # joined mid-run
+    assert late.add("a", 5011, "x") is None and late.ahead == {"a": 1}
+    assert late.add("a", 5003, "x") == (5003, {"a": "x"})
+
+
 # ---------------------------------------------------------------------------- one node
 
 
@@ -204,3 +215,48 @@ def test_fusion_takes_only_this_robots_reports_from_live_methods_within_the_wind
         assert by == {"unknown_method": 3, "robot": 3, "ahead": 1}
         assert "madeup" not in st["expected_classifiers"]
         token.undeclare()
+
+
+def test_a_stage_joining_a_running_stream_learns_its_seq_from_the_source() -> None:
+    """Odometry started before the source rejects a first far-ahead pair; one started while
+    the source is at seq 5000 (its status) takes 5000 on, and rejects far beyond it."""
+    port = 27803
+    poses: queue.Queue[bytes] = queue.Queue()
+    with ExitStack() as stack:
+        stack.enter_context(router(port))
+        s = stack.enter_context(client(port))
+        s.declare_subscriber(keys.pose(), lambda smp: poses.put(smp.payload.to_bytes()))
+        odom, scan = s.declare_publisher(keys.odom()), s.declare_publisher(keys.scan())
+
+        def pair(seq: int) -> None:
+            odom.put(encode(_odom(seq)))
+            scan.put(encode(_scan(seq)))
+
+        argv = ["-m", "services.odometry.node", "--start", "10,20,90", "--connect",
+                endpoint(port)]
+        with process(argv) as proc:  # no source yet: the stream starts at 0
+            assert wait_until(lambda: _alive(s, "odometry"), 30.0), output(proc, 1.0)
+            assert wait_until(lambda: scan.matching_status.matching
+                              and odom.matching_status.matching, 5.0)
+            pair(FAR)  # before, the first pair was adopted whatever its seq
+            pair(0)
+            pair(1)
+            assert _poses(poses, 2) == [0, 1]
+            st = _status(s, "odometry")["seq_inputs"]
+            assert st["ahead"] == {"odom": 1, "scan": 1}, st
+        assert wait_until(lambda: not _alive(s, "odometry"), 10.0)  # the first one is gone
+        # The source is at seq 5000 when a new odometry joins.
+        source = stack.enter_context(
+            Node("simulator", NodeConfig(connect=(endpoint(port),)), handle_signals=False))
+        source.set_status(published_samples=5000)
+        source.announce()
+        with process(argv) as proc:
+            assert wait_until(lambda: _alive(s, "odometry"), 30.0), output(proc, 1.0)
+            assert wait_until(lambda: scan.matching_status.matching
+                              and odom.matching_status.matching, 5.0)
+            pair(5000 + SEQ_WINDOW + 1)  # beyond the window from the source's seq
+            pair(5000)
+            pair(5001)
+            assert _poses(poses, 2) == [5000, 5001]
+            st = _status(s, "odometry")["seq_inputs"]
+            assert st["ahead"] == {"odom": 1, "scan": 1} and st["restarts"] == 0, st
