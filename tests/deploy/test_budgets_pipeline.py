@@ -37,6 +37,7 @@ from protocol import (
     encode,
     keys,
 )
+from protocol.codec import MAX_MESSAGE_BYTES
 from tests.deploy.test_run import _open_client
 from tests.protocol import hostile
 from tests.transport.helpers import REPO, endpoint, output, process, wait_until
@@ -133,8 +134,13 @@ def test_hostile_messages_are_refused_before_work_and_fused_output_keeps_the_sca
             before = _statuses(s)
             baseline = _rss(before)
             probes: list[tuple[str, bytes]] = [
-                (keys.features(), hostile.big_features(seq=scans.last + 2)),  # 16 MB
+                # 16 MB: over Zenoh's receive cap (RX_MAX_MESSAGE_BYTES), dropped by the router
+                (keys.features(), hostile.big_features(seq=scans.last + 2)),
                 (keys.perception("madeup"), hostile.big_report("madeup", seq=scans.last + 2)),
+                # 7.8 MB: the largest that reaches a service, over its type's budget
+                (keys.features(), hostile.big_features(scans.last + 2, MAX_MESSAGE_BYTES)),
+                (keys.perception("madeup"),
+                 hostile.big_report("madeup", scans.last + 2, MAX_MESSAGE_BYTES)),
                 (keys.points(), hostile.big_window(20_000, seq=scans.last + 2)),  # 0.74 MB
                 (keys.points(), hostile.big_window(50_000, seq=scans.last + 2)),  # 1.85 MB
                 (keys.features(), hostile.many_element_features(seq=scans.last + 2)),
@@ -143,7 +149,7 @@ def test_hostile_messages_are_refused_before_work_and_fused_output_keeps_the_sca
             ]
             for key, payload in probes:
                 _hit(s, [(key, payload)], scans, fused)
-            big = probes[:4]  # again: the receivers' memory reaches a plateau and stays
+            big = probes[:6]  # again: the receivers' memory reaches a plateau and stays
             _hit(s, big, scans, fused)
             rss1 = _rss(_statuses(s))
             _hit(s, big, scans, fused)
@@ -160,17 +166,28 @@ def test_hostile_messages_are_refused_before_work_and_fused_output_keeps_the_sca
     assert set(after) >= {"kf", "mba", "cba1", "cba2", "fusion", "features", "odometry"}, log
     by = {name: {key: c["rejected_by"] for key, c in st["keys"].items()}
           for name, st in after.items()}
+    # The three 7.8 MB payloads of each key are refused by their budget. The three 16 MB ones
+    # are over Zenoh's receive cap, which Zenoh 1.10 enforces only now and then (one right
+    # after a dropped one may pass whole: docs/decisions/rx-max-message-size.md); those that
+    # pass are refused by the budget too, the others never reach a service.
     for name in ("kf", "mba"):
-        assert by[name][keys.features()] == {"too_large": 3, "too_many_elements": 1}, by[name]
-    assert by["fusion"][keys.perception("*")] == {"too_large": 3}, by["fusion"]
+        assert by[name][keys.features()].get("too_many_elements") == 1, by[name]
+        assert 3 <= by[name][keys.features()].get("too_large", 0) <= 6, by[name]
+    assert by["fusion"][keys.perception("*")].keys() == {"too_large"}, by["fusion"]
+    assert 3 <= by["fusion"][keys.perception("*")]["too_large"] <= 6, by["fusion"]
     # dynobs status names the reasons too
-    assert re.search(r"features/objects .* too_large 3  too_many_elements 1", text), text
+    assert re.search(r"features/objects .* too_large [3-6]  too_many_elements 1", text), text
     assert re.search(r"map/points .* over_budget 6", text), text
     for name in ("cba1", "cba2"):
         assert by[name][keys.points()] == {"over_budget": 6}, by[name]
         assert after[name]["pid"] == before[name]["pid"]  # never restarted
-    rows = {name: (baseline[name], rss1[name], rss2[name]) for name in baseline}
+    # The recorder is left out: it keeps every sample of the run for the score
+    # (deploy/recorder.py), so its memory grows with the run, probes or not.
+    rows = {name: (baseline[name], rss1[name], rss2[name]) for name in baseline
+            if name != "recorder"}
     print("RSS KiB (baseline, after 2 rounds, after 3 rounds):", rows)
+    print("over 20 %:", {n: round(r[2] / r[0] - 1, 3) for n, r in rows.items()
+                         if r[2] > r[0] * (1 + RSS_SLACK)})
     for name, (base, second, third) in rows.items():
         reached = max((len(payload) for key, payload in probes
                        if any(zenoh.KeyExpr(k).intersects(zenoh.KeyExpr(key))
