@@ -2,8 +2,11 @@
 
 Every session profile sets ``transport/link/rx/max_message_size`` to
 :data:`transport.config.RX_MAX_MESSAGE_BYTES` (Zenoh's default is 1 GiB). What Zenoh does with
-a longer message, on real sessions over loopback: it is dropped where it is reassembled, and
-neither the sender's link (the attacker's) nor the receiver's (a service's) is closed.
+a longer message, on real sessions over loopback: on a clean link it is dropped where it is
+reassembled, and neither the sender's link (the attacker's) nor the receiver's (a service's)
+is closed, whatever follows. Zenoh 1.10.2 does not drop every one: right after a drop, the
+next over-cap message may pass whole (docs/decisions/rx-max-message-size.md), so the codec's
+byte budget stays what refuses a long payload; this file asserts only what holds every time.
 Ports 28800-28801 are this file's.
 """
 
@@ -69,6 +72,10 @@ def test_a_message_over_the_cap_is_dropped_and_no_link_closes() -> None:
             pub.put(b"b" * 100)  # the attacker's link still carries the next one
             pub.put(b"m" * MAX_MESSAGE_BYTES)  # the largest valid payload passes
             assert _sizes(got, 3.0) == [100, MAX_MESSAGE_BYTES]
+            for _ in range(3):  # more over the cap: some may pass (see the module doc)
+                pub.put(b"o" * 2 * RX_MAX_MESSAGE_BYTES)
+            pub.put(b"c" * 100)
+            assert _sizes(got, 5.0)[-1:] == [100]  # the links still carry what follows
             # The service is behind our router: what an attacker sends it is capped there.
             # Sent to it from a session with Zenoh's defaults that it reassembles itself
             # (the router relays fragments), the cap holds at the service too.
