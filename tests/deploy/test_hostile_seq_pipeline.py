@@ -34,6 +34,7 @@ from tests.deploy.test_budgets_pipeline import (
     _valid,
 )
 from tests.deploy.test_run import _open_client
+from tests.protocol import hostile
 from tests.transport.helpers import endpoint, output, process, wait_until
 
 FAR = 10**9
@@ -84,6 +85,9 @@ def test_hostile_seqs_robots_methods_and_stamps_leave_the_fused_rate_and_memory_
             # A far-future stamp (on a scan whose seq is long done): before, not even counted.
             _hit(s, [(keys.scan(), _msg(Scan, scans.last - 20, stamp=time.time() + FUTURE_S))],
                  scans, fused)
+            # A window spanning 10^9 samples: before, cba1 grew from 97 MB to 5.2 GB in 6 s.
+            _hit(s, [(keys.points(), hostile.window(hostile.time_span_rows(scans.last + 2),
+                                                    scans.last + 2))], scans, fused)
             after = _statuses(s)
             rss = _rss(after)
             capsys.readouterr()
