@@ -200,6 +200,7 @@ def test_fusion_takes_only_this_robots_reports_from_live_methods_within_the_wind
                 if msg.seq == seq:
                     return msg
 
+        sta.put(_report("sta", FAR))  # before any fused seq: before, it became the start
         for seq in range(3):
             fake.put(_report("madeup", seq))
             sta.put(_report("sta", seq, robot="r2"))  # another robot's, on r1's key
@@ -212,7 +213,7 @@ def test_fusion_takes_only_this_robots_reports_from_live_methods_within_the_wind
         st = _status(s, "fusion")
         assert st["last_fused_seq"] == 5
         by = st["keys"][keys.perception("*")]["rejected_by"]
-        assert by == {"unknown_method": 3, "robot": 3, "ahead": 1}
+        assert by == {"unknown_method": 3, "robot": 3, "ahead": 2}
         assert "madeup" not in st["expected_classifiers"]
         token.undeclare()
 
