@@ -9,6 +9,7 @@ import itertools
 import math
 import queue
 import signal
+import time
 from pathlib import Path
 from typing import Any
 
@@ -145,6 +146,12 @@ def test_controller_node_steers_to_the_goal_avoids_and_stops_on_stale_inputs(
         stop = pipe.command(lambda c: c.reason == "watchdog: stale pose")
         assert (stop.seq, stop.speed, stop.omega_rad) == (-1, 0.0, 0.0)
 
+        # The source's first token, then a pose at seq 10^9 before any pose: rejected
+        # (before, it was planned and every later pose was late).
+        token = s.liveliness().declare_token(keys.alive("simulator"))
+        time.sleep(0.3)  # the token reaches the controller first
+        pipe.pose.put(encode(Pose(robot="r1", seq=10**9, stamp=0.0, x=200.0, y=40.0,
+                                  theta_rad=0.0)))
         ahead = pipe.step(0, 200.0, 40.0, 90.0)  # facing the goal
         assert ahead.reason == "goal" and ahead.speed > 0.0
         assert abs(ahead.omega_rad) < math.radians(5.0)
@@ -175,6 +182,8 @@ def test_controller_node_steers_to_the_goal_avoids_and_stops_on_stale_inputs(
         status = query_json(s, keys.admin("controller"), 2.0)[keys.admin("controller")]
         assert status["watchdog_pose"] >= 2 and status["watchdog_tracks"] >= 1
         assert status["keys"][keys.pose()]["received"] >= 7
+        assert status["keys"][keys.pose()]["rejected_by"] == {"ahead": 1}
+        token.undeclare()
 
         proc.send_signal(signal.SIGTERM)
         log = output(proc, 10.0)
