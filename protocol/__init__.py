@@ -12,13 +12,14 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from . import keys
-    from .codec import ProtocolError, decode, encode, unpack
+    from .codec import ProtocolError, decode, decode_header, encode, unpack
     from .messages import (
         MESSAGE_TYPES,
         SCHEMA_VERSION,
         Feature,
         Features,
         GroundTruth,
+        Header,
         Message,
         ObjectReport,
         Odometry,
@@ -32,13 +33,14 @@ if TYPE_CHECKING:
         VelocityCommand,
     )
 
-_CODEC = ("ProtocolError", "decode", "encode", "unpack")
+_CODEC = ("ProtocolError", "decode", "decode_header", "encode", "unpack")
 _MESSAGES = (
     "MESSAGE_TYPES",
     "SCHEMA_VERSION",
     "Feature",
     "Features",
     "GroundTruth",
+    "Header",
     "Message",
     "ObjectReport",
     "Odometry",
@@ -56,6 +58,7 @@ __all__ = [
     "Feature",
     "Features",
     "GroundTruth",
+    "Header",
     "MESSAGE_TYPES",
     "Message",
     "ObjectReport",
@@ -71,6 +74,7 @@ __all__ = [
     "TruthObject",
     "VelocityCommand",
     "decode",
+    "decode_header",
     "encode",
     "keys",
     "unpack",

@@ -17,6 +17,13 @@ expected type's, or the type the header names), and the decoded message's
 decode, before any receiver iterates. A rejection says why in :attr:`ProtocolError.reason`:
 ``too_large``, ``too_many_elements`` or ``decode`` (anything else wrong), which the runtime
 counts per reason (decision: docs/decisions/message-budgets.md).
+
+Header only: ``decode(data, expected=Header)`` (:func:`decode_header`) reads ``v``,
+``type``, ``robot``, ``seq`` and ``stamp`` of a message of any type, each checked as the
+full decode checks it, and the payload against its type's byte budget; msgspec walks the
+rest of the map in C without building it (so it must still be well-formed msgpack), but
+the body is not checked against its schema nor its elements counted: for a node that only
+needs the ``seq`` (decision: docs/decisions/perf-lockstep.md).
 """
 
 from __future__ import annotations
@@ -29,14 +36,23 @@ import msgpack
 import msgspec
 import numpy as np
 
-from .messages import MAX_ARRAY_LEN, MAX_MAP_LEN, MESSAGE_TYPES, SCHEMA_VERSION, Message
+from .messages import (
+    MAX_ARRAY_LEN,
+    MAX_MAP_LEN,
+    MESSAGE_TYPES,
+    SCHEMA_VERSION,
+    Finite,
+    Header,
+    Message,
+)
 
 MAX_MESSAGE_BYTES = max(cls.BUDGET.bytes for cls in MESSAGE_TYPES.values())
 """No payload of any type may be longer (the largest type's byte budget)."""
 
 M = TypeVar("M", bound=Message)
 
-__all__ = ["MAX_ARRAY_LEN", "MAX_MESSAGE_BYTES", "ProtocolError", "decode", "encode", "unpack"]
+__all__ = ["MAX_ARRAY_LEN", "MAX_MESSAGE_BYTES", "ProtocolError", "decode", "decode_header",
+           "encode", "unpack"]
 
 
 class ProtocolError(ValueError):
@@ -79,6 +95,19 @@ class _Header(msgspec.Struct, gc=False):
 
 
 _HEADER = msgspec.msgpack.Decoder(_Header)
+
+
+class _HeaderFields(msgspec.Struct, frozen=True, gc=False):
+    """The common header with ``v`` and ``type``, typed as :class:`Message` types them."""
+
+    v: int
+    type: str
+    robot: str
+    seq: int
+    stamp: Finite
+
+
+_HEADER_FIELDS = msgspec.msgpack.Decoder(_HeaderFields)
 _DECODERS = {name: msgspec.msgpack.Decoder(cls) for name, cls in MESSAGE_TYPES.items()}
 _ANY: msgspec.msgpack.Decoder[Any] = msgspec.msgpack.Decoder(
     Union[tuple(MESSAGE_TYPES.values())]  # type: ignore[arg-type]  # noqa: UP007
@@ -120,7 +149,10 @@ def decode(data: bytes | bytearray | memoryview, expected: type[M] | None = None
     """Parse and validate one message; with `expected`, its type must be that class.
 
     The payload's length is checked against the type's byte budget before parsing, the
-    decoded message's array elements against its element budget (module doc)."""
+    decoded message's array elements against its element budget (module doc). With
+    `expected` :class:`~protocol.messages.Header`, :func:`decode_header`."""
+    if expected is Header:
+        return decode_header(data)
     if not isinstance(data, bytes | bytearray | memoryview):
         raise ProtocolError(f"payload: expected bytes, got {type(data).__name__}")
     fast = data[1:4] == _VERSION_ENTRY and 0x80 <= data[0] <= 0x8F
@@ -137,6 +169,32 @@ def decode(data: bytes | bytearray | memoryview, expected: type[M] | None = None
             if expected is None or type(msg) is expected:
                 return _check_elements(msg)
     return _check_elements(_decode_carefully(data, expected))
+
+
+def decode_header(data: bytes | bytearray | memoryview) -> Header:
+    """The header of one message of any type, without decoding its body (module doc).
+
+    The payload's length is checked against the byte budget of the type it names first;
+    ``v`` must be this build's, ``type`` a known one, ``robot``, ``seq`` and ``stamp`` as
+    :class:`~protocol.messages.Message` has them. Anything wrong raises the
+    :class:`ProtocolError` the full decode would (it names the problem: the cold path)."""
+    if not isinstance(data, bytes | bytearray | memoryview):
+        raise ProtocolError(f"payload: expected bytes, got {type(data).__name__}")
+    fast = data[1:4] == _VERSION_ENTRY and 0x80 <= data[0] <= 0x8F
+    _check_bytes(data, _named_type(data) if fast else None)
+    try:
+        head = _HEADER_FIELDS.decode(data)
+    except Exception:
+        head = None
+    if head is not None and head.v == SCHEMA_VERSION:
+        cls = MESSAGE_TYPES.get(head.type)
+        if cls is not None:
+            if not fast:
+                _check_bytes(data, cls)
+            return Header(robot=head.robot, seq=head.seq, stamp=head.stamp, of=head.type)
+    # Cold path: the careful decode finds and names what is wrong (it checks a superset).
+    msg = _check_elements(_decode_carefully(data, None))
+    return Header(robot=msg.robot, seq=msg.seq, stamp=msg.stamp, of=msg.TYPE)
 
 
 def _decode_carefully(data: bytes | bytearray | memoryview, expected: type[M] | None) -> Any:

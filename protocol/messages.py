@@ -340,6 +340,20 @@ class GroundTruth(Message, frozen=True, gc=False, tag="GroundTruth"):
         return 5 + len(self.beam_owner) + 3 * len(objs) + 3 * polys + 3 * circles
 
 
+class Header(Message, frozen=True, gc=False, tag="Header"):
+    """The common header alone, read off a message of any type without decoding its body:
+    what a node reads that needs only the ``seq`` (the lockstep simulator's awaits).
+
+    ``decode(data, expected=Header)`` (:func:`protocol.codec.decode_header`) gives one;
+    ``of`` is the type the message names. Never on the wire itself, so not in
+    :data:`MESSAGE_TYPES` (decision: docs/decisions/perf-lockstep.md)."""
+
+    of: str = ""
+    """The ``type`` of the message this header was read from."""
+
+    TYPE: ClassVar[str] = "Header"
+
+
 MESSAGE_TYPES: dict[str, type[Message]] = {
     cls.TYPE: cls
     for cls in (

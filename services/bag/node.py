@@ -28,7 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
-from protocol import Odometry, keys
+from protocol import Header, Odometry, keys
 from services.convert import data_to_scan
 from services.params import add_set_argument, apply_or_exit, override_node, published
 from services.runtime import (
@@ -99,8 +99,8 @@ def play(playback: BagPlayback, conf: NodeConfig, config: BagNodeConfig) -> int:
         robot = conf.robot
         scan_out = node.publisher(keys.scan(robot))
         odom_out = node.publisher(keys.odom(robot))
-        for key in config.awaits:
-            node.subscribe(key, None)
+        for key in config.awaits:  # only their seq is read: the header, not the body
+            node.subscribe(key, Header)
         node.announce()
         node.set_status(done=False, source="bag", published_samples=0, lockstep_timeouts=0,
                         odometry=playback.odometry, stationary=playback.stationary)

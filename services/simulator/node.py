@@ -31,7 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
-from protocol import VelocityCommand, keys
+from protocol import Header, VelocityCommand, keys
 from services.convert import sample_to_odometry, sample_to_scan, sample_to_truth
 from services.params import add_set_argument, apply_or_exit, override_node, published
 from services.runtime import (
@@ -97,9 +97,9 @@ def run(scenario_path: Path, conf: NodeConfig,
         cmd_key = keys.cmd_vel(robot)
         if controlled:
             node.subscribe(cmd_key, VelocityCommand)
-        for key in awaits:
+        for key in awaits:  # only their seq is read: the header, not the body
             if key != cmd_key or not controlled:
-                node.subscribe(key, None)
+                node.subscribe(key, Header)
         node.announce()
         timeouts = 0
         missing_total: dict[str, int] = {}
