@@ -14,9 +14,9 @@ What each identity may do (``P`` = ``dynobs/{robot}``), as :func:`grants` lists 
 - a **service** of the graph (one per classifier method): put on its graph ``outputs`` only;
   subscribe to (and be sent) its ``inputs`` only, and the service whose ``run_params`` take
   the run's ``await_keys`` (the simulator, in lockstep) also every other service's outputs;
-  declare only ``alive/{service}``; serve only ``admin/{service}/*``; see who is alive
-  (``alive/*``). A publisher is also told of every subscription under ``P`` (its Zenoh
-  client sends a put only when it knows of a subscriber).
+  declare only ``alive/{service}`` (and ``alive/{service}/done``); serve only
+  ``admin/{service}/*``; see who is alive (``alive/*``). A publisher is also told of every
+  subscription under ``P`` (its Zenoh client sends a put only when it knows of a subscriber).
 - **observer**: subscribe to everything under ``P``; query ``admin/*/status`` only; see who
   is alive; as ``dynobs record``/``viz`` or the scoring recorder, declare their tokens and
   serve their admin keys (:data:`TOOLS`).
@@ -76,8 +76,10 @@ def _see_alive(p: str) -> list[Grant]:
 
 
 def _serve(p: str, names: Sequence[str]) -> list[Grant]:
-    """Declare ``alive/{name}``, serve ``admin/{name}/*``, and be sent admin queries."""
-    return [_grant("liveliness_token", "ingress", *(f"{p}/alive/{n}" for n in names)),
+    """Declare ``alive/{name}`` and ``alive/{name}/done``, serve ``admin/{name}/*``, and be
+    sent admin queries."""
+    return [_grant("liveliness_token", "ingress",
+                   *(f"{p}/alive/{n}{end}" for n in names for end in ("", "/done"))),
             _grant("declare_queryable reply", "ingress", *(f"{p}/admin/{n}/*" for n in names)),
             _grant("query", "egress", f"{p}/admin/**")]
 

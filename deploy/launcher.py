@@ -5,9 +5,9 @@ simulator starts (``sys.executable -m MODULE``) and the launcher waits for all t
 liveliness tokens (a node declares its token after its subscriptions, so then nothing can
 miss sample 0); the simulator starts with ``--set node.linger=true`` and, in lockstep,
 ``node.awaits`` = every output downstream of it. While it runs one status line per second is
-printed. When the simulator reports ``done`` the per-stage counts are read from the admin
-queryables and printed as a table, then every process gets SIGTERM (SIGKILL after a grace
-period).
+printed. When the simulator declares ``alive/simulator/done`` the per-stage counts are read
+from the admin queryables and printed as a table, then every process gets SIGTERM (SIGKILL
+after a grace period).
 
 Score table: unless switched off, a recorder (:mod:`deploy.recorder`, a Zenoh client in this
 process) is attached before the simulator starts; at the end its recording is scored by design
@@ -54,11 +54,14 @@ import contextlib
 import dataclasses
 import logging
 import sys
+import threading
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
+
+import zenoh
 
 from deploy.graph import DEFAULT_GRAPH, Graph, load_graph
 from deploy.run_plan import (
@@ -179,22 +182,37 @@ def _scoring_recorder(opts: RunOptions, scenario: Scenario, g: Graph) -> Recorde
 
 def _until_done(sup: Supervisor, session: Any, opts: RunOptions,
                 recorder: Recorder | None) -> None:
-    """Poll the supervisor and print a status line per interval until the simulator is done."""
+    """Poll the supervisor and print a status line per interval until the simulator is done.
+
+    Done is the simulator's ``alive/simulator/done`` token (:func:`protocol.keys.done`,
+    watched with history, so one declared before the watch counts), or ``done`` in the
+    simulator's reply to the status line's query: the simulator is not asked for its status
+    just to learn that (decision: docs/decisions/perf-lockstep.md)."""
     admin_all = keys.admin("*", "status", opts.robot)
+    sim_key = keys.admin(SIMULATOR, "status", opts.robot)
+    done = threading.Event()
+    watch = session.liveliness().declare_subscriber(
+        keys.done(SIMULATOR, opts.robot),
+        lambda s: done.set() if s.kind == zenoh.SampleKind.PUT else None, history=True)
     started = time.monotonic()
     next_line = started + opts.status_interval_s
-    while True:
-        sup.poll()
-        st = query_json(session, keys.admin(SIMULATOR, "status", opts.robot), 0.5)
-        sim_status: dict[str, Any] = next(iter(st.values()), {})
-        if sim_status.get("done"):
-            return
-        if recorder is not None:
-            recorder.drain()  # keeps the decoding spread over the run
-        if time.monotonic() >= next_line:
-            say(status_line(query_json(session, admin_all, 0.5), time.monotonic() - started))
-            next_line += opts.status_interval_s
-        time.sleep(0.2)
+    try:
+        while True:
+            sup.poll()
+            if done.is_set():
+                return
+            if recorder is not None:
+                recorder.drain()  # keeps the decoding spread over the run
+            if time.monotonic() >= next_line:
+                st = query_json(session, admin_all, 0.5)
+                sim_status = st.get(sim_key)
+                if isinstance(sim_status, dict) and sim_status.get("done"):
+                    return
+                say(status_line(st, time.monotonic() - started))
+                next_line += opts.status_interval_s
+            done.wait(0.2)
+    finally:
+        watch.undeclare()
 
 
 def _linger(sup: Supervisor) -> None:

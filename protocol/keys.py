@@ -69,6 +69,13 @@ def alive(service: str, robot: str = DEFAULT_ROBOT) -> str:
     return f"{robot_prefix(robot)}/alive/{service}"
 
 
+def done(service: str, robot: str = DEFAULT_ROBOT) -> str:
+    """Liveliness token a source declares once it has published its last sample
+    (``alive/{service}/done``; ``alive/*`` does not match it): how the launcher learns that the
+    run is over without asking for the source's status."""
+    return f"{alive(_check('service', service), robot)}/done"
+
+
 def admin(service: str, what: str = "status", robot: str = DEFAULT_ROBOT) -> str:
     """Admin queryable: ``admin/{service}/{what}`` (status, config, swap, ...)."""
     if service != "*":

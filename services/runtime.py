@@ -544,6 +544,12 @@ class Node:
         token = self.session.liveliness().declare_token(keys.alive(self.service, self.robot))
         self._declared.append(token)
 
+    def announce_done(self) -> None:
+        """Declare ``alive/{service}/done`` (:func:`protocol.keys.done`): a source has
+        published its last sample (the launcher waits for it instead of polling status)."""
+        self._declared.append(
+            self.session.liveliness().declare_token(keys.done(self.service, self.robot)))
+
     # -- data
 
     def subscribe(

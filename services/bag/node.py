@@ -129,6 +129,8 @@ def play(playback: BagPlayback, conf: NodeConfig, config: BagNodeConfig) -> int:
                 node.set_status(lockstep_timeouts=timeouts, lockstep_missing=missing)
         finished = node.running
         node.set_status(done=finished)
+        if finished:
+            node.announce_done()
         log.info("%s: %d scans published, %d lockstep timeouts", playback.path.name,
                  len(playback.scans), timeouts)
         if config.linger:

@@ -15,9 +15,10 @@ real time the latest command applies, and when none arrived for 3 periods the ro
 (v = omega = 0) rather than carrying on blind. Without ``--controlled`` the scenario's own
 script or goal pursuit moves it (``Simulation.step(None)``).
 
-At the end nothing more is published; the node exits 0, or with ``--linger`` keeps its
-admin queryables up (status ``done: true``) until SIGINT/SIGTERM so the launcher can read the
-final counts.
+At the end nothing more is published; status says ``done: true`` and the node declares the
+liveliness token ``alive/simulator/done`` (what the launcher waits for, without asking for
+the status); it exits 0, or with ``--linger`` keeps its admin queryables and that token up
+until SIGINT/SIGTERM so the launcher can read the final counts.
 """
 
 from __future__ import annotations
@@ -165,6 +166,8 @@ def run(scenario_path: Path, conf: NodeConfig,
 
         finished = sim.done
         node.set_status(done=finished)
+        if finished:
+            node.announce_done()
         if finished:
             log.info("%s: %d samples published, %d lockstep timeouts",
                      scenario.name, scenario.samples, timeouts)
