@@ -13,8 +13,8 @@ What each identity may do (``P`` = ``dynobs/{robot}``), as :func:`grants` lists 
 
 - a **service** of the graph (one per classifier method): put on its graph ``outputs`` only;
   subscribe to (and be sent) its ``inputs`` only, and the service whose ``run_params`` take
-  the run's ``await_keys`` (the simulator, in lockstep) also every other service's outputs;
-  declare only ``alive/{service}`` (and ``alive/{service}/done``); serve only
+  the run's ``await_keys`` (the simulator, in lockstep) also every other service's outputs
+  and declare ``alive/{service}/done``; declare only ``alive/{service}``; serve only
   ``admin/{service}/*``; see who is alive (``alive/*``). A publisher is also told of every
   subscription under ``P`` (its Zenoh client sends a put only when it knows of a subscriber).
 - **observer**: subscribe to everything under ``P``; query ``admin/*/status`` only; see who
@@ -76,10 +76,8 @@ def _see_alive(p: str) -> list[Grant]:
 
 
 def _serve(p: str, names: Sequence[str]) -> list[Grant]:
-    """Declare ``alive/{name}`` and ``alive/{name}/done``, serve ``admin/{name}/*``, and be
-    sent admin queries."""
-    return [_grant("liveliness_token", "ingress",
-                   *(f"{p}/alive/{n}{end}" for n in names for end in ("", "/done"))),
+    """Declare ``alive/{name}``, serve ``admin/{name}/*``, and be sent admin queries."""
+    return [_grant("liveliness_token", "ingress", *(f"{p}/alive/{n}" for n in names)),
             _grant("declare_queryable reply", "ingress", *(f"{p}/admin/{n}/*" for n in names)),
             _grant("query", "egress", f"{p}/admin/**")]
 
@@ -88,7 +86,8 @@ def service_grants(spec: ServiceSpec, graph: Graph, robot: str) -> list[Grant]:
     """What service `spec` of the expanded `graph` may do (see the module doc)."""
     p = keys.robot_prefix(robot)
     reads = [resolve_key(port.key, robot) for port in spec.inputs]
-    if any(setting == AWAIT_SETTING for _field, setting in spec.run_params):
+    source = any(setting == AWAIT_SETTING for _field, setting in spec.run_params)
+    if source:
         reads += [resolve_key(port.key, robot) for s in graph.services if s is not spec
                   for port in s.outputs]
     out: list[Grant] = []
@@ -98,7 +97,10 @@ def service_grants(spec: ServiceSpec, graph: Graph, robot: str) -> list[Grant]:
     if reads:
         out += [_grant("declare_subscriber", "ingress", *reads),
                 _grant("put", "egress", *reads)]
-    return out + _serve(p, [spec.name]) + _see_alive(p)
+    out += _serve(p, [spec.name])
+    if source:  # the source announces the run's end (deploy.launcher)
+        out.append(_grant("liveliness_token", "ingress", keys.done(spec.name, robot)))
+    return out + _see_alive(p)
 
 
 def observer_grants(robot: str, operator: bool = False) -> list[Grant]:
