@@ -15,9 +15,10 @@ real time the latest command applies, and when none arrived for 3 periods the ro
 (v = omega = 0) rather than carrying on blind. Without ``--controlled`` the scenario's own
 script or goal pursuit moves it (``Simulation.step(None)``).
 
-At the end nothing more is published; the node exits 0, or with ``--linger`` keeps its
-admin queryables up (status ``done: true``) until SIGINT/SIGTERM so the launcher can read the
-final counts.
+At the end nothing more is published; status says ``done: true`` and the node declares the
+liveliness token ``alive/simulator/done`` (what the launcher waits for, without asking for
+the status); it exits 0, or with ``--linger`` keeps its admin queryables and that token up
+until SIGINT/SIGTERM so the launcher can read the final counts.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
-from protocol import VelocityCommand, keys
+from protocol import Header, VelocityCommand, keys
 from services.convert import sample_to_odometry, sample_to_scan, sample_to_truth
 from services.params import add_set_argument, apply_or_exit, override_node, published
 from services.runtime import (
@@ -97,9 +98,9 @@ def run(scenario_path: Path, conf: NodeConfig,
         cmd_key = keys.cmd_vel(robot)
         if controlled:
             node.subscribe(cmd_key, VelocityCommand)
-        for key in awaits:
+        for key in awaits:  # only their seq is read: the header, not the body
             if key != cmd_key or not controlled:
-                node.subscribe(key, None)
+                node.subscribe(key, Header)
         node.announce()
         timeouts = 0
         missing_total: dict[str, int] = {}
@@ -165,6 +166,8 @@ def run(scenario_path: Path, conf: NodeConfig,
 
         finished = sim.done
         node.set_status(done=finished)
+        if finished:
+            node.announce_done()
         if finished:
             log.info("%s: %d samples published, %d lockstep timeouts",
                      scenario.name, scenario.samples, timeouts)
