@@ -58,6 +58,7 @@ _ROWS = MAX_ARRAY_LEN // 4
 _BEAMS = attrgetter("beams")
 _ENDPOINTS = attrgetter("endpoints")
 _VOTES = attrgetter("votes")
+_VELOCITY = attrgetter("velocity")
 _COVARIANCE = attrgetter("covariance")
 _POLYGON = attrgetter("polygon")
 _CIRCLE = attrgetter("circle")
@@ -265,12 +266,13 @@ class ObjectReport(Message, frozen=True, gc=False, tag="ObjectReport"):
     compute_ms: Finite = 0.0
 
     TYPE: ClassVar[str] = "ObjectReport"
-    BUDGET: ClassVar[Budget] = Budget(6 * _MIB, 10 * MAX_BEAMS)
+    BUDGET: ClassVar[Budget] = Budget(7 * _MIB, 12 * MAX_BEAMS)
 
     def elements(self) -> int:
-        objs = self.objects  # center 2, endpoints 2 + 2 x 2 when given, beams when given
+        objs = self.objects  # center 2, endpoints 2 + 2 x 2, beams, velocity 2 when given
         ends = sum(map(_SIX_IF_SET, map(_ENDPOINTS, objs)))
-        return 3 * len(objs) + ends + sum(map(len, filter(None, map(_BEAMS, objs))))
+        vels = sum(2 for v in map(_VELOCITY, objs) if v is not None)
+        return 3 * len(objs) + ends + vels + sum(map(len, filter(None, map(_BEAMS, objs))))
 
 
 class Track(Struct, frozen=True, gc=False):

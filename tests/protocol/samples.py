@@ -51,6 +51,7 @@ def every_message() -> list[p.Message]:
                     endpoints=((2.0, 4.0), (4.0, 4.0)),
                     beams=(3, 4),
                     track=12,
+                    velocity=(0.5, -0.25),
                 ),
             ),
             compute_ms=0.12,

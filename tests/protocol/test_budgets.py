@@ -52,14 +52,16 @@ def test_elements_counts_every_array_at_every_depth(msg: p.Message) -> None:
 
 
 def _largest() -> list[p.Message]:
-    """What each producer can send at the caps: MAX_BEAMS beams, one object per beam."""
+    """What each producer can send at the caps: MAX_BEAMS beams, one object per beam, every
+    optional field set (its largest encoding: a track id needs 9 bytes at 2**63 - 1)."""
     b = MAX_BEAMS
     head: dict[str, Any] = {"robot": "r1", "seq": 10**9, "stamp": 1.7e9}
     big = float(np.finfo(float).max)
     feat = p.Feature(center=(1.1, 2.2), endpoints=((1.1, 2.2), (3.3, 4.4)), slope=0.1,
                      intercept=5.5, beams=(b - 1,))
     obj = p.ReportedObject(center=(1.1, 2.2), label="dynamic", confidence=0.5,
-                           endpoints=((1.1, 2.2), (3.3, 4.4)), beams=(b - 1,), track=10**6)
+                           endpoints=((1.1, 2.2), (3.3, 4.4)), beams=(b - 1,), track=2**63 - 1,
+                           velocity=(0.1, 0.2))
     track = p.Track(id=10**6, label="dynamic", confidence=0.5,
                     votes={m: "dynamic" for m in ("sta", "mba", "cba1", "cba2", "kf")},
                     position=(1.1, 2.2), velocity=(0.1, 0.2),
