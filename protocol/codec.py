@@ -11,9 +11,9 @@ fields...}`` in declaration order, numpy arrays as arrays of float64: exactly wh
 ``msgpack.packb`` of that map gives, so any msgpack library reads them.
 
 Budgets before work (issue #16): every type has a :class:`~protocol.messages.Budget`. The
-payload's length is checked against its type's ``bytes`` before anything is parsed (the
+payload's length is checked against its type's ``max_bytes`` before anything is parsed (the
 expected type's, or the type the header names), and the decoded message's
-:meth:`~protocol.messages.Message.elements` against ``elements`` right after msgspec's C
+:meth:`~protocol.messages.Message.elements` against ``max_elements`` right after msgspec's C
 decode, before any receiver iterates. A rejection says why in :attr:`ProtocolError.reason`:
 ``too_large``, ``too_many_elements`` or ``decode`` (anything else wrong), which the runtime
 counts per reason (decision: docs/decisions/message-budgets.md).
@@ -31,7 +31,7 @@ import numpy as np
 
 from .messages import MAX_ARRAY_LEN, MAX_MAP_LEN, MESSAGE_TYPES, SCHEMA_VERSION, Message
 
-MAX_MESSAGE_BYTES = max(cls.BUDGET.bytes for cls in MESSAGE_TYPES.values())
+MAX_MESSAGE_BYTES = max(cls.BUDGET.max_bytes for cls in MESSAGE_TYPES.values())
 """No payload of any type may be longer (the largest type's byte budget)."""
 
 M = TypeVar("M", bound=Message)
@@ -97,7 +97,7 @@ def _named_type(data: bytes | bytearray | memoryview) -> type[Message] | None:
 
 
 def _check_bytes(data: bytes | bytearray | memoryview, cls: type[Message] | None) -> None:
-    limit = MAX_MESSAGE_BYTES if cls is None else cls.BUDGET.bytes
+    limit = MAX_MESSAGE_BYTES if cls is None else cls.BUDGET.max_bytes
     if len(data) > limit:
         what = "payload" if cls is None else f"payload of {cls.TYPE}"
         raise ProtocolError(f"{what}: {len(data)} bytes exceeds its budget of {limit}",
@@ -105,7 +105,7 @@ def _check_bytes(data: bytes | bytearray | memoryview, cls: type[Message] | None
 
 
 def _check_elements(msg: Message) -> Message:
-    limit = msg.BUDGET.elements
+    limit = msg.BUDGET.max_elements
     if limit == 0:
         return msg
     n = msg.elements()

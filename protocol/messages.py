@@ -22,7 +22,6 @@ from __future__ import annotations
 import math
 import sys
 from itertools import chain
-from operator import attrgetter
 from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal, NamedTuple
 
 import numpy as np
@@ -44,28 +43,19 @@ _MIB = 1024 * _KIB
 
 class Budget(NamedTuple):
     """What one message of a type may cost its receiver, checked before any per-element work:
-    ``bytes`` of payload (before decoding) and ``elements``, the lengths of all its arrays and
-    maps summed at every depth (right after msgspec's C decode; :meth:`Message.elements`).
+    ``max_bytes`` of payload (before decoding) and ``max_elements``, the lengths of all its
+    arrays and maps summed at every depth (right after msgspec's C decode;
+    :meth:`Message.elements`).
     Each is above what the graph's producers can send at :data:`MAX_BEAMS`
     (decision: docs/decisions/message-budgets.md)."""
 
-    bytes: int
-    elements: int
+    max_bytes: int
+    max_elements: int
+
 
 _LONG = Meta(max_length=MAX_ARRAY_LEN)
 _ROWS = MAX_ARRAY_LEN // 4
 """The most rows a point window may hold (four numbers a row)."""
-_BEAMS = attrgetter("beams")
-_ENDPOINTS = attrgetter("endpoints")
-_VOTES = attrgetter("votes")
-_VELOCITY = attrgetter("velocity")
-_COVARIANCE = attrgetter("covariance")
-_POLYGON = attrgetter("polygon")
-_CIRCLE = attrgetter("circle")
-
-
-def _SIX_IF_SET(value: Any) -> int:  # noqa: N802  (used as a map function)
-    return 0 if value is None else 6
 _BIG = sys.float_info.max
 
 Label = Literal["dynamic", "static"]
@@ -244,8 +234,8 @@ class Features(Message, frozen=True, gc=False, tag="Features"):
     BUDGET: ClassVar[Budget] = Budget(5 * _MIB, 10 * MAX_BEAMS)
 
     def elements(self) -> int:
-        objs = self.objects  # center 2, endpoints 2 + 2 x 2, beams
-        return 9 * len(objs) + sum(map(len, map(_BEAMS, objs)))
+        # each edge: 1 in objects, center 2, endpoints 2 + 2 x 2, its beams
+        return sum(9 + len(o.beams) for o in self.objects)
 
 
 class ReportedObject(Struct, frozen=True, gc=False):
@@ -269,10 +259,17 @@ class ObjectReport(Message, frozen=True, gc=False, tag="ObjectReport"):
     BUDGET: ClassVar[Budget] = Budget(7 * _MIB, 12 * MAX_BEAMS)
 
     def elements(self) -> int:
-        objs = self.objects  # center 2, endpoints 2 + 2 x 2, beams, velocity 2 when given
-        ends = sum(map(_SIX_IF_SET, map(_ENDPOINTS, objs)))
-        vels = sum(2 for v in map(_VELOCITY, objs) if v is not None)
-        return 3 * len(objs) + ends + vels + sum(map(len, filter(None, map(_BEAMS, objs))))
+        # each object: 1 in objects, center 2; when given, endpoints 2 + 2 x 2, its beams,
+        # velocity 2
+        n = 3 * len(self.objects)
+        for o in self.objects:
+            if o.endpoints is not None:
+                n += 6
+            if o.beams is not None:
+                n += len(o.beams)
+            if o.velocity is not None:
+                n += 2
+        return n
 
 
 class Track(Struct, frozen=True, gc=False):
@@ -298,9 +295,9 @@ class Tracks(Message, frozen=True, gc=False, tag="Tracks"):
     BUDGET: ClassVar[Budget] = Budget(8 * _MIB, 10 * MAX_BEAMS)
 
     def elements(self) -> int:
-        trs = self.tracks  # votes, position 2, velocity 2, covariance rows x (1 + 4)
-        return (len(self.methods) + 5 * len(trs) + sum(map(len, map(_VOTES, trs)))
-                + 5 * sum(map(len, map(_COVARIANCE, trs))))
+        # each track: 1 in tracks, position 2, velocity 2, its votes, covariance rows x (1 + 4)
+        return len(self.methods) + sum(
+            5 + len(t.votes) + 5 * len(t.covariance) for t in self.tracks)
 
 
 class VelocityCommand(Message, frozen=True, gc=False, tag="VelocityCommand"):
@@ -339,10 +336,15 @@ class GroundTruth(Message, frozen=True, gc=False, tag="GroundTruth"):
     BUDGET: ClassVar[Budget] = Budget(4 * _MIB, 10 * MAX_BEAMS)
 
     def elements(self) -> int:
-        objs = self.objects  # velocity 2, polygon vertices x (1 + 2), circle 3
-        polys = sum(map(len, filter(None, map(_POLYGON, objs))))
-        circles = sum(1 for c in map(_CIRCLE, objs) if c is not None)
-        return 5 + len(self.beam_owner) + 3 * len(objs) + 3 * polys + 3 * circles
+        # robot_pose 3, robot_velocity 2, beam_owner; each obstacle: 1 in objects, velocity 2,
+        # polygon vertices x (1 + 2) or circle 3
+        n = 5 + len(self.beam_owner) + 3 * len(self.objects)
+        for o in self.objects:
+            if o.polygon is not None:
+                n += 3 * len(o.polygon)
+            if o.circle is not None:
+                n += 3
+        return n
 
 
 MESSAGE_TYPES: dict[str, type[Message]] = {

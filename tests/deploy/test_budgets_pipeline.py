@@ -213,7 +213,7 @@ def _refused(data: bytes, cls: type) -> bool:
 
 def _oversized(cls: type, rng: random.Random) -> bytes:
     raw = msgpack.unpackb(_valid(cls, 1), raw=False)
-    raw["robot"] = "r" * (cls.BUDGET.bytes + 1 - len(msgpack.packb(raw)) + rng.randrange(8))
+    raw["robot"] = "r" * (cls.BUDGET.max_bytes + 1 - len(msgpack.packb(raw)) + rng.randrange(8))
     return msgpack.packb(raw)
 
 
@@ -248,7 +248,7 @@ def _garbage_plan(input_keys: dict[str, type], rng: random.Random) -> list[tuple
     per_key = GARBAGE_TOTAL // len(input_keys)
     for i, (key, cls) in enumerate(input_keys.items()):
         n = per_key + (GARBAGE_TOTAL - per_key * len(input_keys) if i == 0 else 0)
-        big = 2 if cls.BUDGET.bytes > 1 << 20 else 50
+        big = 2 if cls.BUDGET.max_bytes > 1 << 20 else 50
         plan += [(key, _oversized(cls, rng)) for _ in range(big)]
         plan += [(key, _bad(cls, rng)[1]) for _ in range(n - big)]
     rng.shuffle(plan)

@@ -85,8 +85,8 @@ def _largest() -> list[p.Message]:
 @pytest.mark.parametrize("msg", _largest(), ids=lambda m: m.TYPE)
 def test_the_largest_message_the_graph_sends_is_within_its_budget(msg: p.Message) -> None:
     data = p.encode(msg)
-    assert len(data) <= msg.BUDGET.bytes
-    assert msg.elements() <= msg.BUDGET.elements or msg.BUDGET.elements == 0
+    assert len(data) <= msg.BUDGET.max_bytes
+    assert msg.elements() <= msg.BUDGET.max_elements or msg.BUDGET.max_elements == 0
     assert p.decode(data, expected=type(msg)) == msg
 
 
@@ -95,15 +95,15 @@ def test_one_byte_over_the_budget_is_refused_before_parsing(cls: type[p.Message]
     sample = next(m for m in every_message() if type(m) is cls)
     raw = msgpack.unpackb(p.encode(sample), raw=False)
     raw["robot"] = ""
-    pad = cls.BUDGET.bytes + 1 - len(msgpack.packb(raw))
+    pad = cls.BUDGET.max_bytes + 1 - len(msgpack.packb(raw))
     raw["robot"] = "r" * (pad - 5)  # a str8/16/32 header: 2, 3 or 5 bytes
     data = msgpack.packb(raw)
-    while len(data) <= cls.BUDGET.bytes:
+    while len(data) <= cls.BUDGET.max_bytes:
         raw["robot"] += "r"
         data = msgpack.packb(raw)
     assert _reason(data, cls) == "too_large"
     assert _reason(data) == "too_large"  # the type the header names, without `expected`
-    assert _reason(b"\xc1" * (cls.BUDGET.bytes + 1), cls) == "too_large"  # not even msgpack
+    assert _reason(b"\xc1" * (cls.BUDGET.max_bytes + 1), cls) == "too_large"  # not even msgpack
 
 
 def test_the_probes_are_refused_with_their_reason() -> None:
@@ -121,7 +121,7 @@ def test_a_votes_map_counts_toward_the_elements() -> None:
     crowded = msgspec.structs.replace(
         track, votes={str(i): "static" for i in range(MAX_MAP_LEN)})
     many = p.Tracks(robot="r1", seq=1, stamp=0.0, methods=(), tracks=(crowded,) * 41)
-    assert many.elements() > p.Tracks.BUDGET.elements
+    assert many.elements() > p.Tracks.BUDGET.max_elements
     assert _reason(p.encode(many), p.Tracks) == "too_many_elements"
 
 
