@@ -408,7 +408,7 @@ def run_many(opts: RunOptions, scenarios: Sequence[Path]) -> int:
     """``dynobs run A B ...``: each scenario as its own run (a fresh router and fresh
     services, so no state carries over), one after another, then the score pooled over all
     of them. Stops at Ctrl-C; the exit status is the first non-zero one, else 0."""
-    from deploy.results import eval_json, format_table
+    from deploy.results import common_methods, eval_json, format_table
 
     code = 0
     results: list[RunResult] = []
@@ -426,7 +426,6 @@ def run_many(opts: RunOptions, scenarios: Sequence[Path]) -> int:
         if outcome.code == 130:
             break
     if len(results) > 1:
-        methods = list(results[0].methods)
         say(f"=== pooled over {len(results)} scenarios")
-        say(format_table(eval_json(results, methods), results))
+        say(format_table(eval_json(results, common_methods(results)), results))
     return code

@@ -135,12 +135,18 @@ def eval_json(
     results: Sequence[RunResult], methods: Sequence[str], config: ScoringConfig | None = None
 ) -> dict[str, Any]:
     """The design §8 document: methods, reference rows, per-scenario metrics and tracking,
-    and the pooled summary. The reference rows are there when every run has segments."""
+    and the pooled summary. Every run must have run every one of `methods` (pool runs that
+    differ over :func:`common_methods`); the reference rows are there when every run has
+    segments, the tracking rows for the methods every run tracked."""
+    for r in results:
+        missing = [m for m in methods if m not in r.methods]
+        if missing:
+            raise ValueError(f"{r.scenario}: no results for {missing} (it ran {list(r.methods)})")
     scores = [r.score(config) for r in results]
     tracks = [r.tracking(config) for r in results]
     references = [n for n in REFERENCES if all(n in r.references for r in results)]
     rows = [*methods, *references]
-    tracked = [m for m in TRACKED if m in methods]
+    tracked = [m for m in methods if all(m in t for t in tracks)]
     return {
         "methods": list(methods),
         "references": references,
@@ -158,6 +164,13 @@ def eval_json(
         "tracking": {m: clean_json(pool_tracking(t[m] for t in tracks).as_dict())
                      for m in tracked},
     }
+
+
+def common_methods(results: Sequence[RunResult]) -> list[str]:
+    """The methods every run of `results` ran, in the first run's order."""
+    if not results:
+        return []
+    return [m for m in results[0].methods if all(m in r.methods for r in results)]
 
 
 def mean_compute_ms(results: Iterable[RunResult], method: str) -> float:

@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from deploy.results import FUSED, RunResult, eval_json, format_table
+from deploy.results import FUSED, RunResult, common_methods, eval_json, format_table
 from services.types import Detection
 from sim.scoring import ReportedPoint, TruthFrame, TruthObject
 from sim.tracking_metrics import TrackingScore, pool_tracking, track_run
@@ -119,3 +119,22 @@ def test_eval_json_and_table_carry_tracking_for_fused() -> None:
     lines = format_table(doc, [run, run]).splitlines()
     header = next(i for i, line in enumerate(lines) if line.startswith("tracking"))
     assert lines[header + 2].split()[:4] == [FUSED, "0.67", "0.25", "2"]
+
+
+def test_eval_json_pools_runs_with_and_without_fused() -> None:
+    frames, reports = case()
+    detections = tuple(
+        tuple(Detection(r.center, r.label, 0.9, track=r.track, velocity=r.velocity) for r in s)
+        for s in reports
+    )
+    both = RunResult("both", ("kf", FUSED), tuple(frames), {"kf": detections, FUSED: detections},
+                     {"kf": (1.0,) * 5, FUSED: (1.0,) * 5}, 0, 10.0)
+    kf_only = RunResult("kf-only", ("kf",), tuple(frames), {"kf": detections},
+                        {"kf": (1.0,) * 5}, 0, 10.0)
+    assert common_methods([both, kf_only]) == ["kf"]
+    doc = eval_json([both, kf_only], common_methods([both, kf_only]))
+    assert list(doc["tracking"]) == ["kf"]
+    assert [list(s["tracking"]) for s in doc["scenarios"]] == [["kf"], ["kf"]]
+    assert doc["tracking"]["kf"]["objects"] == 18
+    with pytest.raises(ValueError, match=r"kf-only: no results for \['fused'\]"):
+        eval_json([both, kf_only], ["kf", FUSED])
