@@ -205,8 +205,8 @@ def tracking_markdown(doc: Mapping[str, Any]) -> list[str]:
     ]
     for m, t in tracking.items():
         lines.append(
-            f"| {m} | {_fmt(t['mota'])} | {_fmt(t['motp'])} | {t['id_switches']} "
+            f"| {m} | {_fmt(t['mota'])} | {_fmt(t['motp_px'])} | {t['id_switches']} "
             f"| {t['objects']} | {t['misses']} | {t['false_positives']} "
-            f"| {_fmt(t['velocity_rmse'])} |"
+            f"| {_fmt(t['velocity_rmse_px_per_sample'])} |"
         )
     return lines

@@ -217,12 +217,12 @@ def tracking_table(doc: Mapping[str, Any]) -> list[str]:
     if not tracking:
         return []
     header = (f"{'tracking':<11} {'mota':>6} {'motp px':>7} {'idsw':>5} {'objects':>7} "
-              f"{'misses':>6} {'fp':>5} {'vel rmse':>8}")
+              f"{'misses':>6} {'fp':>5} {'vel rmse px/smp':>15}")
     lines = ["", header, "-" * len(header)]
     for method, t in tracking.items():
         lines.append(
-            f"{method:<11} {_opt(t['mota'], '6.2f'):>6} {_opt(t['motp'], '7.2f'):>7} "
+            f"{method:<11} {_opt(t['mota'], '6.2f'):>6} {_opt(t['motp_px'], '7.2f'):>7} "
             f"{t['id_switches']:>5} {t['objects']:>7} {t['misses']:>6} "
-            f"{t['false_positives']:>5} {_opt(t['velocity_rmse'], '8.2f'):>8}"
+            f"{t['false_positives']:>5} {_opt(t['velocity_rmse_px_per_sample'], '15.2f'):>15}"
         )
     return lines

@@ -64,7 +64,7 @@ class TrackingScore:
         return self.distance_sum_px / self.matches if self.matches else None
 
     @property
-    def velocity_rmse(self) -> float | None:
+    def velocity_rmse_px_per_sample(self) -> float | None:
         """RMS velocity error of TP tracks, px/sample; None without any such pair."""
         if self.velocity_pairs == 0:
             return None
@@ -86,13 +86,13 @@ class TrackingScore:
         """The ``tracking`` keys of the eval JSON (design §8)."""
         return {
             "mota": self.mota,
-            "motp": self.motp_px,
+            "motp_px": self.motp_px,
             "id_switches": self.id_switches,
             "objects": self.objects,
             "matches": self.matches,
             "misses": self.misses,
             "false_positives": self.false_positives,
-            "velocity_rmse": self.velocity_rmse,
+            "velocity_rmse_px_per_sample": self.velocity_rmse_px_per_sample,
             "velocity_pairs": self.velocity_pairs,
         }
 

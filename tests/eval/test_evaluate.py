@@ -172,7 +172,7 @@ def test_cli_json_on_paper_scenarios_is_design_shape_and_deterministic(
         assert pooled["objects"] > 0 and pooled["mota"] is not None
     table = capsys.readouterr().out
     assert all(m in table for m in [*doc["methods"], *doc["references"]])
-    assert "2 scenarios" in table and "vel rmse" in table
+    assert "2 scenarios" in table and "vel rmse px/smp" in table
 
 
 def test_cli_explicit_methods_and_report(

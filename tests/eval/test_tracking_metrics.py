@@ -65,20 +65,20 @@ def test_clear_mot_of_the_hand_built_case() -> None:
     assert t.motp_px == pytest.approx(2.0 / 8.0)
 
 
-def test_velocity_rmse_over_the_tp_pairs() -> None:
+def test_velocity_rmse_px_per_sample_over_the_tp_pairs() -> None:
     frames, reports = case()
     t = track_run(frames, reports)
     # TP pairs: 2 + 2 + 1 + 2 + 1 (sample 4: a only; b's report is unsensed) = 8, one of them
     # off by |(3, 4)| = 5 px/sample.
     assert t.velocity_pairs == 8
-    assert t.velocity_rmse == pytest.approx(math.sqrt(25.0 / 8.0))
+    assert t.velocity_rmse_px_per_sample == pytest.approx(math.sqrt(25.0 / 8.0))
 
 
 def test_a_perfect_tracker_scores_mota_one_and_no_error() -> None:
     frames, _ = case()
     perfect = [[on_a(s, 1), on_b(s, 2)] if s < 4 else [on_a(s, 1)] for s in range(5)]
     t = track_run(frames, perfect)
-    assert (t.mota, t.motp_px, t.id_switches, t.velocity_rmse) == (1.0, 0.0, 0, 0.0)
+    assert (t.mota, t.motp_px, t.id_switches, t.velocity_rmse_px_per_sample) == (1.0, 0.0, 0, 0.0)
 
 
 def test_pooling_adds_counts_and_recomputes_ratios() -> None:
@@ -87,9 +87,9 @@ def test_pooling_adds_counts_and_recomputes_ratios() -> None:
     two = pool_tracking([one, one])
     assert (two.objects, two.id_switches, two.velocity_pairs) == (18, 2, 16)
     assert two.mota == pytest.approx(one.mota)
-    assert two.velocity_rmse == pytest.approx(one.velocity_rmse)
+    assert two.velocity_rmse_px_per_sample == pytest.approx(one.velocity_rmse_px_per_sample)
     empty = TrackingScore()
-    assert (empty.mota, empty.motp_px, empty.velocity_rmse) == (None, None, None)
+    assert (empty.mota, empty.motp_px, empty.velocity_rmse_px_per_sample) == (None, None, None)
     assert empty.as_dict()["mota"] is None
 
 
@@ -116,6 +116,8 @@ def test_eval_json_and_table_carry_tracking_for_fused() -> None:
     pooled = doc["tracking"][FUSED]
     assert (pooled["objects"], pooled["id_switches"]) == (18, 2)
     assert pooled["mota"] == pytest.approx(1.0 - 3.0 / 9.0, abs=1e-6)
+    assert pooled["motp_px"] == pytest.approx(2.0 / 8.0, abs=1e-6)
+    assert pooled["velocity_rmse_px_per_sample"] == pytest.approx(math.sqrt(25 / 8), abs=1e-6)
     lines = format_table(doc, [run, run]).splitlines()
     header = next(i for i, line in enumerate(lines) if line.startswith("tracking"))
     assert lines[header + 2].split()[:4] == [FUSED, "0.67", "0.25", "2"]
