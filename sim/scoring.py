@@ -290,6 +290,29 @@ def match_reports(
     return matches
 
 
+def feasible_distances(
+    frame: TruthFrame,
+    movers: Sequence[TruthObject],
+    reports: Sequence[ReportedPoint],
+    match_radius_px: float = 15.0,
+) -> np.ndarray:
+    """The (movers, reports) matrix of distances px from each object's region to each
+    report's centre, NaN where the pair may not match: farther than `match_radius_px`, or a
+    static object of `frame` strictly nearer to the report (design §7; the rule of
+    :func:`assign_dynamic` and of the tracking metrics, docs/decisions/scoring-one-to-one.md).
+    """
+    statics = [o for o in frame.objects if not o.dynamic]
+    distance = np.array(
+        [[o.distance_px(r.center) for r in reports] for o in movers], dtype=float
+    ).reshape(len(movers), len(reports))
+    nearest_static = np.array(
+        [min((o.distance_px(r.center) for o in statics), default=math.inf) for r in reports],
+        dtype=float,
+    )
+    feasible = (distance <= match_radius_px) & (distance <= nearest_static[None, :])
+    return np.where(feasible, distance, np.nan)
+
+
 def assign_dynamic(
     frame: TruthFrame, reports: Sequence[ReportedPoint], match_radius_px: float = 15.0
 ) -> dict[int, str]:
@@ -307,16 +330,9 @@ def assign_dynamic(
     movers = [o for o in frame.objects if o.dynamic]
     if not indices or not movers:
         return {}
-    statics = [o for o in frame.objects if not o.dynamic]
-    distance = np.array(
-        [[o.distance_px(reports[i].center) for o in movers] for i in indices], dtype=float
-    )
-    nearest_static = np.array(
-        [min((o.distance_px(reports[i].center) for o in statics), default=math.inf)
-         for i in indices],
-        dtype=float,
-    )
-    feasible = (distance <= match_radius_px) & (distance <= nearest_static[:, None])
+    distance = feasible_distances(
+        frame, movers, [reports[i] for i in indices], match_radius_px).T
+    feasible = ~np.isnan(distance)
     if not feasible.any():
         return {}
     pairs = min(len(indices), len(movers))

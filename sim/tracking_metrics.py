@@ -7,12 +7,13 @@ For a method whose reports carry track ids (``fused``, ``kf``), per run:
   method's ``dynamic`` reports, each under its track id, except those scoring assigned to a
   dynamic object no beam saw (``unsensed``, neither TP nor FP in :mod:`sim.scoring`: they
   are no false alarm, so they are no hypothesis here either). A pair may match when it is
-  feasible for scoring (within the 15 px gate of the object's region, no static object
-  strictly nearer); its distance is the report centre's distance to the object's region, px,
-  0 inside. motmetrics does the CLEAR-MOT matching itself (it keeps last sample's pairs that
-  are still feasible, then assigns the rest by least distance), so a switch is counted when
-  an object's matched track id changes. MOTA = 1 - (misses + false positives + switches) /
-  objects; MOTP = mean distance of the matched pairs (px, lower is better).
+  feasible for scoring (:func:`sim.scoring.feasible_distances`: within the 15 px gate of the
+  object's region, no static object strictly nearer); its distance is the report centre's
+  distance to the object's region, px, 0 inside. motmetrics does the CLEAR-MOT matching
+  itself (it keeps last sample's pairs that are still feasible, then assigns the rest by
+  least distance), so a switch is counted when an object's matched track id changes. MOTA =
+  1 - (misses + false positives + switches) / objects; MOTP = mean distance of the matched
+  pairs (px, lower is better).
 - **Velocity RMSE**, px/sample: over the samples' TP pairs of :func:`sim.scoring.assign_dynamic`
   (the same one-to-one pairs that score the detection), the root mean square of
   ``|v_track - v_true|``, for reports that carry a velocity estimate.
@@ -29,9 +30,13 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-
-from sim.scoring import ReportedPoint, ScoringConfig, TruthFrame, assign_dynamic
+from sim.scoring import (
+    ReportedPoint,
+    ScoringConfig,
+    TruthFrame,
+    assign_dynamic,
+    feasible_distances,
+)
 
 
 @dataclass(frozen=True)
@@ -105,21 +110,6 @@ def pool_tracking(scores: Iterable[TrackingScore]) -> TrackingScore:
     return total
 
 
-def _feasible_distances(
-    frame: TruthFrame, movers: Sequence[Any], reports: Sequence[ReportedPoint], gate_px: float
-) -> np.ndarray:
-    """(objects, reports) distance matrix, NaN where scoring would not let the pair match."""
-    statics = [o for o in frame.objects if not o.dynamic]
-    out = np.full((len(movers), len(reports)), np.nan)
-    for j, r in enumerate(reports):
-        nearest_static = min((o.distance_px(r.center) for o in statics), default=math.inf)
-        for i, o in enumerate(movers):
-            d = o.distance_px(r.center)
-            if d <= gate_px and d <= nearest_static:
-                out[i, j] = d
-    return out
-
-
 def track_run(
     frames: Sequence[TruthFrame],
     reports: Sequence[Sequence[ReportedPoint]],
@@ -162,7 +152,7 @@ def track_run(
             raise ValueError(f"seq {frame.seq}: track ids must be unique, got {ids}")
         movers = [o for o in frame.objects if o.dynamic and o.id in frame.observed]
         gt = [object_index.setdefault(o.id, len(object_index)) for o in movers]
-        distances = _feasible_distances(frame, movers, hypotheses, config.match_radius_px)
+        distances = feasible_distances(frame, movers, hypotheses, config.match_radius_px)
         acc.update(gt, ids, distances, frameid=frame.seq)
     names = ["num_objects", "num_detections", "num_misses", "num_false_positives",
              "num_switches", "motp"]
