@@ -143,10 +143,9 @@ def profile(
     connect: Sequence[str] = (),
     listen: Sequence[str] = (),
     lease_ms: int = DEFAULT_LEASE_MS,
-    zid: str | None = None,
 ) -> dict[str, Any]:
-    """The json5 fragments of one session: a named profile plus its endpoints; `zid`: the
-    session's Zenoh id (a run's router: :func:`new_run_id`), else a random one."""
+    """The json5 fragments of one session: a named profile plus its endpoints. Its Zenoh id
+    is random; a run's router sets its own with ``{**fragment, "id": new_run_id()}``."""
     if lease_ms <= 0:
         raise ValueError(f"lease_ms must be positive, got {lease_ms}")
     base = {"router": "local-router", "client": "local-client", "peer": "peer"}.get(mode)
@@ -156,8 +155,6 @@ def profile(
         raise ValueError("mode client needs at least one connect endpoint")
     frag = dict(PROFILES[base])
     frag["transport/link/tx/lease"] = lease_ms
-    if zid is not None:
-        frag["id"] = zid
     if connect:
         frag["connect/endpoints"] = list(connect)
     if listen:

@@ -46,7 +46,7 @@ import sys, time
 sys.path.insert(0, {repo!r})
 from transport.session import open_session
 from transport.config import profile
-session = open_session(profile("router", listen=[{listen!r}], zid={zid!r}))
+session = open_session({{**profile("router", listen=[{listen!r}]), "id": {zid!r}}})
 print("router up", flush=True)
 while True:
     time.sleep(1.0)

@@ -177,7 +177,7 @@ def test_a_service_of_another_run_is_refused_at_start_and_leaves_a_router_of_ano
 
     port = 28303
     run_id = new_run_id()
-    router = zenoh.open(to_zenoh(profile("router", listen=[endpoint(port)], zid=run_id)))
+    router = zenoh.open(to_zenoh({**profile("router", listen=[endpoint(port)]), "id": run_id}))
     try:
         assert str(router.zid()) == run_id
         other = new_run_id()
@@ -203,8 +203,8 @@ def test_a_service_of_another_run_is_refused_at_start_and_leaves_a_router_of_ano
             # Its router goes; another run's router takes the port: the service leaves at
             # once, without waiting out the grace.
             router.close()
-            router = zenoh.open(to_zenoh(profile("router", listen=[endpoint(port)],
-                                                 zid=other)))
+            router = zenoh.open(to_zenoh({**profile("router", listen=[endpoint(port)]),
+                                                  "id": other}))
             assert wait_until(lambda: proc.poll() is not None, ROUTER_GRACE_S + 10.0)
         finally:
             if proc.poll() is None:
