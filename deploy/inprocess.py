@@ -36,7 +36,8 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
 
 from deploy.results import FUSED, RunResult
 from services.classifiers.base import Classifier
@@ -85,6 +86,34 @@ def avoidance_controller(scenario: Scenario, *, treat_all_static: bool = False) 
         return (cmd.speed, cmd.omega_rad)
 
     return control
+
+
+def _classify_and_fuse(
+    seq: int,
+    values: Mapping[str, Any],
+    methods: Sequence[Classifier],
+    fusion: Fusion | None,
+    detections: dict[str, list[tuple[Detection, ...]]],
+    compute_ms: dict[str, list[float]],
+) -> list[FusedTrack]:
+    """One sample of :func:`run_scenario`: every method classifies its observation of
+    `values`, then `fusion` (if any) fuses their reports; each one's detections and compute
+    time are appended to `detections` / `compute_ms`. Returns the fused tracks."""
+    this_sample: dict[str, tuple[Detection, ...]] = {}
+    for method in methods:
+        obs = observation(seq, method.inputs, values)
+        started = time.perf_counter()
+        found = tuple(method.classify(obs))
+        compute_ms[method.name].append((time.perf_counter() - started) * 1000.0)
+        detections[method.name].append(found)
+        this_sample[method.name] = found
+    if fusion is None:
+        return []
+    started = time.perf_counter()
+    tracks = fusion.update(this_sample, values["pose"].omega_rad)
+    compute_ms[FUSED].append((time.perf_counter() - started) * 1000.0)
+    detections[FUSED].append(tuple(track_to_detection(t) for t in tracks))
+    return tracks
 
 
 def run_scenario(
@@ -137,21 +166,7 @@ def run_scenario(
         segment_centers.append(segments_centers(segments))
 
         values = {"scan": scan, "pose": pose, "points": window, "features": segments}
-        this_sample: dict[str, tuple[Detection, ...]] = {}
-        for method in methods:
-            obs = observation(sample.seq, method.inputs, values)
-            started = time.perf_counter()
-            found = tuple(method.classify(obs))
-            compute_ms[method.name].append((time.perf_counter() - started) * 1000.0)
-            detections[method.name].append(found)
-            this_sample[method.name] = found
-        tracks: list[FusedTrack] = []
-        if fusion is not None:
-            started = time.perf_counter()
-            tracks = fusion.update(this_sample, pose.omega_rad)
-            compute_ms[FUSED].append((time.perf_counter() - started) * 1000.0)
-            detections[FUSED].append(tuple(track_to_detection(t) for t in tracks))
-
+        tracks = _classify_and_fuse(sample.seq, values, methods, fusion, detections, compute_ms)
         command = controller(pose, segments, tracks) if controller is not None else None
         if progress is not None:
             progress(sim.sample, scenario.samples)

@@ -232,7 +232,9 @@ def _bad_numbers(args: argparse.Namespace) -> str | None:
     return None
 
 
-def render(args: argparse.Namespace) -> int:
+def _load(args: argparse.Namespace) -> tuple[list[tuple[str, bytes]], str] | None:
+    """The recording's (key, payload) messages and the robot to draw; None (after saying
+    why on stderr) when the arguments, the file or the robot are not usable."""
     from deploy.record import RecordingError, read_recording
 
     path = Path(args.file)
@@ -240,39 +242,37 @@ def render(args: argparse.Namespace) -> int:
     problem = _bad_numbers(args)
     if problem is not None:
         print(f"dynobs render: {problem}", file=err)
-        return 2
+        return None
     if not path.exists():
         print(f"dynobs render: {path}: no such file", file=err)
-        return 2
+        return None
     if path.is_dir():
         print(f"dynobs render: {path}: is a directory, not an MCAP file", file=err)
-        return 2
+        return None
     try:
         messages = [(m.key, m.payload) for m in read_recording(path)]
     except RecordingError as exc:
         print(f"dynobs render: {exc}", file=err)
-        return 2
+        return None
     robot = args.robot
     if robot is None:
         robots = _robots_in(k for k, _ in messages)
         if len(robots) > 1:
             print(f"dynobs render: {path}: robots {robots} recorded; choose one with --robot",
                   file=err)
-            return 2
+            return None
         robot = robots[0] if robots else keys.DEFAULT_ROBOT
     try:
         keys.robot_prefix(robot)
     except ValueError as exc:
         print(f"dynobs render: --robot: {exc}", file=err)
-        return 2
-    got = collect(messages, robot)
-    if not got.keys_seen:
-        found = sorted({k for k, _ in messages})
-        print(f"dynobs render: {path}: no channel to draw for robot {robot!r} (wanted "
-              f"{keys.points(robot)}, {keys.pose(robot)}, {keys.truth(robot)}, "
-              f"{keys.perception('*', robot)}, {keys.tracks(robot)}); channels in the file: "
-              f"{found or 'none'}", file=err)
-        return 2
+        return None
+    return messages, robot
+
+
+def _say_skipped(path: Path, got: Collected, robot: str) -> None:
+    """Tell stderr which messages were skipped and which channels were not recorded."""
+    err = sys.stderr
     for line in got.bad[:20]:
         print(f"dynobs render: {path}: skipped {line}", file=err)
     if len(got.bad) > 20:
@@ -281,6 +281,24 @@ def render(args: argparse.Namespace) -> int:
                           keys.tracks(robot)) if k not in got.keys_seen]
     if absent:
         print(f"dynobs render: {path}: not recorded, not drawn: {', '.join(absent)}", file=err)
+
+
+def render(args: argparse.Namespace) -> int:
+    loaded = _load(args)
+    if loaded is None:
+        return 2
+    messages, robot = loaded
+    path = Path(args.file)
+    err = sys.stderr
+    got = collect(messages, robot)
+    if not got.keys_seen:
+        found = sorted({k for k, _ in messages})
+        print(f"dynobs render: {path}: no channel to draw for robot {robot!r} (wanted "
+              f"{keys.points(robot)}, {keys.pose(robot)}, {keys.truth(robot)}, "
+              f"{keys.perception('*', robot)}, {keys.tracks(robot)}); channels in the file: "
+              f"{found or 'none'}", file=err)
+        return 2
+    _say_skipped(path, got, robot)
     scenario = args.scenario or _metadata_scenario(path) or path.stem
     out_dir = Path(args.out) if args.out is not None else path.with_name(f"{path.stem}-render")
     try:
