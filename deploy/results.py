@@ -33,10 +33,18 @@ FUSED = "fused"
 ALL_DYNAMIC = "all-dynamic"
 """Reference row: every feature-extractor segment reported dynamic, the floor (design §7)."""
 ORACLE = "oracle"
-"""Reference row: every segment labelled as its true object, the ceiling (design §7)."""
+"""Reference row: every segment labelled as its true object, a per-segment oracle and not an
+upper bound (split segments are FPs under the one-to-one rule; design §7)."""
 REFERENCES = (ALL_DYNAMIC, ORACLE)
-TRACKED = ("kf", FUSED)
-"""Methods whose reports are tracks (ids, velocities): they get tracking metrics (design §7)."""
+
+
+def is_tracker(method: str) -> bool:
+    """Whether `method`'s reports are tracks (ids, velocities), so it gets tracking metrics
+    (design §7): ``fused``, and a registered classifier whose class sets ``tracks = True``
+    (kf, or a plugin tracker). A name no classifier is registered under is no tracker."""
+    if method == FUSED:
+        return True
+    return method in registry.available() and registry.load(method).tracks
 
 PAPER_ORDER = ("sta", "mba", "cba1", "cba2")
 """Built-ins in the paper's order (§2.1-2.4); plugins follow, sorted by name."""
@@ -113,12 +121,13 @@ class RunResult:
         return out
 
     def tracking(self, config: ScoringConfig | None = None) -> dict[str, TrackingScore]:
-        """CLEAR-MOT and velocity error of each tracked method of this run (``TRACKED``)."""
+        """CLEAR-MOT and velocity error of each tracked method of this run
+        (:func:`is_tracker`), in the run's order."""
         config = config if config is not None else ScoringConfig()
         return {
             m: track_run(self.frames, self.reports(m), config)
-            for m in TRACKED
-            if m in self.methods
+            for m in self.methods
+            if is_tracker(m)
         }
 
 

@@ -31,6 +31,9 @@ class Classifier(ABC):
     """Which parts of the observation this method reads; the node subscribes only to these."""
     reports_static: ClassVar[bool] = True
     """False for methods that only ever report dynamic objects (STA)."""
+    tracks: ClassVar[bool] = False
+    """True for a tracker: its dynamic reports carry a track id unique per sample (and a
+    velocity, px/sample), so the evaluation scores its tracking (design §7)."""
 
     @abstractmethod
     def classify(self, obs: Observation) -> list[Detection]:

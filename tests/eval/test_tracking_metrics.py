@@ -140,3 +140,12 @@ def test_eval_json_pools_runs_with_and_without_fused() -> None:
     assert doc["tracking"]["kf"]["objects"] == 18
     with pytest.raises(ValueError, match=r"kf-only: no results for \['fused'\]"):
         eval_json([both, kf_only], ["kf", FUSED])
+
+
+def test_trackers_are_fused_and_the_classifiers_that_say_so() -> None:
+    from deploy.results import is_tracker
+    from services.classifiers import registry
+
+    assert is_tracker(FUSED) and is_tracker("kf")
+    assert not any(is_tracker(m) for m in ("sta", "mba", "cba1", "cba2", "madeup"))
+    assert all(is_tracker(m) == registry.load(m).tracks for m in registry.available())

@@ -80,6 +80,7 @@ class KfClassifier(Classifier):
 
     name = "kf"
     inputs: ClassVar[frozenset[Input]] = frozenset({"features"})
+    tracks: ClassVar[bool] = True
 
     def __init__(self, config: KfConfig | None = None) -> None:
         self.config = config or KfConfig()
