@@ -33,10 +33,18 @@ FUSED = "fused"
 ALL_DYNAMIC = "all-dynamic"
 """Reference row: every feature-extractor segment reported dynamic, the floor (design §7)."""
 ORACLE = "oracle"
-"""Reference row: every segment labelled as its true object, the ceiling (design §7)."""
+"""Reference row: every segment labelled as its true object, a per-segment oracle and not an
+upper bound (split segments are FPs under the one-to-one rule; design §7)."""
 REFERENCES = (ALL_DYNAMIC, ORACLE)
-TRACKED = ("kf", FUSED)
-"""Methods whose reports are tracks (ids, velocities): they get tracking metrics (design §7)."""
+
+
+def is_tracker(method: str) -> bool:
+    """Whether `method`'s reports are tracks (ids, velocities), so it gets tracking metrics
+    (design §7): ``fused``, and a registered classifier whose class sets ``tracks = True``
+    (kf, or a plugin tracker). A name no classifier is registered under is no tracker."""
+    if method == FUSED:
+        return True
+    return method in registry.available() and registry.load(method).tracks
 
 PAPER_ORDER = ("sta", "mba", "cba1", "cba2")
 """Built-ins in the paper's order (§2.1-2.4); plugins follow, sorted by name."""
@@ -113,12 +121,13 @@ class RunResult:
         return out
 
     def tracking(self, config: ScoringConfig | None = None) -> dict[str, TrackingScore]:
-        """CLEAR-MOT and velocity error of each tracked method of this run (``TRACKED``)."""
+        """CLEAR-MOT and velocity error of each tracked method of this run
+        (:func:`is_tracker`), in the run's order."""
         config = config if config is not None else ScoringConfig()
         return {
             m: track_run(self.frames, self.reports(m), config)
-            for m in TRACKED
-            if m in self.methods
+            for m in self.methods
+            if is_tracker(m)
         }
 
 
@@ -135,12 +144,18 @@ def eval_json(
     results: Sequence[RunResult], methods: Sequence[str], config: ScoringConfig | None = None
 ) -> dict[str, Any]:
     """The design §8 document: methods, reference rows, per-scenario metrics and tracking,
-    and the pooled summary. The reference rows are there when every run has segments."""
+    and the pooled summary. Every run must have run every one of `methods` (pool runs that
+    differ over :func:`common_methods`); the reference rows are there when every run has
+    segments, the tracking rows for the methods every run tracked."""
+    for r in results:
+        missing = [m for m in methods if m not in r.methods]
+        if missing:
+            raise ValueError(f"{r.scenario}: no results for {missing} (it ran {list(r.methods)})")
     scores = [r.score(config) for r in results]
     tracks = [r.tracking(config) for r in results]
     references = [n for n in REFERENCES if all(n in r.references for r in results)]
     rows = [*methods, *references]
-    tracked = [m for m in TRACKED if m in methods]
+    tracked = [m for m in methods if all(m in t for t in tracks)]
     return {
         "methods": list(methods),
         "references": references,
@@ -158,6 +173,13 @@ def eval_json(
         "tracking": {m: clean_json(pool_tracking(t[m] for t in tracks).as_dict())
                      for m in tracked},
     }
+
+
+def common_methods(results: Sequence[RunResult]) -> list[str]:
+    """The methods every run of `results` ran, in the first run's order."""
+    if not results:
+        return []
+    return [m for m in results[0].methods if all(m in r.methods for r in results)]
 
 
 def mean_compute_ms(results: Iterable[RunResult], method: str) -> float:
@@ -204,12 +226,12 @@ def tracking_table(doc: Mapping[str, Any]) -> list[str]:
     if not tracking:
         return []
     header = (f"{'tracking':<11} {'mota':>6} {'motp px':>7} {'idsw':>5} {'objects':>7} "
-              f"{'misses':>6} {'fp':>5} {'vel rmse':>8}")
+              f"{'misses':>6} {'fp':>5} {'vel rmse px/smp':>15}")
     lines = ["", header, "-" * len(header)]
     for method, t in tracking.items():
         lines.append(
-            f"{method:<11} {_opt(t['mota'], '6.2f'):>6} {_opt(t['motp'], '7.2f'):>7} "
+            f"{method:<11} {_opt(t['mota'], '6.2f'):>6} {_opt(t['motp_px'], '7.2f'):>7} "
             f"{t['id_switches']:>5} {t['objects']:>7} {t['misses']:>6} "
-            f"{t['false_positives']:>5} {_opt(t['velocity_rmse'], '8.2f'):>8}"
+            f"{t['false_positives']:>5} {_opt(t['velocity_rmse_px_per_sample'], '15.2f'):>15}"
         )
     return lines

@@ -52,14 +52,16 @@ def test_elements_counts_every_array_at_every_depth(msg: p.Message) -> None:
 
 
 def _largest() -> list[p.Message]:
-    """What each producer can send at the caps: MAX_BEAMS beams, one object per beam."""
+    """What each producer can send at the caps: MAX_BEAMS beams, one object per beam, every
+    optional field set (its largest encoding: a track id needs 9 bytes at 2**63 - 1)."""
     b = MAX_BEAMS
     head: dict[str, Any] = {"robot": "r1", "seq": 10**9, "stamp": 1.7e9}
     big = float(np.finfo(float).max)
     feat = p.Feature(center=(1.1, 2.2), endpoints=((1.1, 2.2), (3.3, 4.4)), slope=0.1,
                      intercept=5.5, beams=(b - 1,))
     obj = p.ReportedObject(center=(1.1, 2.2), label="dynamic", confidence=0.5,
-                           endpoints=((1.1, 2.2), (3.3, 4.4)), beams=(b - 1,), track=10**6)
+                           endpoints=((1.1, 2.2), (3.3, 4.4)), beams=(b - 1,), track=2**63 - 1,
+                           velocity=(0.1, 0.2))
     track = p.Track(id=10**6, label="dynamic", confidence=0.5,
                     votes={m: "dynamic" for m in ("sta", "mba", "cba1", "cba2", "kf")},
                     position=(1.1, 2.2), velocity=(0.1, 0.2),
@@ -83,8 +85,8 @@ def _largest() -> list[p.Message]:
 @pytest.mark.parametrize("msg", _largest(), ids=lambda m: m.TYPE)
 def test_the_largest_message_the_graph_sends_is_within_its_budget(msg: p.Message) -> None:
     data = p.encode(msg)
-    assert len(data) <= msg.BUDGET.bytes
-    assert msg.elements() <= msg.BUDGET.elements or msg.BUDGET.elements == 0
+    assert len(data) <= msg.BUDGET.max_bytes
+    assert msg.elements() <= msg.BUDGET.max_elements or msg.BUDGET.max_elements == 0
     assert p.decode(data, expected=type(msg)) == msg
 
 
@@ -93,15 +95,15 @@ def test_one_byte_over_the_budget_is_refused_before_parsing(cls: type[p.Message]
     sample = next(m for m in every_message() if type(m) is cls)
     raw = msgpack.unpackb(p.encode(sample), raw=False)
     raw["robot"] = ""
-    pad = cls.BUDGET.bytes + 1 - len(msgpack.packb(raw))
+    pad = cls.BUDGET.max_bytes + 1 - len(msgpack.packb(raw))
     raw["robot"] = "r" * (pad - 5)  # a str8/16/32 header: 2, 3 or 5 bytes
     data = msgpack.packb(raw)
-    while len(data) <= cls.BUDGET.bytes:
+    while len(data) <= cls.BUDGET.max_bytes:
         raw["robot"] += "r"
         data = msgpack.packb(raw)
     assert _reason(data, cls) == "too_large"
     assert _reason(data) == "too_large"  # the type the header names, without `expected`
-    assert _reason(b"\xc1" * (cls.BUDGET.bytes + 1), cls) == "too_large"  # not even msgpack
+    assert _reason(b"\xc1" * (cls.BUDGET.max_bytes + 1), cls) == "too_large"  # not even msgpack
 
 
 def test_the_probes_are_refused_with_their_reason() -> None:
@@ -119,7 +121,7 @@ def test_a_votes_map_counts_toward_the_elements() -> None:
     crowded = msgspec.structs.replace(
         track, votes={str(i): "static" for i in range(MAX_MAP_LEN)})
     many = p.Tracks(robot="r1", seq=1, stamp=0.0, methods=(), tracks=(crowded,) * 41)
-    assert many.elements() > p.Tracks.BUDGET.elements
+    assert many.elements() > p.Tracks.BUDGET.max_elements
     assert _reason(p.encode(many), p.Tracks) == "too_many_elements"
 
 
