@@ -33,7 +33,7 @@ import math
 import sys
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -44,7 +44,7 @@ from deploy.results import FUSED, default_order
 from services.background import BackgroundConfig, BackgroundModel
 from services.bag.reader import BagError, read_pose_arrays
 from services.bag.source import BagConfig, BagPlayback, load_bag
-from services.classifiers.base import Classifier
+from services.classifiers.base import Classifier, classify_within_budget
 from services.types import Detection, PoseEstimate
 from sim.label_scoring import LabelRule, count_outputs, score_labelled
 
@@ -64,6 +64,8 @@ class BagRun:
     poses: tuple[PoseEstimate, ...]
     detections: Mapping[str, tuple[tuple[Detection, ...], ...]]
     compute_ms: Mapping[str, tuple[float, ...]]
+    over_budget: Mapping[str, int] = field(default_factory=dict)
+    """Per method the scans it refused as over its budget (scored as seeing nothing)."""
 
 
 def run_inprocess(playback: BagPlayback, classifiers: Sequence[Classifier],
@@ -82,6 +84,7 @@ def run_inprocess(playback: BagPlayback, classifiers: Sequence[Classifier],
     dets: dict[str, list[tuple[Detection, ...]]] = {n: [] for n in names}
     ms: dict[str, list[float]] = {n: [] for n in names}
     poses: list[PoseEstimate] = []
+    over: dict[str, int] = {}
     for seq, (bag_scan, inc) in enumerate(zip(playback.scans, playback.increments, strict=True)):
         scan = bag_scan.scan
         pose, window = mapper.update(seq, float(inc[0]), float(inc[1]), scan, float(inc[2]))
@@ -91,7 +94,10 @@ def run_inprocess(playback: BagPlayback, classifiers: Sequence[Classifier],
         this: dict[str, tuple[Detection, ...]] = {}
         for c in classifiers:
             started = time.perf_counter()
-            found = tuple(c.classify(observation(seq, c.inputs, values)))
+            got = classify_within_budget(c, observation(seq, c.inputs, values))
+            if got is None:  # over budget: counted, scored as a scan that saw nothing
+                over[c.name] = over.get(c.name, 0) + 1
+            found = tuple(got or ())
             ms[c.name].append((time.perf_counter() - started) * 1000.0)
             dets[c.name].append(found)
             this[c.name] = found
@@ -101,7 +107,8 @@ def run_inprocess(playback: BagPlayback, classifiers: Sequence[Classifier],
             ms[FUSED].append((time.perf_counter() - started) * 1000.0)
             dets[FUSED].append(tuple(track_to_detection(t) for t in tracks))
     return BagRun(tuple(names), tuple(float(s) for s in playback.stamps_s), tuple(poses),
-                  {n: tuple(v) for n, v in dets.items()}, {n: tuple(v) for n, v in ms.items()})
+                  {n: tuple(v) for n, v in dets.items()}, {n: tuple(v) for n, v in ms.items()},
+                  over)
 
 
 def run_from_recording(path: Path, playback: BagPlayback) -> BagRun:
@@ -240,6 +247,8 @@ def format_bag_table(doc: Mapping[str, Any], run: BagRun | None = None) -> str:
         ms = run.compute_ms.get(method, ()) if run is not None else ()
         cells.append(f"{float(np.mean(ms)):.2f}" if len(ms) else "-")
         lines.append("| " + " | ".join(cells) + " |")
+    for method, n in sorted((run.over_budget if run is not None else {}).items()):
+        lines.append(f"{method}: {n} scans over its budget, scored as seeing nothing")
     return "\n".join(lines)
 
 

@@ -39,7 +39,7 @@ import time
 from collections.abc import Callable, Sequence
 
 from deploy.results import FUSED, RunResult
-from services.classifiers.base import Classifier
+from services.classifiers.base import Classifier, classify_within_budget
 from services.controller.core import ObstacleTrack, config_for_robot, plan
 from services.convert import (
     observation,
@@ -141,7 +141,7 @@ def run_scenario(
         for method in methods:
             obs = observation(sample.seq, method.inputs, values)
             started = time.perf_counter()
-            found = tuple(method.classify(obs))
+            found = tuple(classify_within_budget(method, obs) or ())  # None: over budget
             compute_ms[method.name].append((time.perf_counter() - started) * 1000.0)
             detections[method.name].append(found)
             this_sample[method.name] = found

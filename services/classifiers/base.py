@@ -7,11 +7,16 @@ classifier node (``services.classifiers.node``) and the in-process runner drive 
 
 from __future__ import annotations
 
+import logging
 from abc import ABC, abstractmethod
 from pathlib import Path
 from typing import ClassVar, Literal
 
+import numpy as np
+
 from services.types import Detection, Observation
+
+log = logging.getLogger("dynobs.classifiers")
 
 Input = Literal["scan", "pose", "points", "features"]
 
@@ -19,7 +24,38 @@ Input = Literal["scan", "pose", "points", "features"]
 class InputOverBudget(ValueError):
     """An observation beyond what a method takes per sample (issue #16: every algorithm's cost
     is bounded by what it is given). The classifier node rejects it and counts it as
-    ``over_budget``; an offline run stops with this message instead of freezing."""
+    ``over_budget`` and publishes an empty report for that sample (so a lockstep source is
+    never left waiting); an offline run (:func:`classify_within_budget`) counts it and scores
+    the sample as seeing nothing. Decision: docs/decisions/message-budgets.md."""
+
+
+def finite_rows(points: object) -> np.ndarray:
+    """The rows ``[x, y, t, beam]`` of a point window with every coordinate finite."""
+    pts = np.asarray(points, dtype=float).reshape(-1, 4)
+    out: np.ndarray = pts[np.all(np.isfinite(pts), axis=1)]
+    return out
+
+
+def count_points(points: object) -> int:
+    """What :meth:`Classifier.points_budget` bounds: the finite rows of a point window. The
+    classifier node (before the window is joined) and the CBA classifiers (before clustering)
+    both count with this one function."""
+    pts = np.asarray(points, dtype=float).reshape(-1, 4)
+    return int(np.count_nonzero(np.all(np.isfinite(pts), axis=1)))
+
+
+def classify_within_budget(classifier: Classifier, obs: Observation) -> list[Detection] | None:
+    """``classifier.classify(obs)``, or None when the method refuses the sample as
+    :class:`InputOverBudget` (logged; the classifier is reset, since it did not see this
+    sample). The in-process runs use it so an over-budget window is a sample that saw
+    nothing, counted by the caller, as in the pipeline (an empty report)."""
+    try:
+        return classifier.classify(obs)
+    except InputOverBudget as exc:
+        log.warning("%s: seq %d over budget, reported as empty: %s", classifier.name, obs.seq,
+                    exc)
+        classifier.reset()
+        return None
 
 
 class Classifier(ABC):

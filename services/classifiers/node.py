@@ -26,10 +26,12 @@ Choices of this adapter:
   :meth:`Classifier.reset` asks for; so does a new run the source announced (SeqJoiner).
 - An exception in ``classify`` is counted and logged (rate-limited); the sample produces no
   report and the node carries on.
-- Budgets before work (issue #16): a point window with more rows than the method's
-  :meth:`Classifier.points_budget` is rejected before it is joined, and a sample the method
-  refuses (:class:`InputOverBudget`) is rejected too; both count as ``over_budget`` on the
-  points key in status and the sample produces no report.
+- Budgets before work (issue #16): a point window with more finite rows
+  (:func:`~services.classifiers.base.count_points`) than the method's
+  :meth:`Classifier.points_budget` is joined without its points and never classified, and a
+  sample the method refuses (:class:`InputOverBudget`) is not classified either; both count
+  as ``over_budget`` on the points key in status, are logged, reset the classifier, and the
+  sample gets an EMPTY report, so a lockstep source never waits its await timeout on it.
 - Swapping to another method makes this process *be* that service on the network: a new
   :class:`~services.runtime.Node` named after the new method is opened (its own session,
   ``alive/{new}``, ``admin/{new}/**``, ``perception/{new}/objects``) and the old one is
@@ -75,9 +77,11 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+import numpy as np
+
 from protocol import Features, Message, PointWindow, Pose, Scan, keys
 from services.classifiers import registry
-from services.classifiers.base import Classifier, InputOverBudget
+from services.classifiers.base import Classifier, InputOverBudget, count_points
 from services.convert import detections_to_report, input_values, observation
 from services.params import ParamError, add_set_argument, override
 from services.runtime import (
@@ -89,6 +93,7 @@ from services.runtime import (
     setup_logging,
     to_jsonable,
 )
+from services.types import Detection
 
 log = logging.getLogger("dynobs.classifiers.node")
 
@@ -218,6 +223,8 @@ class _Attachment:
         subtracts it from the process's CPU)."""
         self._process = process
         self._queryables: dict[str, Any] = {}
+        self._over_budget: set[int] = set()
+        """Seqs whose window was over the points budget (reported empty when they complete)."""
 
     def open(self, swaps: int) -> None:
         node = self.node
@@ -295,11 +302,17 @@ class _Attachment:
         """One decoded input; classifies and publishes when it completes a sample."""
         node = self.node
         limit = self.classifier.points_budget()
-        if limit is not None and isinstance(msg, PointWindow) and len(msg.points) > limit:
-            node.reject(keys.points(self.conf.robot), "over_budget",
-                        f"{self.method}: window seq {msg.seq} of {len(msg.points)} points "
-                        f"exceeds its budget of {limit}")
-            return
+        if limit is not None and isinstance(msg, PointWindow):
+            rows = count_points(msg.points)
+            if rows > limit:
+                node.reject(keys.points(self.conf.robot), "over_budget",
+                            f"{self.method}: window seq {msg.seq} of {rows} points exceeds "
+                            f"its budget of {limit}: empty report")
+                # Joined without its points (not held), so the sample still completes and
+                # gets its (empty) report: a lockstep source never waits for it.
+                self._over_budget.add(msg.seq)
+                msg = PointWindow(robot=msg.robot, seq=msg.seq, stamp=msg.stamp,
+                                  points=np.zeros((0, 4)), window=msg.window)
         done = self.joiner.add(part, msg.seq, msg)
         if done is None:
             node.set_status(incomplete=self.joiner.dropped, seq_inputs=self.joiner.counts())
@@ -313,18 +326,28 @@ class _Attachment:
         node.set_status(incomplete=self.joiner.dropped, resets=self.resets,
                         seq_inputs=self.joiner.counts(),
                         compute_cpu_s=round(self.compute_cpu_s, 6))
+        over = seq in self._over_budget
+        # Seqs whose window was refused but never completed are forgotten with them.
+        self._over_budget = {s for s in self._over_budget if s > seq}
+        detections: list[Detection] = []
+        compute_ms = 0.0
         try:
-            obs = observation(seq, self.needed, input_values(parts))
-            started, cpu_started = time.perf_counter(), time.thread_time()
-            detections = self.classifier.classify(obs)
-            compute_ms = (time.perf_counter() - started) * 1000.0
-            self.compute_cpu_s += time.thread_time() - cpu_started
+            if not over:
+                obs = observation(seq, self.needed, input_values(parts))
+                started, cpu_started = time.perf_counter(), time.thread_time()
+                try:
+                    detections = self.classifier.classify(obs)
+                except InputOverBudget as exc:
+                    node.reject(keys.points(self.conf.robot), "over_budget",
+                                f"seq {seq}: {exc}: empty report")
+                    over = True
+                compute_ms = (time.perf_counter() - started) * 1000.0
+                self.compute_cpu_s += time.thread_time() - cpu_started
+            if over:  # the method did not see this sample: no history may bridge it
+                self.classifier.reset()
             report = detections_to_report(
                 detections, self.method, self.conf.robot, seq, time.time(), compute_ms
             )
-        except InputOverBudget as exc:
-            node.reject(keys.points(self.conf.robot), "over_budget", f"seq {seq}: {exc}")
-            return
         except Exception as exc:  # a classifier bug must not take the pipeline down
             node.record_error(f"seq {seq}: {type(exc).__name__}: {exc}", key="classify")
             return

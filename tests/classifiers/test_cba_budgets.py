@@ -34,7 +34,7 @@ def test_cba_refuses_a_window_over_its_point_budget_before_any_clustering(analys
     rows = hostile.window_rows(50_000, seq=10)  # offline: 40 s and 5.6 GB before
     tracemalloc.start()
     try:
-        with pytest.raises(InputOverBudget, match="50000 points exceeds its budget of 4096"):
+        with pytest.raises(InputOverBudget, match="50000 points exceeds its budget of 7200"):
             analyse(rows, POSE)
         peak = tracemalloc.get_traced_memory()[1]
     finally:
@@ -49,8 +49,8 @@ def test_cba1_walk_gives_up_beyond_its_cluster_budget() -> None:
 
 
 def test_the_classifiers_expose_their_point_budget() -> None:
-    assert Cba1Classifier().points_budget() == 4096
-    assert Cba2Classifier().points_budget() == 4096
+    assert Cba1Classifier().points_budget() == 7200
+    assert Cba2Classifier().points_budget() == 7200
 
 
 @pytest.mark.parametrize("analyse", [cba1_analyse, cba2_analyse], ids=["cba1", "cba2"])

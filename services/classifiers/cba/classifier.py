@@ -22,10 +22,10 @@ window is the memory (rows with a non-finite coordinate are ignored).
 
 Budget (issue #16): both cost more than linearly in the points of a window (the walk scans
 every centre per step, CCM compares cluster pairs, GK iterates over all points and K
-centres), so a window of more than ``max_points`` finite rows (default 4096: a 768-beam
-laser's five samples are at most 3840) is refused with :class:`InputOverBudget` before any
-clustering, and the node counts it as ``over_budget`` (decision:
-docs/decisions/message-budgets.md).
+centres), so a window of more than ``max_points`` finite rows (default 7200: a 1440-beam
+laser's five samples; settable, ``--set max_points=N`` or ``[params.cba1]``) is refused with
+:class:`InputOverBudget` before any clustering; the node counts it as ``over_budget`` and
+publishes an empty report for that sample (decision: docs/decisions/message-budgets.md).
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from services.classifiers.base import Classifier, Input, InputOverBudget
+from services.classifiers.base import Classifier, Input, InputOverBudget, finite_rows
 from services.types import Detection, Observation, PoseEstimate
 
 from .classify import (
@@ -52,6 +52,10 @@ from .merging import CcmConfig, merge_compatible
 from .reassign import ReassignConfig, reassign
 from .stats import clusters_from_labels, mean_nn_distance_px
 
+MAX_POINTS = 1440 * 5
+"""Default budget of both CBAs: every row of a 1440-beam laser's five-sample window
+(docs/decisions/message-budgets.md)."""
+
 
 @dataclass(frozen=True)
 class Cba1Config:
@@ -63,7 +67,7 @@ class Cba1Config:
     """Compatible cluster merging, §2.3.2."""
     classify: ClassifyConfig = field(default_factory=ClassifyConfig)
     """Noise rule, decoupling, CBA-I_CLAS and PEMD, §2.3.2-3, §3.1."""
-    max_points: int = 4096
+    max_points: int = MAX_POINTS
     """Budget: the most finite window rows one sample may bring (module doc)."""
 
     def __post_init__(self) -> None:
@@ -85,7 +89,7 @@ class Cba2Config:
     """Compatible cluster merging, §2.3.2."""
     classify: ClassifyConfig = field(default_factory=ClassifyConfig)
     """Noise rule, decoupling, CBA-I_CLAS and PEMD, §2.3.2-3, §3.1."""
-    max_points: int = 4096
+    max_points: int = MAX_POINTS
     """Budget: the most finite window rows one sample may bring (module doc)."""
 
     def __post_init__(self) -> None:
@@ -111,12 +115,6 @@ def _within_budget(pts: np.ndarray, max_points: int, method: str) -> np.ndarray:
             f"{method}: window of {len(pts)} points exceeds its budget of {max_points} "
             "(max_points)")
     return pts
-
-
-def _finite_rows(points: np.ndarray) -> np.ndarray:
-    pts = np.asarray(points, dtype=float).reshape(-1, 4)
-    out: np.ndarray = pts[np.all(np.isfinite(pts), axis=1)]
-    return out
 
 
 @dataclass(frozen=True)
@@ -177,7 +175,7 @@ def cba1_stages(
 ) -> Stages:
     """The whole CBA-I chain on a window ``points`` (N, 4) with its intermediate results;
     :class:`InputOverBudget` beyond ``config.max_points`` rows or ``clus.max_clusters``."""
-    pts = _within_budget(_finite_rows(points), config.max_points, "cba1")
+    pts = _within_budget(finite_rows(points), config.max_points, "cba1")
     if len(pts) == 0:
         return _empty(pts)
     res = cba1_clus(pts[:, :2], config.clus)
@@ -205,7 +203,7 @@ def cba2_stages(
 ) -> Stages:
     """The whole CBA-II chain on a window ``points`` (N, 4) with its intermediate results;
     :class:`InputOverBudget` beyond ``config.max_points`` rows."""
-    pts = _within_budget(_finite_rows(points), config.max_points, "cba2")
+    pts = _within_budget(finite_rows(points), config.max_points, "cba2")
     if len(pts) == 0:
         return _empty(pts)
     xy = pts[:, :2]
