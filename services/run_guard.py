@@ -20,7 +20,12 @@ session opens, before the node declares anything. A node with a run id:
   :data:`STOP_GRACE_S` later (a loop that ignores stops), ends the process with
   :data:`EXIT_RUN_LOST`;
 - **never joins another run**: when its session opens a link to a router with another id
-  (the next run on the same port), it ends the process at once with :data:`EXIT_OTHER_RUN`.
+  (the next run on the same port), it stops the node at once, cleanly (the loop ends, the
+  node undeclares everything and closes its session, so a recorder still finishes its
+  file), and the node's close then ends the process with :data:`EXIT_OTHER_RUN`
+  (:meth:`RunGuard.exit_code`); a loop that has not closed :data:`STOP_GRACE_S` later is
+  ended with that status by the same backstop as below. Nothing exits from inside the Zenoh
+  callback.
 
 The choice of the grace is docs/decisions/run-id-and-router-grace.md. A node without a run id
 (started by hand, or in-process in a test) is not guarded: it keeps reconnecting, as before.
@@ -76,6 +81,21 @@ class RunGuard:
         self._lost_at: float | None = None
         self._generation = 0
         self.listener: Any = None
+        self.left_other_run = False
+        """Set when the session linked to another run's router (the node is stopping)."""
+
+    def exit_code(self) -> int | None:
+        """The status the process must end with once the node closed (None: its own)."""
+        return EXIT_OTHER_RUN if self.left_other_run else None
+
+    def close(self) -> None:
+        """Undeclare the transport-events listener (before the session closes)."""
+        listener, self.listener = self.listener, None
+        if listener is not None:
+            try:
+                listener.undeclare()
+            except Exception as err:  # the session may already be gone; best-effort
+                log.debug("undeclare of the transport-events listener failed: %s", err)
 
     def _on_event(self, event: Any) -> None:
         transport = event.transport
@@ -87,7 +107,13 @@ class RunGuard:
                 log.error("%s: connected to router %s, which is not this service's run %s "
                           "(another run on that port): leaving now", self.node.service, zid,
                           self.run_id)
-                _hard_exit(EXIT_OTHER_RUN)
+                with self._lock:
+                    first = not self.left_other_run
+                    self.left_other_run = True
+                if first:
+                    self.node.stop()  # only sets an event and wakes the loop: callback-safe
+                    self._later(STOP_GRACE_S, lambda: self._kill(EXIT_OTHER_RUN))
+                return
             with self._lock:
                 if self._lost_at is not None:
                     log.warning("%s: the run's router is back after %.1f s", self.node.service,
@@ -116,14 +142,15 @@ class RunGuard:
         log.error("%s: the run's router %s has been gone for %g s: stopping",
                   self.node.service, self.run_id, self.grace_s)
         self.node.stop()
-        self._later(STOP_GRACE_S, self._kill)
+        self._later(STOP_GRACE_S, lambda: self._kill(EXIT_RUN_LOST))
 
-    def _kill(self) -> None:
+    def _kill(self, code: int) -> None:
+        """The backstop of a clean stop: end a process whose node did not close in time."""
         if self.node.session is None:
             return  # closed: it has no presence on any router any more
-        log.error("%s: did not stop within %g s of losing its router: ending the process",
-                  self.node.service, STOP_GRACE_S)
-        _hard_exit(EXIT_RUN_LOST)
+        log.error("%s: did not stop within %g s of leaving its run's router: ending the "
+                  "process", self.node.service, STOP_GRACE_S)
+        _hard_exit(code)
 
 
 def join(node: GuardedNode, mode: str, connect: tuple[str, ...]) -> RunGuard | None:

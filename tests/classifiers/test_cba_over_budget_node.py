@@ -22,7 +22,6 @@ from services.classifiers.cba.classifier import (
     Cba1Classifier,
     Cba1Config,
     Cba2Classifier,
-    Cba2Config,
 )
 from services.classifiers.node import SwapRequest, build_classifier
 from services.convert import estimate_to_pose, observation
