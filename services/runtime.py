@@ -500,6 +500,7 @@ class Node:
         self._started = time.monotonic()
         self._old_handlers: dict[int, Any] = {}
         self.session: Any = None
+        self._run_guard: run_guard.RunGuard | None = None
 
     # -- lifecycle
 
@@ -535,6 +536,9 @@ class Node:
             except Exception as err:  # the session may already be gone; closing is best-effort
                 log.debug("undeclare failed: %s", err)
         self._declared.clear()
+        guard, self._run_guard = self._run_guard, None
+        if guard is not None:
+            guard.close()
         if self.session is not None:
             self.session.close()
             self.session = None
@@ -542,6 +546,9 @@ class Node:
         for sig, old in self._old_handlers.items():
             signal.signal(sig, old)
         self._old_handlers.clear()
+        code = guard.exit_code() if guard is not None else None
+        if code is not None:  # linked to another run's router: stopped cleanly, now leave
+            raise SystemExit(code)
 
     def _on_signal(self, signum: int, _frame: FrameType | None) -> None:
         log.info("%s: %s, stopping", self.service, signal.Signals(signum).name)
