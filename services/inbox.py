@@ -15,8 +15,12 @@ back to the caller with its reason, so that the node counts it per key and logs 
 
 In lockstep nothing is ever dropped for ``behind``: the source publishes sample t+1 only
 once every stage published t, so a key never has a newer sample queued behind an unread
-one, except after a lockstep timeout. `unbounded` (the recorders' ``never_drop``) drops
-nothing at all.
+one, except after a lockstep timeout. `unbounded` (the recorders' ``never_drop``) has no
+sample bound and never drops as ``behind``, but keeps a byte bound (:data:`NEVER_DROP_BYTES`
+by default, far above a normal inbox's): a hostile publisher on a key a recorder subscribes
+to cannot grow its process without limit. When it is hit the NEWEST sample (the one
+arriving) is refused as ``never_drop_bytes`` (what is queued is kept in order) and the node
+counts and logs it like every drop.
 
 :class:`LatencyWindow` keeps, per seq, the receive time of the latest input of that seq and,
 per output, the time from it to the publish; :meth:`LatencyWindow.summary` gives p50/p99 of
@@ -38,6 +42,9 @@ INBOX_BYTES = 64 * 1024 * 1024
 """Payload bytes an inbox holds at most (``NodeConfig.inbox_bytes``): several of the largest
 message the codec takes (``protocol.codec.MAX_MESSAGE_BYTES``, 8 MiB with the message
 budgets; a test keeps the inbox above it), so the largest legal message always fits."""
+NEVER_DROP_BYTES = 512 * 1024 * 1024
+"""Payload bytes an `unbounded` (never_drop) inbox holds at most: 64 of the largest legal
+message (8 MiB) and eight times a normal inbox; decision: docs/decisions/inbox-overload.md."""
 MAX_LAG_S = 0.5
 """An input superseded by a newer one of its key is dropped once it waited this long
 (``NodeConfig.max_lag_s``): five samples at the default 10 Hz."""
@@ -51,9 +58,10 @@ LATENCY_SAMPLES = 16384
 WAKE_SLICE_S = 0.25
 """Longest single wait inside :meth:`Inbox.get` (see there)."""
 
-DROP_REASONS = ("behind", "inbox_samples", "inbox_bytes", "shutdown")
+DROP_REASONS = ("behind", "inbox_samples", "inbox_bytes", "never_drop_bytes", "shutdown")
 """Why a sample was dropped on purpose: fell behind (superseded and older than the lag),
-the inbox was full by count, by bytes, or the node stopped with it unread."""
+the inbox was full by count, by bytes, a never_drop inbox was full by bytes (the arriving
+sample refused), or the node stopped with it unread."""
 
 
 @dataclass
@@ -91,7 +99,10 @@ class Inbox:
         self._queue: deque[_Entry] = deque()
         self._per_key: dict[Hashable, int] = {}
         self._bytes = 0
-        self._cond = threading.Condition()
+        # A plain (non-reentrant) Lock, not Condition()'s default RLock: wake() from a
+        # signal handler that interrupted the loop while it holds the lock then fails its
+        # non-blocking acquire instead of re-entering a half-done get() (see wake()).
+        self._cond = threading.Condition(threading.Lock())
         self._woken = False
         """Set by :meth:`wake` for good: a waiting :meth:`get` returns (the node stopped)."""
         self.peak = 0
@@ -104,7 +115,10 @@ class Inbox:
         returns what was dropped to make room, possibly `item` itself."""
         dropped: Dropped = []
         with self._cond:
-            if not self.unbounded:
+            if self.unbounded:
+                if self._bytes + nbytes > self.max_bytes:
+                    return [(item, "never_drop_bytes")]
+            else:
                 if nbytes > self.max_bytes:
                     return [(item, "inbox_bytes")]
                 while len(self._queue) >= self.max_samples:
@@ -121,7 +135,10 @@ class Inbox:
 
     def wake(self) -> None:
         """Make a blocked :meth:`get` return now (a stop); safe from any thread or signal
-        handler (it takes no lock a loop could hold: a flag, then a best-effort notify)."""
+        handler: it sets a flag, then notifies only if it gets the (non-reentrant) lock
+        without waiting. A signal handler running in the loop's thread while that thread
+        holds the lock fails the acquire (never blocks, never re-enters); the loop sees the
+        flag within one :data:`WAKE_SLICE_S`."""
         self._woken = True
         if self._cond.acquire(blocking=False):
             try:
@@ -191,7 +208,7 @@ class Inbox:
                 "depth": len(self._queue), "peak": self.peak,
                 "bytes": self._bytes, "peak_bytes": self.peak_bytes,
                 "max_samples": None if self.unbounded else self.max_samples,
-                "max_bytes": None if self.unbounded else self.max_bytes,
+                "max_bytes": self.max_bytes,
                 "max_lag_s": None if self.unbounded else self.max_lag_s,
             }
 
@@ -218,6 +235,7 @@ class LatencyWindow:
         self._lock = threading.Lock()
 
     def input(self, seq: int, received_ns: int) -> None:
+        """`received_ns`: ``time.monotonic_ns()`` when the input arrived (as outputs')."""
         with self._lock:
             if seq in self._received:
                 self._received[seq] = max(self._received[seq], received_ns)
@@ -228,7 +246,8 @@ class LatencyWindow:
                 self._received.popitem(last=False)
 
     def output(self, seq: int, published_ns: int) -> float | None:
-        """Record the output `seq` published at `published_ns`; its latency in s, if any."""
+        """Record the output `seq` published at `published_ns` (``time.monotonic_ns()``); its
+        latency in s, if any."""
         with self._lock:
             received = self._received.get(seq)
             if received is None:

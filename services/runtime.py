@@ -26,9 +26,12 @@ logged. Status shows the inbox depth and bytes (now and peak), the drops per rea
 the input-to-output latency p50/p99 of the last seconds (:class:`services.inbox.
 LatencyWindow`; decision: docs/decisions/inbox-overload.md).
 
-The recorders' inbox mode: ``Node(..., never_drop=True)`` makes the inbox unbounded (a
-recording that silently lost a sample would not be the run; the callback still blocks
-nothing), its depth is counted in status, and ``subscribe(key, raw=True)`` hands over the
+The recorders' inbox mode: ``Node(..., never_drop=True)`` makes the inbox unbounded in
+samples and never drops as ``behind`` (a recording that silently lost a sample would not be
+the run; the callback still blocks nothing); only a far larger byte bound
+(:data:`services.inbox.NEVER_DROP_BYTES`) stays, against a hostile publisher, and a sample
+refused by it is counted (``never_drop_bytes``) and logged, never silent. Its depth is
+counted in status, and ``subscribe(key, raw=True)`` hands over the
 payload bytes as received instead of decoding them. At the end, :meth:`Node.unsubscribe`
 then :meth:`Node.drain` read everything that arrived, even after a stop::
 
@@ -66,7 +69,15 @@ import zenoh
 
 from protocol import Message, ProtocolError, decode, encode, keys
 from services import run_guard
-from services.inbox import DROP_REASONS, INBOX_BYTES, INBOX_SAMPLES, MAX_LAG_S, Inbox, LatencyWindow
+from services.inbox import (
+    DROP_REASONS,
+    INBOX_BYTES,
+    INBOX_SAMPLES,
+    MAX_LAG_S,
+    NEVER_DROP_BYTES,
+    Inbox,
+    LatencyWindow,
+)
 from transport.auth import load_identity
 from transport.config import DEFAULT_LEASE_MS, DEFAULT_ROUTER_ENDPOINT, Mode, profile
 from transport.session import open_session
@@ -361,7 +372,9 @@ class KeyCounters:
     dropped_by: dict[str, int] = field(default_factory=dict)
     """``dropped`` per reason (services.inbox.DROP_REASONS): ``behind`` (superseded after
     waiting over ``max_lag_s``), ``inbox_samples`` / ``inbox_bytes`` (the inbox was full:
-    the oldest went), ``shutdown`` (unread when the node closed)."""
+    the oldest went), ``never_drop_bytes`` (a never_drop inbox was full: the arriving one
+    went), ``shutdown`` (unread when the node closed: counted after the session closed, so
+    only the close's log line and an in-process ``status()`` show it)."""
     rejected_by: dict[str, int] = field(default_factory=dict)
     """``rejected`` per reason: the codec's (``decode``, ``too_large``, ``too_many_elements``:
     :class:`protocol.ProtocolError` ``.reason``), ``robot`` (its ``robot`` field is not
@@ -422,7 +435,7 @@ class Outlet:
         self._publisher.put(payload)
         seq = getattr(msg, "seq", None)
         if isinstance(seq, int) and seq >= 0:
-            self._node._latency.output(seq, time.time_ns())
+            self._node._latency.output(seq, time.monotonic_ns())  # a duration: monotonic
 
     @property
     def matching(self) -> bool:
@@ -465,8 +478,9 @@ class Node:
     exit: undeclares everything, closes the session and restores the previous signal
     handlers; nothing is left running.
 
-    `never_drop` makes the inbox unbounded instead of ``conf.inbox_size`` samples (the
-    recorders' mode, module docstring).
+    `never_drop` makes the inbox unbounded in samples instead of ``conf.inbox_size``, with
+    the byte bound :data:`~services.inbox.NEVER_DROP_BYTES` (the recorders' mode, module
+    docstring).
     """
 
     def __init__(
@@ -487,7 +501,9 @@ class Node:
         self._lock = threading.Lock()
         self._counters: dict[str, KeyCounters] = {}
         self.never_drop = never_drop
-        self._inbox = Inbox(self.conf.inbox_size, self.conf.inbox_bytes, self.conf.max_lag_s,
+        self._inbox = Inbox(self.conf.inbox_size,
+                            max(self.conf.inbox_bytes, NEVER_DROP_BYTES) if never_drop
+                            else self.conf.inbox_bytes, self.conf.max_lag_s,
                             unbounded=never_drop)
         self._latency = LatencyWindow()
         self._subs: dict[str, _Subscription] = {}
@@ -607,23 +623,31 @@ class Node:
                 log.debug("undeclare failed: %s", err)
 
     def _enqueue(self, key: str, sample: Any) -> None:
-        now_ns = time.time_ns()
+        # Wall time for the stamps (``received_at``, far stamps); monotonic for latency.
+        now_ns, mono_ns = time.time_ns(), time.monotonic_ns()
         sample_key = str(sample.key_expr)
         payload = sample.payload.to_bytes()
-        item = (key, sample_key, payload, now_ns, stamp_ns(sample))
+        item = (key, sample_key, payload, now_ns, stamp_ns(sample), mono_ns)
         self._dropped(self._inbox.put(sample_key, item, len(payload)))
+
+    def _count_drop(self, key: str, reason: str, n: int = 1) -> None:
+        """Count `n` samples of subscription `key` as ``dropped`` for `reason`."""
+        with self._lock:
+            c = self._counters.setdefault(key, KeyCounters())
+            c.dropped += n
+            c.dropped_by[reason] = c.dropped_by.get(reason, 0) + n
 
     def _dropped(self, dropped: Sequence[tuple[Any, str]]) -> None:
         """Count and log (rate-limited) inbox items let go on purpose (services.inbox)."""
         for item, reason in dropped:
             sub_key, sample_key = item[0], item[1]
-            with self._lock:
-                c = self._counters.setdefault(sub_key, KeyCounters())
-                c.dropped += 1
-                c.dropped_by[reason] = c.dropped_by.get(reason, 0) + 1
+            self._count_drop(sub_key, reason)
             if reason == "behind":
                 message = (f"{self.service}: falling behind on {sample_key}: dropped its oldest "
                            f"input (waited over {self.conf.max_lag_s:g} s, newer ones queued)")
+            elif reason == "never_drop_bytes":
+                message = (f"{self.service}: never-drop inbox full ({self._inbox.max_bytes} "
+                           f"bytes queued at most): refused the arriving sample on {sample_key}")
             else:
                 message = (f"{self.service}: inbox full ({reason}): dropped the oldest sample, "
                            f"on {sample_key}")
@@ -635,18 +659,18 @@ class Node:
         if not items:
             return
         per_key: dict[str, int] = {}
-        with self._lock:
-            for item in items:
-                c = self._counters.setdefault(item[0], KeyCounters())
-                c.dropped += 1
-                c.dropped_by["shutdown"] = c.dropped_by.get("shutdown", 0) + 1
-                per_key[item[1]] = per_key.get(item[1], 0) + 1
+        per_sub: dict[str, int] = {}
+        for item in items:
+            per_sub[item[0]] = per_sub.get(item[0], 0) + 1
+            per_key[item[1]] = per_key.get(item[1], 0) + 1
+        for sub_key, n in per_sub.items():
+            self._count_drop(sub_key, "shutdown", n)
         log.warning("%s: stopped with %d inputs unread, dropped: %s", self.service, len(items),
                     ", ".join(f"{k} {n}" for k, n in sorted(per_key.items())))
 
-    def _open(self, item: tuple[str, str, bytes, int, int | None]) -> Received[Any] | None:
+    def _open(self, item: tuple[str, str, bytes, int, int | None, int]) -> Received[Any] | None:
         """An inbox item as handed to the loop: decoded (None if rejected), or raw."""
-        sub_key, sample_key, payload, received_ns, stamp = item
+        sub_key, sample_key, payload, received_ns, stamp, received_mono_ns = item
         sub = self._subs[sub_key]
         msg: Any = payload
         if not sub.raw:
@@ -666,7 +690,7 @@ class Node:
                 self._count(sub_key, "far_stamps")
             seq = getattr(msg, "seq", None)
             if isinstance(seq, int) and seq >= 0:
-                self._latency.input(seq, received_ns)
+                self._latency.input(seq, received_mono_ns)
         self._count(sub_key, "received")
         return Received(sample_key, msg, received_ns / 1e9, received_ns, stamp)
 

@@ -14,7 +14,8 @@ def _status(service: str, depth: int, dropped: dict[str, int],
             "inbox_depth": depth, "inbox_peak": depth + 5,
             "inbox": {"depth": depth, "peak": depth + 5, "bytes": 2_000_000,
                       "peak_bytes": 3_500_000},
-            "dropped": {"behind": 0, "inbox_samples": 0, "inbox_bytes": 0, "shutdown": 0,
+            "dropped": {"behind": 0, "inbox_samples": 0, "inbox_bytes": 0, "never_drop_bytes": 0,
+                        "shutdown": 0,
                         **dropped},
             "latency_ms": latency}
 

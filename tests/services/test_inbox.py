@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from services.inbox import Inbox, LatencyWindow, percentile
+from services.inbox import DROP_REASONS, Inbox, LatencyWindow, percentile
 
 
 def _take(inbox: Inbox) -> tuple[list[str], list[tuple[str, str]]]:
@@ -66,14 +66,43 @@ def test_within_the_lag_nothing_is_dropped_and_order_is_kept() -> None:
     assert _take(inbox) == (items, [])
 
 
-def test_unbounded_inbox_drops_nothing() -> None:
-    inbox = Inbox(max_samples=2, max_bytes=10, max_lag_s=0.01, unbounded=True)
+def test_unbounded_inbox_drops_nothing_within_its_bytes() -> None:
+    inbox = Inbox(max_samples=2, max_bytes=100, max_lag_s=0.01, unbounded=True)
     for i in range(20):
         assert inbox.put("k", i, 5) == []
     time.sleep(0.05)
     got, dropped = _take(inbox)  # type: ignore[arg-type]
     assert got == list(range(20)) and dropped == []
     assert inbox.summary()["max_samples"] is None
+
+
+def test_unbounded_inbox_refuses_the_arriving_sample_beyond_its_bytes() -> None:
+    # A hostile publisher on a recorder's key cannot grow it without limit (never_drop).
+    inbox = Inbox(max_samples=2, max_bytes=100, unbounded=True)
+    for i in range(10):
+        assert inbox.put("k", i, 10) == []
+    assert inbox.put("k", "over", 1) == [("over", "never_drop_bytes")]
+    assert inbox.nbytes == 100 and inbox.depth == 10
+    assert "never_drop_bytes" in DROP_REASONS
+    got, dropped = _take(inbox)  # type: ignore[arg-type]
+    assert got == list(range(10)) and dropped == []  # what was queued is all kept, in order
+    assert inbox.summary()["max_bytes"] == 100
+    assert inbox.put("k", "fits again", 100) == []
+
+
+def test_wake_never_blocks_while_its_own_thread_holds_the_lock() -> None:
+    # What a signal handler does when it interrupts get() in the loop's thread: with a
+    # reentrant lock it would notify from inside get(); here the acquire fails, the flag
+    # is still set, and a later get() returns at once.
+    inbox = Inbox()
+    notified: list[bool] = []
+    inbox._cond.notify_all = lambda: notified.append(True)  # type: ignore[method-assign]
+    with inbox._cond:
+        inbox.wake()  # must neither block nor re-enter the lock its own thread holds
+    assert notified == []
+    assert inbox.get(30.0) == (None, [])
+    inbox.wake()  # from elsewhere (lock free) it notifies
+    assert notified == [True]
 
 
 def test_wake_ends_a_waiting_get_and_take_all_empties() -> None:

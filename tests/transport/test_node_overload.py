@@ -13,6 +13,7 @@ import pytest
 import zenoh
 
 from protocol import Pose, Scan, encode, keys
+from services.inbox import NEVER_DROP_BYTES
 from services.runtime import Node, NodeConfig
 from tests.transport.helpers import client, endpoint, router, wait_until
 
@@ -54,7 +55,8 @@ def test_a_loop_that_fell_behind_gets_the_newest_and_counts_the_rest_as_behind(
     counters = st["keys"][keys.scan()]
     assert counters["received"] == 1 and counters["dropped"] == 20
     assert counters["dropped_by"] == {"behind": 20}
-    assert st["dropped"] == {"behind": 20, "inbox_samples": 0, "inbox_bytes": 0, "shutdown": 0}
+    assert st["dropped"] == {"behind": 20, "inbox_samples": 0, "inbox_bytes": 0,
+                           "never_drop_bytes": 0, "shutdown": 0}
     assert st["inbox"]["peak"] == 21 and st["inbox"]["depth"] == 0
     assert st["latency_ms"]["n"] == 1  # pose 20 answered scan 20
     # Logged, rate-limited: one line for the 20 drops of one second.
@@ -124,7 +126,7 @@ def test_never_drop_counts_nothing_dropped_even_when_late() -> None:
         st = node.status()
     assert all(g is not None for g in got)
     assert st["keys"][keys.scan()]["dropped"] == 0 and sum(st["dropped"].values()) == 0
-    assert st["inbox"]["max_bytes"] is None
+    assert st["inbox"]["max_bytes"] == NEVER_DROP_BYTES  # the only bound it keeps
 
 
 def test_dynobs_status_shows_queue_drops_and_latency(capsys: pytest.CaptureFixture[str]) -> None:
