@@ -14,7 +14,8 @@ token, which a node declares once it is subscribed.
 
 Foreground (default): the service's output goes to this terminal; Ctrl-C (or SIGTERM) stops
 it cleanly, as does ``dynobs stop ROBOT NAME``, and it dies with this command even when this
-command is SIGKILLed (``PR_SET_PDEATHSIG``, as the supervisor's children). ``--detach``:
+command is SIGKILLed (``PR_SET_PDEATHSIG``, set by the child itself at startup:
+:mod:`services.parent_death`, as the supervisor's children). ``--detach``:
 returns once the token is up and leaves the service running in its own session (``--log
 FILE`` keeps its output).
 
@@ -44,8 +45,8 @@ from typing import IO, Any
 from deploy.graph import DEFAULT_GRAPH, ServiceSpec, load_graph
 from deploy.launch_file import CLASSIFIER_PREFIX
 from deploy.run_plan import check_classifier
-from deploy.supervisor import DIE_WITH_PARENT
 from protocol import keys
+from services.parent_death import child_env
 from transport.auth import Identity
 from transport.config import RUN_ID_ENV
 from transport.session import client_session
@@ -166,11 +167,13 @@ def launch_add(request: AddRequest, connect: str, robot: str, detach: bool = Fal
         proc = subprocess.Popen(
             list(request.argv), stdin=subprocess.DEVNULL, stdout=out,
             stderr=subprocess.STDOUT if log is not None else out,
-            env=dict(os.environ, PYTHONUNBUFFERED="1", **{RUN_ID_ENV: run_id}),
+            # Foreground: the child sets PR_SET_PDEATHSIG itself at startup
+            # (services/parent_death.py; no preexec_fn while our Zenoh threads run).
+            env=dict(os.environ, PYTHONUNBUFFERED="1", **{RUN_ID_ENV: run_id},
+                     **({} if detach else child_env())),
             # Own session: a terminal Ctrl-C reaches only us, and we stop it cleanly; with
             # --detach it outlives us (but not its run's router), else it dies with us.
             start_new_session=True,
-            preexec_fn=None if detach else DIE_WITH_PARENT,
         )
         deadline = time.monotonic() + start_timeout_s
         while not _alive(session, robot, name):

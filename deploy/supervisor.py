@@ -4,8 +4,9 @@
 (:mod:`deploy.launch`) hand their services to a :class:`Supervisor`, which
 
 - spawns each one as ``python -m MODULE ...`` in its own process group, its output prefixed
-  with its name, and (on Linux) with ``PR_SET_PDEATHSIG`` so that it dies with the launcher
-  even when the launcher is SIGKILLed; each gets the run id in its environment, so that,
+  with its name, and (on Linux) asks it to set ``PR_SET_PDEATHSIG`` at its startup
+  (:mod:`services.parent_death`, no ``preexec_fn``) so that it dies with the launcher even
+  when the launcher is SIGKILLed; each gets the run id in its environment, so that,
   should it survive anyway, it never joins another run (:mod:`services.run_guard`);
 - waits for liveliness tokens (:meth:`Supervisor.wait_alive`);
 - polls (:meth:`Supervisor.poll`): a service that died is restarted when its policy says so
@@ -37,6 +38,8 @@ from dataclasses import dataclass, field
 from types import FrameType, TracebackType
 from typing import IO, Any
 
+from services.parent_death import child_env
+
 _print_lock = threading.Lock()
 
 
@@ -51,33 +54,6 @@ def warn(line: str) -> None:
 
 
 # ---------------------------------------------------------------------------- one process
-
-
-def _load_prctl() -> Any:
-    if sys.platform != "linux":
-        return None
-    try:
-        import ctypes
-
-        return ctypes.CDLL(None, use_errno=True).prctl
-    except (OSError, AttributeError):
-        return None
-
-
-# Looked up once here: the child may run nothing but this foreign call between fork and exec
-# (the launcher has threads, so an import there could deadlock on a lock held at fork).
-_PRCTL = _load_prctl()
-_PR_SET_PDEATHSIG = 1
-
-
-def _die_with_parent() -> None:
-    """In the child, before exec: SIGTERM when the launcher dies, even by SIGKILL, so no
-    service outlives it and rejoins the next run's router on the same port (Linux only)."""
-    _PRCTL(_PR_SET_PDEATHSIG, int(signal.SIGTERM))
-
-
-DIE_WITH_PARENT = _die_with_parent if _PRCTL is not None else None
-"""The ``preexec_fn`` that makes a child die with this process (None where unsupported)."""
 
 
 @dataclass
@@ -111,11 +87,12 @@ def spawn(name: str, argv: Sequence[str], width: int,
         stderr=subprocess.STDOUT,
         stdin=subprocess.DEVNULL,
         text=True,
-        env=dict(os.environ, PYTHONUNBUFFERED="1", **(env or {})),
+        # The child sets PR_SET_PDEATHSIG itself at startup (services/parent_death.py): no
+        # preexec_fn, which is unsafe while this process's Zenoh threads run.
+        env=dict(os.environ, PYTHONUNBUFFERED="1", **child_env(), **(env or {})),
         # Own process group: a terminal Ctrl-C reaches only the launcher, which then stops
         # the services in order instead of all of them racing each other.
         start_new_session=True,
-        preexec_fn=DIE_WITH_PARENT,
     )
     assert proc.stdout is not None
     reader = threading.Thread(target=_pump, args=(name, proc.stdout, width), daemon=True)

@@ -68,7 +68,7 @@ import numpy as np
 import zenoh
 
 from protocol import Message, ProtocolError, decode, encode, keys
-from services import run_guard
+from services import parent_death, run_guard
 from services.inbox import (
     DROP_REASONS,
     INBOX_BYTES,
@@ -492,6 +492,7 @@ class Node:
         never_drop: bool = False,
     ) -> None:
         keys.alive(service)  # raises ValueError for a bad service name
+        parent_death.apply_from_env()  # a launcher's child dies with it (once per process)
         self.service = service
         self.conf = conf or NodeConfig()
         self.robot = self.conf.robot
@@ -844,6 +845,7 @@ def run_main(
     main: Callable[[Sequence[str] | None], int], argv: Sequence[str] | None = None
 ) -> None:
     """``raise SystemExit(main(argv))`` with KeyboardInterrupt as a clean stop (exit 0)."""
+    parent_death.apply_from_env()
     try:
         code = main(argv)
     except KeyboardInterrupt:
