@@ -35,9 +35,11 @@ File format (shared with :mod:`deploy.replay` and :mod:`deploy.render`; docs/pro
 
 Choices of this module (docs/design.md is silent on them):
 
-- The inbox is unbounded (``Node(never_drop=True)``), like :mod:`deploy.recorder`'s: a
-  recording that silently drops samples would not be the run; a run is at most a few
-  thousand samples a minute.
+- The inbox is unbounded in samples (``Node(never_drop=True)``), like
+  :mod:`deploy.recorder`'s: a recording that silently drops samples would not be the run; a
+  run is at most a few thousand samples a minute. Only a 512 MiB byte bound stays
+  (``services.inbox.NEVER_DROP_BYTES``, against a hostile publisher): what it refuses is
+  counted as ``never_drop_bytes`` and logged.
 - A file that cannot be created is a bad command line (exit 2, the path named), found before
   any Zenoh session opens.
 - A file without its footer (a recorder killed with SIGKILL, or a crash) is read as far as
