@@ -223,8 +223,9 @@ class _Attachment:
         subtracts it from the process's CPU)."""
         self._process = process
         self._queryables: dict[str, Any] = {}
-        self._over_budget: set[int] = set()
-        """Seqs whose window was over the points budget (reported empty when they complete)."""
+        self._over_budget: dict[int, PointWindow] = {}
+        """Per seq the empty window that stands for one over the points budget (the sample
+        is reported empty if it completes with it)."""
 
     def open(self, swaps: int) -> None:
         node = self.node
@@ -308,11 +309,14 @@ class _Attachment:
                 node.reject(keys.points(self.conf.robot), "over_budget",
                             f"{self.method}: window seq {msg.seq} of {rows} points exceeds "
                             f"its budget of {limit}: empty report")
+                if part in self.joiner._pending.get(msg.seq, {}):
+                    return  # that seq has a window already: keep it (a hostile extra one)
                 # Joined without its points (not held), so the sample still completes and
-                # gets its (empty) report: a lockstep source never waits for it.
-                self._over_budget.add(msg.seq)
+                # gets its (empty) report: a lockstep source never waits for it. A valid
+                # window of the seq arriving later replaces the marker and is classified.
                 msg = PointWindow(robot=msg.robot, seq=msg.seq, stamp=msg.stamp,
                                   points=np.zeros((0, 4)), window=msg.window)
+                self._over_budget[msg.seq] = msg
         done = self.joiner.add(part, msg.seq, msg)
         if done is None:
             node.set_status(incomplete=self.joiner.dropped, seq_inputs=self.joiner.counts())
@@ -326,9 +330,9 @@ class _Attachment:
         node.set_status(incomplete=self.joiner.dropped, resets=self.resets,
                         seq_inputs=self.joiner.counts(),
                         compute_cpu_s=round(self.compute_cpu_s, 6))
-        over = seq in self._over_budget
+        over = parts.get("points") is self._over_budget.get(seq, False)
         # Seqs whose window was refused but never completed are forgotten with them.
-        self._over_budget = {s for s in self._over_budget if s > seq}
+        self._over_budget = {s: m for s, m in self._over_budget.items() if s > seq}
         detections: list[Detection] = []
         compute_ms = 0.0
         try:
