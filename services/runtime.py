@@ -26,9 +26,12 @@ logged. Status shows the inbox depth and bytes (now and peak), the drops per rea
 the input-to-output latency p50/p99 of the last seconds (:class:`services.inbox.
 LatencyWindow`; decision: docs/decisions/inbox-overload.md).
 
-The recorders' inbox mode: ``Node(..., never_drop=True)`` makes the inbox unbounded (a
-recording that silently lost a sample would not be the run; the callback still blocks
-nothing), its depth is counted in status, and ``subscribe(key, raw=True)`` hands over the
+The recorders' inbox mode: ``Node(..., never_drop=True)`` makes the inbox unbounded in
+samples and never drops as ``behind`` (a recording that silently lost a sample would not be
+the run; the callback still blocks nothing); only a far larger byte bound
+(:data:`services.inbox.NEVER_DROP_BYTES`) stays, against a hostile publisher, and a sample
+refused by it is counted (``never_drop_bytes``) and logged, never silent. Its depth is
+counted in status, and ``subscribe(key, raw=True)`` hands over the
 payload bytes as received instead of decoding them. At the end, :meth:`Node.unsubscribe`
 then :meth:`Node.drain` read everything that arrived, even after a stop::
 
@@ -65,8 +68,16 @@ import numpy as np
 import zenoh
 
 from protocol import Message, ProtocolError, decode, encode, keys
-from services import run_guard
-from services.inbox import DROP_REASONS, INBOX_BYTES, INBOX_SAMPLES, MAX_LAG_S, Inbox, LatencyWindow
+from services import parent_death, run_guard
+from services.inbox import (
+    DROP_REASONS,
+    INBOX_BYTES,
+    INBOX_SAMPLES,
+    MAX_LAG_S,
+    NEVER_DROP_BYTES,
+    Inbox,
+    LatencyWindow,
+)
 from transport.auth import load_identity
 from transport.config import DEFAULT_LEASE_MS, DEFAULT_ROUTER_ENDPOINT, Mode, profile
 from transport.session import open_session
@@ -375,7 +386,9 @@ class KeyCounters:
     dropped_by: dict[str, int] = field(default_factory=dict)
     """``dropped`` per reason (services.inbox.DROP_REASONS): ``behind`` (superseded after
     waiting over ``max_lag_s``), ``inbox_samples`` / ``inbox_bytes`` (the inbox was full:
-    the oldest went), ``shutdown`` (unread when the node closed)."""
+    the oldest went), ``never_drop_bytes`` (a never_drop inbox was full: the arriving one
+    went), ``shutdown`` (unread when the node closed: counted after the session closed, so
+    only the close's log line and an in-process ``status()`` show it)."""
     rejected_by: dict[str, int] = field(default_factory=dict)
     """``rejected`` per reason: the codec's (``decode``, ``too_large``, ``too_many_elements``:
     :class:`protocol.ProtocolError` ``.reason``), ``robot`` (its ``robot`` field is not
@@ -436,7 +449,7 @@ class Outlet:
         self._publisher.put(payload)
         seq = getattr(msg, "seq", None)
         if isinstance(seq, int) and seq >= 0:
-            self._node._latency.output(seq, time.time_ns())
+            self._node._latency.output(seq, time.monotonic_ns())  # a duration: monotonic
 
     @property
     def matching(self) -> bool:
@@ -479,8 +492,9 @@ class Node:
     exit: undeclares everything, closes the session and restores the previous signal
     handlers; nothing is left running.
 
-    `never_drop` makes the inbox unbounded instead of ``conf.inbox_size`` samples (the
-    recorders' mode, module docstring).
+    `never_drop` makes the inbox unbounded in samples instead of ``conf.inbox_size``, with
+    the byte bound :data:`~services.inbox.NEVER_DROP_BYTES` (the recorders' mode, module
+    docstring).
     """
 
     def __init__(
@@ -492,6 +506,7 @@ class Node:
         never_drop: bool = False,
     ) -> None:
         keys.alive(service)  # raises ValueError for a bad service name
+        parent_death.apply_from_env()  # a launcher's child dies with it (once per process)
         self.service = service
         self.conf = conf or NodeConfig()
         self.robot = self.conf.robot
@@ -501,7 +516,9 @@ class Node:
         self._lock = threading.Lock()
         self._counters: dict[str, KeyCounters] = {}
         self.never_drop = never_drop
-        self._inbox = Inbox(self.conf.inbox_size, self.conf.inbox_bytes, self.conf.max_lag_s,
+        self._inbox = Inbox(self.conf.inbox_size,
+                            max(self.conf.inbox_bytes, NEVER_DROP_BYTES) if never_drop
+                            else self.conf.inbox_bytes, self.conf.max_lag_s,
                             unbounded=never_drop)
         self._latency = LatencyWindow()
         self._subs: dict[str, _Subscription] = {}
@@ -514,6 +531,7 @@ class Node:
         self._started = time.monotonic()
         self._old_handlers: dict[int, Any] = {}
         self.session: Any = None
+        self._run_guard: run_guard.RunGuard | None = None
 
     # -- lifecycle
 
@@ -549,6 +567,9 @@ class Node:
             except Exception as err:  # the session may already be gone; closing is best-effort
                 log.debug("undeclare failed: %s", err)
         self._declared.clear()
+        guard, self._run_guard = self._run_guard, None
+        if guard is not None:
+            guard.close()
         if self.session is not None:
             self.session.close()
             self.session = None
@@ -556,6 +577,9 @@ class Node:
         for sig, old in self._old_handlers.items():
             signal.signal(sig, old)
         self._old_handlers.clear()
+        code = guard.exit_code() if guard is not None else None
+        if code is not None:  # linked to another run's router: stopped cleanly, now leave
+            raise SystemExit(code)
 
     def _on_signal(self, signum: int, _frame: FrameType | None) -> None:
         log.info("%s: %s, stopping", self.service, signal.Signals(signum).name)
@@ -620,23 +644,31 @@ class Node:
                 log.debug("undeclare failed: %s", err)
 
     def _enqueue(self, key: str, sample: Any) -> None:
-        now_ns = time.time_ns()
+        # Wall time for the stamps (``received_at``, far stamps); monotonic for latency.
+        now_ns, mono_ns = time.time_ns(), time.monotonic_ns()
         sample_key = str(sample.key_expr)
         payload = sample.payload.to_bytes()
-        item = (key, sample_key, payload, now_ns, stamp_ns(sample))
+        item = (key, sample_key, payload, now_ns, stamp_ns(sample), mono_ns)
         self._dropped(self._inbox.put(sample_key, item, len(payload)))
+
+    def _count_drop(self, key: str, reason: str, n: int = 1) -> None:
+        """Count `n` samples of subscription `key` as ``dropped`` for `reason`."""
+        with self._lock:
+            c = self._counters.setdefault(key, KeyCounters())
+            c.dropped += n
+            c.dropped_by[reason] = c.dropped_by.get(reason, 0) + n
 
     def _dropped(self, dropped: Sequence[tuple[Any, str]]) -> None:
         """Count and log (rate-limited) inbox items let go on purpose (services.inbox)."""
         for item, reason in dropped:
             sub_key, sample_key = item[0], item[1]
-            with self._lock:
-                c = self._counters.setdefault(sub_key, KeyCounters())
-                c.dropped += 1
-                c.dropped_by[reason] = c.dropped_by.get(reason, 0) + 1
+            self._count_drop(sub_key, reason)
             if reason == "behind":
                 message = (f"{self.service}: falling behind on {sample_key}: dropped its oldest "
                            f"input (waited over {self.conf.max_lag_s:g} s, newer ones queued)")
+            elif reason == "never_drop_bytes":
+                message = (f"{self.service}: never-drop inbox full ({self._inbox.max_bytes} "
+                           f"bytes queued at most): refused the arriving sample on {sample_key}")
             else:
                 message = (f"{self.service}: inbox full ({reason}): dropped the oldest sample, "
                            f"on {sample_key}")
@@ -648,18 +680,18 @@ class Node:
         if not items:
             return
         per_key: dict[str, int] = {}
-        with self._lock:
-            for item in items:
-                c = self._counters.setdefault(item[0], KeyCounters())
-                c.dropped += 1
-                c.dropped_by["shutdown"] = c.dropped_by.get("shutdown", 0) + 1
-                per_key[item[1]] = per_key.get(item[1], 0) + 1
+        per_sub: dict[str, int] = {}
+        for item in items:
+            per_sub[item[0]] = per_sub.get(item[0], 0) + 1
+            per_key[item[1]] = per_key.get(item[1], 0) + 1
+        for sub_key, n in per_sub.items():
+            self._count_drop(sub_key, "shutdown", n)
         log.warning("%s: stopped with %d inputs unread, dropped: %s", self.service, len(items),
                     ", ".join(f"{k} {n}" for k, n in sorted(per_key.items())))
 
-    def _open(self, item: tuple[str, str, bytes, int, int | None]) -> Received[Any] | None:
+    def _open(self, item: tuple[str, str, bytes, int, int | None, int]) -> Received[Any] | None:
         """An inbox item as handed to the loop: decoded (None if rejected), or raw."""
-        sub_key, sample_key, payload, received_ns, stamp = item
+        sub_key, sample_key, payload, received_ns, stamp, received_mono_ns = item
         sub = self._subs[sub_key]
         msg: Any = payload
         if not sub.raw:
@@ -679,7 +711,7 @@ class Node:
                 self._count(sub_key, "far_stamps")
             seq = getattr(msg, "seq", None)
             if isinstance(seq, int) and seq >= 0:
-                self._latency.input(seq, received_ns)
+                self._latency.input(seq, received_mono_ns)
         self._count(sub_key, "received")
         return Received(sample_key, msg, received_ns / 1e9, received_ns, stamp)
 
@@ -849,6 +881,7 @@ def run_main(
     main: Callable[[Sequence[str] | None], int], argv: Sequence[str] | None = None
 ) -> None:
     """``raise SystemExit(main(argv))`` with KeyboardInterrupt as a clean stop (exit 0)."""
+    parent_death.apply_from_env()
     try:
         code = main(argv)
     except KeyboardInterrupt:
