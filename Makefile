@@ -33,11 +33,16 @@ pytest: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/dynobs bench --json bench-results.json
 
-# The README's two tables: the paper's scenes and 100 procedural ones.
+# The README's tables: the test suites only (docs/evaluation.md); nothing is fitted on them.
+EVAL_SUITES := paper rotation crossing long-edge turning
 eval: $(STAMP)
-	$(BIN)/dynobs eval --suite paper --json docs/eval/paper/eval.json --report docs/eval/paper
-	$(BIN)/dynobs eval --suite random --count 100 --seed 1 \
-		--json docs/eval/random/eval.json --report docs/eval/random
+	for s in $(EVAL_SUITES); do \
+		$(BIN)/dynobs eval --suite $$s --json docs/eval/$$s/eval.json --report docs/eval/$$s || exit 1; \
+	done
+	for seed in 2 3; do \
+		$(BIN)/dynobs eval --suite random --count 100 --seed $$seed \
+			--json docs/eval/random-$$seed/eval.json --report docs/eval/random-$$seed || exit 1; \
+	done
 
 clean:
 	rm -rf $(VENV) .mypy_cache .pytest_cache .ruff_cache
