@@ -66,6 +66,7 @@ import zenoh
 
 from protocol import Message, ProtocolError, decode, encode, keys
 from services import run_guard
+from services.memory import return_freed_memory
 from services.inbox import DROP_REASONS, INBOX_BYTES, INBOX_SAMPLES, MAX_LAG_S, Inbox, LatencyWindow
 from transport.auth import load_identity
 from transport.config import DEFAULT_LEASE_MS, DEFAULT_ROUTER_ENDPOINT, Mode, profile
@@ -521,6 +522,7 @@ class Node:
         if self._handle_signals and threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 self._old_handlers[sig] = signal.signal(sig, self._on_signal)
+        return_freed_memory()  # once per process: freed buffers go back (services/memory.py)
         try:
             self.session = open_session(self.conf.zenoh_fragments(self.service))
             # Only the run that started it (issue #16 item 5): services/run_guard.py.
