@@ -66,8 +66,8 @@ import zenoh
 
 from protocol import Message, ProtocolError, decode, encode, keys
 from services import run_guard
-from services.memory import return_freed_memory
 from services.inbox import DROP_REASONS, INBOX_BYTES, INBOX_SAMPLES, MAX_LAG_S, Inbox, LatencyWindow
+from services.memory import return_freed_memory
 from transport.auth import load_identity
 from transport.config import DEFAULT_LEASE_MS, DEFAULT_ROUTER_ENDPOINT, Mode, profile
 from transport.session import open_session

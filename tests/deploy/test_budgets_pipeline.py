@@ -46,8 +46,9 @@ from transport.session import alive_services, query_json
 FIG18 = REPO / "sim/scenarios/paper/fig18.toml"
 FIG27 = REPO / "sim/scenarios/paper/fig27.toml"
 RSS_SLACK = 0.20
-RSS_HIGH_WATER_KIB = 64 * 1024
-"""What a receiver may keep after its first large payloads, beyond RSS_SLACK (see the test)."""
+ZENOH_SHM_POOL_KIB = 16 * 1024
+"""Zenoh 1.10's shared-memory pool per process (transport/shared_memory/transport_optimization/
+pool_size, its default; measured: one 16 MiB /dev/shm/*.zenoh segment)."""
 
 
 def _scenario(tmp_path: Path, source: Path, samples: int) -> Path:
@@ -63,11 +64,15 @@ def _statuses(s: Any) -> dict[str, dict[str, Any]]:
     return {name: st for name, st in replies.items() if isinstance(st, dict)}
 
 
-def _rss_kib(pid: int) -> int:
+def _status_kib(pid: int, field: str) -> int:
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
+        if line.startswith(f"{field}:"):
             return int(line.split()[1])
-    raise AssertionError(f"no VmRSS for pid {pid}")
+    raise AssertionError(f"no {field} for pid {pid}")
+
+
+def _rss_kib(pid: int) -> int:
+    return _status_kib(pid, "VmRSS")
 
 
 class _Seqs:
@@ -98,6 +103,16 @@ class _Seqs:
 
 def _rss(statuses: dict[str, dict[str, Any]]) -> dict[str, int]:
     return {name: _rss_kib(st["pid"]) for name, st in statuses.items()}
+
+
+def _rss_split(statuses: dict[str, dict[str, Any]]) -> dict[str, tuple[int, int]]:
+    """Per service, (private, shared) resident KiB: VmRSS less RssShmem, and RssShmem (the
+    pages of Zenoh's shared-memory segments it has touched, its own and its senders')."""
+    split = {}
+    for name, st in statuses.items():
+        shared = _status_kib(st["pid"], "RssShmem")
+        split[name] = (_rss_kib(st["pid"]) - shared, shared)
+    return split
 
 
 def _hit(s: Any, payloads: list[tuple[str, bytes]], scans: _Seqs, fused: _Seqs) -> None:
@@ -132,7 +147,7 @@ def test_hostile_messages_are_refused_before_work_and_fused_output_keeps_the_sca
             token = s.liveliness().declare_token(keys.alive("probe"))
             assert wait_until(lambda: len(fused.got) >= 30, 60.0), output(proc, 1.0)
             before = _statuses(s)
-            baseline = _rss(before)
+            baseline = _rss_split(before)
             probes: list[tuple[str, bytes]] = [
                 # 16 MB: over Zenoh's receive cap (RX_MAX_MESSAGE_BYTES), dropped by the router
                 (keys.features(), hostile.big_features(seq=scans.last + 2)),
@@ -151,10 +166,10 @@ def test_hostile_messages_are_refused_before_work_and_fused_output_keeps_the_sca
                 _hit(s, [(key, payload)], scans, fused)
             big = probes[:6]  # again: the receivers' memory reaches a plateau and stays
             _hit(s, big, scans, fused)
-            rss1 = _rss(_statuses(s))
+            rss1 = _rss_split(_statuses(s))
             _hit(s, big, scans, fused)
             after = _statuses(s)
-            rss2 = _rss(after)
+            rss2 = _rss_split(after)
             capsys.readouterr()
             assert cli.main(["status", "--connect", endpoint(port)]) == 0
             text = capsys.readouterr().out
@@ -183,24 +198,20 @@ def test_hostile_messages_are_refused_before_work_and_fused_output_keeps_the_sca
         assert after[name]["pid"] == before[name]["pid"]  # never restarted
     # The recorder is left out: it keeps every sample of the run for the score
     # (deploy/recorder.py), so its memory grows with the run, probes or not.
-    rows = {name: (baseline[name], rss1[name], rss2[name]) for name in baseline
-            if name != "recorder"}
-    print("RSS KiB (baseline, after 2 rounds, after 3 rounds):", rows)
-    print("over 20 %:", {n: round(r[2] / r[0] - 1, 3) for n, r in rows.items()
-                         if r[2] > r[0] * (1 + RSS_SLACK)})
-    for name, (base, second, third) in rows.items():
-        reached = max((len(payload) for key, payload in probes
-                       if any(zenoh.KeyExpr(k).intersects(zenoh.KeyExpr(key))
-                              for k in after[name]["keys"])), default=0)
-        # Not the issue's 20 %: receiving a payload of S bytes once raises a receiver's RSS
-        # to a high-water mark (Zenoh's defragmentation buffers, the bytes copy, the decoded
-        # objects), measured up to ~15 S (decision: docs/decisions/message-budgets.md). What
-        # is asserted: no growth from hundreds of MB to GB as before, and for the receivers of
-        # the 16 MB payloads alone, none from one round to the next.
-        assert third <= base * (1 + RSS_SLACK) + RSS_HIGH_WATER_KIB + 2 * reached // 1024, (
-            name, rows)
-        if name in ("kf", "mba", "fusion"):
-            assert third <= second * (1 + RSS_SLACK), (name, rows)
+    names = [name for name in baseline if name != "recorder"]
+    rows = {n: tuple(r[n] for r in (baseline, rss1, rss2)) for n in names}
+    print("RSS KiB (private, shared) (baseline, after 2 rounds, after 3 rounds):", rows)
+    print("private over 20 %:", {n: round(r[2][0] / r[0][0] - 1, 3) for n, r in rows.items()
+                                 if r[2][0] > r[0][0] * (1 + RSS_SLACK)})
+    for name, (base, _, third) in rows.items():
+        # The issue's 20 %, on the service's own memory: with glibc's thresholds fixed
+        # (services/memory.py) freed payload buffers go back to the system
+        # (docs/decisions/malloc-thresholds.md). Zenoh's shared-memory segments are not the
+        # service's: each sending process on the host has one pool of ZENOH_SHM_POOL_KIB
+        # that a receiver maps, and its pages count in VmRSS once a large message touched
+        # them. They are bounded by that pool per process of the run (and the probe's).
+        assert third[0] <= base[0] * (1 + RSS_SLACK), (name, rows)
+        assert third[1] <= ZENOH_SHM_POOL_KIB * (len(after) + 1), (name, rows)
 
 
 # ------------------------------------------------------------------ item 7: 10,000 bad messages
