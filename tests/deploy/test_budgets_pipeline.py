@@ -179,6 +179,22 @@ def test_hostile_messages_are_refused_before_work_and_fused_output_keeps_the_sca
         finally:
             s.close()
     assert set(after) >= {"kf", "mba", "cba1", "cba2", "fusion", "features", "odometry"}, log
+    # The recorder is left out: it keeps every sample of the run for the score
+    # (deploy/recorder.py), so its memory grows with the run, probes or not.
+    names = [name for name in baseline if name != "recorder"]
+    rows = {n: tuple(r[n] for r in (baseline, rss1, rss2)) for n in names}
+    print("RSS KiB (private, shared) (baseline, after 2 rounds, after 3 rounds):", rows)
+    print("private over 20 %:", {n: round(r[2][0] / r[0][0] - 1, 3) for n, r in rows.items()
+                                 if r[2][0] > r[0][0] * (1 + RSS_SLACK)})
+    for name, (base, _, third) in rows.items():
+        # The 20 %, on the service's own memory: with glibc's thresholds fixed
+        # (services/memory.py) freed payload buffers go back to the system
+        # (docs/decisions/malloc-thresholds.md). Zenoh's shared-memory segments are not the
+        # service's: each sending process on the host has one pool of ZENOH_SHM_POOL_KIB
+        # that a receiver maps, and its pages count in VmRSS once a large message touched
+        # them. They are bounded by that pool per process of the run (and the probe's).
+        assert third[0] <= base[0] * (1 + RSS_SLACK), (name, rows)
+        assert third[1] <= ZENOH_SHM_POOL_KIB * (len(after) + 1), (name, rows)
     by = {name: {key: c["rejected_by"] for key, c in st["keys"].items()}
           for name, st in after.items()}
     # The three 7.8 MB payloads of each key are refused by their budget. The three 16 MB ones
@@ -196,22 +212,6 @@ def test_hostile_messages_are_refused_before_work_and_fused_output_keeps_the_sca
     for name in ("cba1", "cba2"):
         assert by[name][keys.points()] == {"over_budget": 6}, by[name]
         assert after[name]["pid"] == before[name]["pid"]  # never restarted
-    # The recorder is left out: it keeps every sample of the run for the score
-    # (deploy/recorder.py), so its memory grows with the run, probes or not.
-    names = [name for name in baseline if name != "recorder"]
-    rows = {n: tuple(r[n] for r in (baseline, rss1, rss2)) for n in names}
-    print("RSS KiB (private, shared) (baseline, after 2 rounds, after 3 rounds):", rows)
-    print("private over 20 %:", {n: round(r[2][0] / r[0][0] - 1, 3) for n, r in rows.items()
-                                 if r[2][0] > r[0][0] * (1 + RSS_SLACK)})
-    for name, (base, _, third) in rows.items():
-        # The 20 %, on the service's own memory: with glibc's thresholds fixed
-        # (services/memory.py) freed payload buffers go back to the system
-        # (docs/decisions/malloc-thresholds.md). Zenoh's shared-memory segments are not the
-        # service's: each sending process on the host has one pool of ZENOH_SHM_POOL_KIB
-        # that a receiver maps, and its pages count in VmRSS once a large message touched
-        # them. They are bounded by that pool per process of the run (and the probe's).
-        assert third[0] <= base[0] * (1 + RSS_SLACK), (name, rows)
-        assert third[1] <= ZENOH_SHM_POOL_KIB * (len(after) + 1), (name, rows)
 
 
 # ------------------------------------------------------------------ item 7: 10,000 bad messages
