@@ -78,6 +78,7 @@ from services.inbox import (
     Inbox,
     LatencyWindow,
 )
+from services.memory import return_freed_memory
 from transport.auth import load_identity
 from transport.config import DEFAULT_LEASE_MS, DEFAULT_ROUTER_ENDPOINT, Mode, profile
 from transport.session import open_session
@@ -539,6 +540,7 @@ class Node:
         if self._handle_signals and threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 self._old_handlers[sig] = signal.signal(sig, self._on_signal)
+        return_freed_memory()  # once per process: freed buffers go back (services/memory.py)
         try:
             self.session = open_session(self.conf.zenoh_fragments(self.service))
             # Only the run that started it (issue #16 item 5): services/run_guard.py.
