@@ -9,7 +9,7 @@ Files written into DIR:
   observation to its first detection, pooled over all scenarios, with the missed count;
 - ``compute.png``: per method, the distribution of per-sample compute time (ms);
 - ``report.md``: the summary table (each method, then the ``all-dynamic`` floor and the
-  ``oracle`` ceiling, design §7), the tracking metrics of ``kf`` and ``fused`` (CLEAR-MOT:
+  per-segment ``oracle``, design §7), the tracking metrics of ``kf`` and ``fused`` (CLEAR-MOT:
   MOTA, MOTP, ID switches; velocity RMSE) and a per-scenario F1 table, linking the plots.
 """
 
@@ -150,7 +150,8 @@ def markdown(doc: Mapping[str, Any], results: Sequence[RunResult]) -> str:
         "15 px of the object's boundary, so a second report on one object is a false positive; "
         "rotating = |true ω| > 2°/sample). Reference rows on the same samples: `all-dynamic` "
         "(every segment reported dynamic, the floor) and `oracle` (every segment labelled as "
-        "its true object from that object's second observed sample, the ceiling).",
+        "its true object from that object's second observed sample: a per-segment oracle, "
+        "not an upper bound, since split segments count as false positives).",
         "",
         "## Summary (pooled)",
         "",

@@ -59,8 +59,8 @@ Choices where design §7 and the paper (§3.2 compares the methods only qualitat
 Reference rows (design §7), built from the feature extractor's segment centres of each sample
 and scored by the same rule: :func:`all_dynamic_reports` (every segment ``dynamic``: the floor
 a method must clear) and :func:`oracle_reports` (every segment labelled as the object it lies
-on, within the gate, dynamic from that object's second observed sample: the ceiling the
-segments allow).
+on, within the gate, dynamic from that object's second observed sample: a per-segment oracle, not an
+upper bound, since two segments on one object score a false positive).
 """
 
 from __future__ import annotations
@@ -364,8 +364,8 @@ def oracle_reports(
     (:func:`match_reports`); it is ``dynamic`` when that object is dynamic at this sample and
     was observed at an earlier sample (so from its second observed sample on: one sight shows
     no motion), else ``static`` (also with no object within the gate: a phantom segment is no
-    claim). The ceiling of design §7: what a method labelling the feature extractor's segments
-    could at best score.
+    claim). Design §7's per-segment oracle: what labelling each of the feature extractor's
+    segments right scores (not an upper bound: a method merging split segments can beat it).
     """
     if len(frames) != len(centers):
         raise ValueError(f"centers: {len(centers)} samples of segments for {len(frames)} frames")

@@ -1,4 +1,4 @@
-"""design §7 reference rows: ``all-dynamic`` (the floor) and ``oracle`` (the ceiling), on
+"""design §7 reference rows: ``all-dynamic`` (the floor) and ``oracle`` (per segment), on
 hand-built frames and on a small scene through the in-process runner, and the recorder's
 segment bookkeeping that gives the pipeline path the same rows."""
 
