@@ -36,6 +36,7 @@ import msgpack
 import msgspec
 import numpy as np
 
+from .limits import MAX_MESSAGE_BYTES
 from .messages import (
     MAX_ARRAY_LEN,
     MAX_MAP_LEN,
@@ -46,8 +47,8 @@ from .messages import (
     Message,
 )
 
-MAX_MESSAGE_BYTES = max(cls.BUDGET.max_bytes for cls in MESSAGE_TYPES.values())
-"""No payload of any type may be longer (the largest type's byte budget)."""
+if max(cls.BUDGET.max_bytes for cls in MESSAGE_TYPES.values()) != MAX_MESSAGE_BYTES:
+    raise ImportError("protocol.limits.MAX_MESSAGE_BYTES must be the largest type's byte budget")
 
 M = TypeVar("M", bound=Message)
 

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from protocol.codec import MAX_MESSAGE_BYTES
+from protocol.limits import MAX_MESSAGE_BYTES
 
 DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
 """Where ``dynobs run`` listens and where nodes connect unless told otherwise."""

@@ -180,8 +180,10 @@ def test_viz_linger_keeps_the_viewer_up_after_the_run_until_ctrl_c() -> None:
         seen: list[str] = []
         ws_port = int(wait_line(lines, r"foxglove server on ws://127\.0\.0\.1:(\d+)", seen,
                                  120.0).group(1))
-        wait_line(lines, r"fig7: 12 samples published", seen, 120.0)
-        wait_line(lines, r"run done; the viewer stays up until Ctrl-C", seen, 60.0)
+        # The launcher's "run done" and the simulator's last log line come in either order.
+        wait_line(lines, r"run done; the viewer stays up until Ctrl-C", seen, 120.0)
+        if not any("fig7: 12 samples published" in line for line in seen):
+            wait_line(lines, r"fig7: 12 samples published", seen, 60.0)
         assert proc.poll() is None
 
         ws = WebSocket(ws_port, protocol="foxglove.websocket.v1")

@@ -99,14 +99,15 @@ def test_one_byte_over_the_named_types_budget_is_refused(cls: type[p.Message],
                                                          reorder: bool) -> None:
     raw = _raw(next(m for m in every_message() if type(m) is cls))
     raw["robot"] = ""
-    raw["robot"] = "r" * max(0, cls.BUDGET.bytes + 1 - len(msgpack.packb(raw)) - 5)
+    raw["robot"] = "r" * max(0, cls.BUDGET.max_bytes + 1 - len(msgpack.packb(raw)) - 5)
     if reorder:
         raw = dict(reversed(list(raw.items())))
     data = msgpack.packb(raw)
-    while len(data) <= cls.BUDGET.bytes:
+    while len(data) <= cls.BUDGET.max_bytes:
         raw["robot"] += "r"
         data = msgpack.packb(raw)
-    with pytest.raises(p.ProtocolError, match=f"exceeds its budget of {cls.BUDGET.bytes}$") as err:
+    budget = cls.BUDGET.max_bytes
+    with pytest.raises(p.ProtocolError, match=f"exceeds its budget of {budget}$") as err:
         p.decode_header(data)
     assert err.value.reason == "too_large"
 

@@ -26,7 +26,7 @@ def test_a_node_linked_to_another_runs_router_stops_cleanly_then_exits(
         monkeypatch: pytest.MonkeyPatch) -> None:
     run_id, other = new_run_id(), new_run_id()
     monkeypatch.setenv(RUN_ID_ENV, run_id)
-    router = zenoh.open(to_zenoh(profile("router", listen=[endpoint(PORT)], zid=run_id)))
+    router = zenoh.open(to_zenoh({**profile("router", listen=[endpoint(PORT)]), "id": run_id}))
     node = Node("guarded", NodeConfig(connect=(endpoint(PORT),)), handle_signals=False)
     assert node._run_guard is None  # set in __init__, not only in __enter__
     finished = False
@@ -35,8 +35,8 @@ def test_a_node_linked_to_another_runs_router_stops_cleanly_then_exits(
             guard = node._run_guard
             assert guard is not None and guard.listener is not None
             router.close()
-            router = zenoh.open(to_zenoh(profile("router", listen=[endpoint(PORT)],
-                                                 zid=other)))
+            router = zenoh.open(to_zenoh({**profile("router", listen=[endpoint(PORT)]),
+                                                  "id": other}))
             assert wait_until(lambda: not node.running, 30.0)
             assert node.session is not None  # stopped, not yet closed: the loop closes
             finished = True  # e.g. a recorder writing its file's end here

@@ -210,8 +210,9 @@ def test_fusion_takes_only_this_robots_reports_from_live_methods_within_the_wind
         for seq in range(3, 6):
             sta.put(_report("sta", seq))
             assert fused(seq).methods == ("sta",)
+        # The status may be read a moment before fusion notes seq 5 as fused.
+        assert wait_until(lambda: _status(s, "fusion")["last_fused_seq"] == 5, 5.0)
         st = _status(s, "fusion")
-        assert st["last_fused_seq"] == 5
         by = st["keys"][keys.perception("*")]["rejected_by"]
         assert by == {"unknown_method": 3, "robot": 3, "ahead": 2}
         assert "madeup" not in st["expected_classifiers"]

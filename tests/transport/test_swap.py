@@ -296,7 +296,8 @@ def test_a_third_party_plugin_is_registered_and_swapped_in(
             assert wait_until(lambda: feed.seqs("kf"), 20.0), output(proc, 1.0)
             assert dynobs(port, "swap", "r1", "kf", "--to", "example") == 0
             assert wait_until(lambda: feed.seqs("example"), 2.0), output(proc, 1.0)
-            assert alive(session) == {"example"}
+            # kf's token goes when its process has ended, a moment after example answered.
+            assert wait_until(lambda: alive(session) == {"example"}, 10.0), alive(session)
             assert dynobs(port, "stop", "r1", "example") == 0
             log = output(proc, 10.0)
         finally:
