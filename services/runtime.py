@@ -279,6 +279,10 @@ class SeqJoiner(Generic[T]):
     a key that went silent cannot grow memory. A part at or below the last completed seq is
     late (:attr:`late`, per part); a part more than `window` beyond it is rejected
     (:attr:`ahead`, per part) and never adopted: one hostile seq cannot stop the stream.
+    A seq between two completed ones of which no part ever arrived is counted in
+    :attr:`skipped`: the stream's gap as this stage saw it (an upstream stage dropped that
+    sample, or it was lost on the wire), so a stage that answers fewer samples because its
+    input did shows why.
 
     A new run (the source restarted) is never inferred from seq 0 alone: it must be
     announced (:meth:`announce_restart`, e.g. by the source's liveliness token coming back,
@@ -305,6 +309,7 @@ class SeqJoiner(Generic[T]):
         self.window = window
         self.dropped = 0
         self.restarts = 0
+        self.skipped = 0
         self.last_seq: int | None = None
         self.start_seq = start_seq
         """Where the window starts while no sample is complete yet (the class doc)."""
@@ -313,6 +318,8 @@ class SeqJoiner(Generic[T]):
         self.ahead: dict[str, int] = dict.fromkeys(sorted(self.needed), 0)
         self._announced = False
         self._pending: dict[int, dict[str, T]] = {}
+        self._discarded: list[int] = []
+        """Seqs discarded beyond the last completed one (counted as dropped, not skipped)."""
 
     def announce_restart(self) -> None:
         """The source announced a new run (safe from any thread: one flag)."""
@@ -327,6 +334,7 @@ class SeqJoiner(Generic[T]):
     def _discard(self, seq: int) -> None:
         parts = self._pending.pop(seq)
         self.dropped += 1
+        self._discarded.append(seq)
         for missing in self.needed - parts.keys():
             self.lost[missing] += 1
 
@@ -335,6 +343,7 @@ class SeqJoiner(Generic[T]):
             raise ValueError(f"part {part!r} is not one of {sorted(self.needed)}")
         if self.starts_new_run(seq):
             self._pending.clear()
+            self._discarded = []
             self.last_seq = None
             self.start_seq = seq  # the announced new run starts here
             self._announced = False
@@ -356,6 +365,10 @@ class SeqJoiner(Generic[T]):
         del self._pending[seq]
         for old in [s for s in self._pending if s < seq]:
             self._discard(old)
+        if self.last_seq is not None:
+            seen = sum(1 for s in self._discarded if s < seq)
+            self.skipped += seq - self.last_seq - 1 - seen
+        self._discarded = [s for s in self._discarded if s > seq]
         if self.last_seq is None:
             self._announced = False  # announced before any sample: nothing to reset
         self.last_seq = seq
@@ -372,9 +385,9 @@ class SeqJoiner(Generic[T]):
         return len(self._pending)
 
     def counts(self) -> dict[str, Any]:
-        """Status fields: per input ``late``, ``lost``, ``ahead``; ``restarts``."""
+        """Status fields: per input ``late``, ``lost``, ``ahead``; ``skipped``, ``restarts``."""
         return {"late": dict(self.late), "lost": dict(self.lost), "ahead": dict(self.ahead),
-                "restarts": self.restarts}
+                "skipped": self.skipped, "restarts": self.restarts}
 
 
 @dataclass

@@ -249,17 +249,23 @@ def test_a_360_beam_laser_at_50_hz_shows_its_overload_in_status(tmp_path: Path) 
     run = run_polled(scene(tmp_path, "laser50", samples, 0.02, LASER), 28201)
     assert run.returncode == 0, run.log
     assert f"{samples} samples published" in run.log, run.log
-    last = {m: latest(run, m) for m in CLASSIFIERS}
+    end = next(p for p in reversed(run.polls) if all(m in p.status for m in CLASSIFIERS))
+    last = {m: end.status[m] for m in CLASSIFIERS}
+    # Judged against what the simulator had published in the same poll (the last poll may
+    # come before the run's last sample).
+    sim_published = int(end.status.get("simulator", {}).get("published_samples", samples))
     behind = []
     for method in CLASSIFIERS:
         st = last[method]
         published = st["keys"][keys.perception(method)]["published"]
-        if published < 0.9 * samples:
+        if published < 0.9 * sim_published:
             behind.append(method)
-            # Falling behind is visible: drops (as such), a queue, a latency.
-            # (as `behind` in its inbox, or as samples its joiner lost because an upstream
-            # stage dropped their other part: under heavy load either comes first)
-            lost = sum(st.get("seq_inputs", {}).get("lost", {}).values())
+            # Falling behind is visible: drops (as such), a queue, a latency: as `behind` in
+            # its own inbox, or in its joiner as samples lost because an upstream stage
+            # dropped their other part, or skipped because an upstream stage dropped all of
+            # them (kf behind features): under heavy load any of them comes first.
+            seq_in = st.get("seq_inputs", {})
+            lost = sum(seq_in.get("lost", {}).values()) + seq_in.get("skipped", 0)
             assert st["dropped"]["behind"] > 0 or lost > 0, (method, st)
             assert st["inbox_peak"] > 0 and st["inbox"]["peak_bytes"] > 0, (method, st)
             assert st["latency_ms"] is not None and st["latency_ms"]["p50"] > 0, (method, st)

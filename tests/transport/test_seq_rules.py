@@ -61,7 +61,26 @@ def test_seq_joiner_rejects_a_seq_far_ahead_and_counts_late_lost_per_input() -> 
     assert j.late == {"a": 1, "b": 0} and j.restarts == 0 and j.last_seq == 4
     c = j.counts()
     assert c == {"late": {"a": 1, "b": 0}, "lost": {"a": 0, "b": 1},
-                 "ahead": {"a": 1, "b": 1}, "restarts": 0}
+                 "ahead": {"a": 1, "b": 1}, "skipped": 0, "restarts": 0}
+
+
+def test_seq_joiner_counts_the_seqs_that_never_reached_it_as_skipped() -> None:
+    """A stage downstream of one that dropped samples sees gaps in the stream: they are
+    `skipped`, and a sample that came in part is `lost` (and dropped) instead, never both."""
+    j: SeqJoiner[int] = SeqJoiner({"a", "b"})
+    for s in (0, 1):
+        j.add("a", s, s)
+        j.add("b", s, s)
+    j.add("a", 3, 3)  # seq 2 never came; seq 3 only in part
+    j.add("a", 6, 6)
+    assert j.add("b", 6, 6) == (6, {"a": 6, "b": 6})
+    assert j.skipped == 3  # 2, 4, 5
+    assert j.lost == {"a": 0, "b": 1} and j.dropped == 1  # 3
+    assert j.counts()["skipped"] == 3
+    single: SeqJoiner[int] = SeqJoiner({"a"}, start_seq=40)
+    for s in (42, 43, 47):  # a late joiner's first seq is no gap
+        single.add("a", s, s)
+    assert single.skipped == 3
 
 
 def test_seq_joiner_resyncs_beyond_the_window_only_after_an_announcement() -> None:
