@@ -48,7 +48,7 @@ FusionFactory = Callable[[], Any]
 SUITES = suites.SUITES
 """The suites of ``sim.suites`` (design §8 ``--suite NAME``; which are dev and which are
 reported: docs/evaluation.md)."""
-FUSION_RULES = ("majority", "evidence", "weighted", "any", "unanimous")
+FUSION_RULES = ("track", "majority", "evidence", "weighted", "any", "unanimous")
 """The vote rules of services.fusion.core (not imported here: it is only needed to run)."""
 
 EXIT_USAGE = 2

@@ -67,44 +67,55 @@ def _recording_fusion() -> Any:
     return RecordingFusion()
 
 
-def collect(scenarios: Sequence[Any], methods: Sequence[str]) -> list[Any]:
-    """Every sample of `scenarios` as :class:`services.fusion.fit.FitSample`, open loop."""
+def collect(scenarios: Sequence[Any], methods: Sequence[str]) -> list[list[Any]]:
+    """Every sample of `scenarios` as :class:`services.fusion.fit.FitSample`, open loop: one
+    list per scene, in order."""
     from tqdm import tqdm
 
     from deploy.inprocess import run_scenario
     from services.classifiers import registry
     from services.fusion.fit import FitSample
 
-    samples = []
+    scenes = []
     for scenario in tqdm(scenarios, desc="fit", unit="scenario", file=sys.stderr,
                          disable=None):
         fusion = _recording_fusion()
         result = run_scenario(scenario, [registry.create(m) for m in methods], fusion=fusion)
-        for (reports, omega), frame in zip(fusion.fed, result.frames, strict=True):
-            samples.append(FitSample(reports=reports, omega_rad=omega, frame=frame))
-    return samples
+        scenes.append([FitSample(reports=reports, omega_rad=omega, frame=frame)
+                       for (reports, omega), frame in zip(fusion.fed, result.frames,
+                                                          strict=True)])
+    return scenes
 
 
-def table_toml(fit: Any, command: str, scenes: int) -> str:
-    """The evidence file's text (fixed order and rounding: the same fit gives the same bytes)."""
+def table_toml(fit: Any, track: Any, command: str, scenes: int) -> str:
+    """The evidence file's text: the evidence rule's table and the track rule's model (fixed
+    order and rounding: the same fit gives the same bytes)."""
+    from services.fusion.core import TRACK_FEATURES
+
     lines = [
-        "# The evidence rule's table (services/fusion/core.py), fitted on dev scenes only.",
+        "# The evidence rule's table and the track rule's model (services/fusion/core.py),",
+        "# fitted on dev scenes only.",
         f"# Written by `{command}` (deploy/fit.py); do not edit by hand.",
         f"# {scenes} scenes, {fit.candidates} fused candidates ({fit.dynamic} dynamic), "
-        f"mean log-loss {fit.log_loss:.4f}.",
+        f"mean log-loss {fit.log_loss:.4f};",
+        f"# {track.updates} track updates ({track.dynamic} dynamic), mean log-loss "
+        f"{track.log_loss:.4f}.",
         "[evidence]",
         f"bias = {fit.bias:.2f}",
         "",
         "[evidence.methods]",
     ]
     lines += [f"{m} = [{d:.2f}, {s:.2f}]" for m, (d, s) in fit.evidence.items()]
+    lines += ["", "[track]", f"bias = {track.model.bias:.2f}", "", "[track.weights]"]
+    lines += [f"{n} = {w:.2f}" for n, w in zip(TRACK_FEATURES, track.model.weights,
+                                                 strict=True)]
     return "\n".join(lines) + "\n"
 
 
 def run_fusion(args: argparse.Namespace) -> int:
     """Carry out ``dynobs fit fusion``; exit 2 for a suite that is not dev."""
     from services.fusion.core import EVIDENCE_FILE
-    from services.fusion.fit import fit_evidence
+    from services.fusion.fit import fit_evidence, fit_track_model
     from sim.suites import get_suite, is_dev
 
     try:
@@ -118,11 +129,13 @@ def run_fusion(args: argparse.Namespace) -> int:
         print(f"dynobs fit fusion: --suite: {exc}", file=sys.stderr)
         return 2
     methods = list(FIT_METHODS)
-    fit = fit_evidence(collect(scenarios, methods), methods)
+    scenes = collect(scenarios, methods)
+    fit = fit_evidence([s for scene in scenes for s in scene], methods)
+    track = fit_track_model(scenes, fit)
     parts = ["dynobs fit fusion", "--suite", args.suite]
     parts += [] if args.count is None else ["--count", str(args.count)]
     parts += [] if args.seed is None else ["--seed", str(args.seed)]
-    text = table_toml(fit, " ".join(parts), len(scenarios))
+    text = table_toml(fit, track, " ".join(parts), len(scenarios))
     out = args.out if args.out is not None else EVIDENCE_FILE
     out.write_text(text, encoding="utf-8")
     print(text, end="")

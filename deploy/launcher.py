@@ -329,7 +329,7 @@ def add_parser(subparsers: Any) -> None:
                    help="fusion's per-seq deadline (default: half the await timeout in "
                         "lockstep, the fusion node's own in real time)")
     p.add_argument("--fusion-rule", default=None,
-                   choices=("majority", "evidence", "weighted", "any", "unanimous"),
+                   choices=("track", "majority", "evidence", "weighted", "any", "unanimous"),
                    help="fusion's vote rule (default: the fusion node's, majority)")
     p.add_argument("--treat-all-static", action="store_true",
                    help="the controller ignores the tracks' velocities (what classification buys)")

@@ -66,6 +66,60 @@ EVIDENCE_FILE = Path(__file__).resolve().with_name("evidence.toml")
 (``deploy/fit.py``, ``services/fusion/fit.py``) and read by :func:`fitted_evidence`."""
 
 
+TRACK_FEATURES = ("vote_evidence", "speed_significance", "baseline_speed", "age",
+                  "reported_speed")
+"""The track model's inputs (:func:`track_features`), in the order of its weights."""
+SPEED_CAP_PX = 6.0
+"""Speeds (px/sample) and speed significances are capped here in the track model: objects
+move 3-6 px/sample (paper §2.1), so a faster estimate is noise, not more evidence."""
+BASELINE_SAMPLES = 5
+"""The track model's ``baseline_speed`` is the mean displacement over this many updates."""
+
+
+@dataclass(frozen=True)
+class TrackModel:
+    """The ``track`` rule's logistic model (module docstring): ``bias + weights . features``
+    is a track's log-odds of being dynamic at one update."""
+
+    bias: float
+    weights: tuple[float, ...]
+    """One per :data:`TRACK_FEATURES` name, in that order."""
+
+    def __post_init__(self) -> None:
+        if len(self.weights) != len(TRACK_FEATURES):
+            raise ValueError(f"track model: {len(self.weights)} weights for "
+                             f"{len(TRACK_FEATURES)} features {list(TRACK_FEATURES)}")
+        if not all(math.isfinite(v) for v in (self.bias, *self.weights)):
+            raise ValueError("track model: bias and weights must be finite")
+
+    def log_odds(self, features: np.ndarray) -> float:
+        return float(self.bias + np.dot(self.weights, features))
+
+
+def load_track_model(path: Path) -> TrackModel:
+    """The ``[track]`` table of `path` (written with the evidence table by ``dynobs fit
+    fusion``); ValueError naming the file and the field if it is broken or missing."""
+    try:
+        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+        section = doc["track"]
+        weights = section["weights"]
+        if not isinstance(weights, dict) or sorted(weights) != sorted(TRACK_FEATURES):
+            raise TypeError(f"track.weights must name exactly {list(TRACK_FEATURES)}")
+        values = [section["bias"], *(weights[n] for n in TRACK_FEATURES)]
+        if not all(isinstance(v, int | float) for v in values):
+            raise TypeError("track.bias and track.weights must be numbers")
+        return TrackModel(float(values[0]), tuple(float(v) for v in values[1:]))
+    except (OSError, tomllib.TOMLDecodeError, KeyError, TypeError, ValueError) as exc:
+        detail = f"missing {exc}" if isinstance(exc, KeyError) else str(exc)
+        raise ValueError(f"{path}: not a fusion track model: {detail}") from None
+
+
+@functools.cache
+def fitted_track_model() -> TrackModel:
+    """The shipped track model (:data:`EVIDENCE_FILE`'s ``[track]``), read once per process."""
+    return load_track_model(EVIDENCE_FILE)
+
+
 def load_evidence(path: Path) -> tuple[dict[str, tuple[float, float]], float]:
     """The ``[evidence]`` table of `path`: per method (dynamic, static) log-likelihood
     ratios, and the bias; ValueError naming the file and the field if it is broken."""
@@ -94,8 +148,9 @@ def fitted_evidence() -> tuple[dict[str, tuple[float, float]], float]:
     return load_evidence(EVIDENCE_FILE)
 
 
-VoteRule = Literal["evidence", "majority", "weighted", "any", "unanimous"]
-VOTE_RULES: tuple[VoteRule, ...] = ("evidence", "majority", "weighted", "any", "unanimous")
+VoteRule = Literal["track", "evidence", "majority", "weighted", "any", "unanimous"]
+VOTE_RULES: tuple[VoteRule, ...] = ("track", "evidence", "majority", "weighted", "any",
+                                    "unanimous")
 TrackState = Literal["tentative", "confirmed", "coasting"]
 
 
@@ -103,9 +158,10 @@ TrackState = Literal["tentative", "confirmed", "coasting"]
 class FusionConfig:
     """Fusion and tracking parameters; the paper gives none of these (it stops at labels)."""
 
-    vote_rule: VoteRule = "majority"
-    """How per-method labels become one label; changeable at runtime. ``majority`` is the
-    default; ``evidence`` scores better (decision: docs/decisions/fusion-default-majority.md)."""
+    vote_rule: VoteRule = "track"
+    """How per-method labels become one label; changeable at runtime. ``track`` (the votes'
+    evidence and the track's own motion, a learned model) is the default: it scores best on
+    dev scenes (decision: docs/decisions/fusion-track-rule.md)."""
     weights: Mapping[str, float] = field(
         default_factory=lambda: {"sta": 1.0, "mba": 0.8, "cba1": 1.2, "cba2": 1.0}
     )
@@ -134,6 +190,16 @@ class FusionConfig:
     """Evidence rule: factor on a track's accumulated log-odds per sample (memory ~3 samples)."""
     evidence_cap: float = 4.0
     """Evidence rule: bound on |accumulated log-odds|, so a long-held label can still flip."""
+    track_model: TrackModel = field(default_factory=lambda: fitted_track_model())
+    """Track rule: the logistic model over :data:`TRACK_FEATURES` (default: fitted on dev
+    scenes with the evidence table, ``services/fusion/evidence.toml``)."""
+    track_decay: float = 0.5
+    """Track rule: factor on a track's accumulated model log-odds per update (bounded by
+    ``evidence_cap``); chosen on dev scenes (docs/decisions/fusion-track-rule.md)."""
+    suppress_duplicates: bool = True
+    """An addition: a dynamic track within ``association_gate_px`` of a dynamic track with
+    more updates (ties: the older) is published ``static``, so one moving object carries one
+    dynamic claim. The track lives on (and is still an obstacle to the controller)."""
     dynamic_only: tuple[str, ...] = ("sta",)
     """Methods that only report dynamic objects: their silence is a static vote."""
     association_gate_px: float = 15.0
@@ -186,6 +252,8 @@ class FusionConfig:
             raise ValueError("evidence_bias: must be finite")
         if not 0.0 <= self.evidence_decay <= 1.0:
             raise ValueError("evidence_decay: must be in [0, 1]")
+        if not 0.0 <= self.track_decay <= 1.0:
+            raise ValueError("track_decay: must be in [0, 1]")
         if not self.evidence_cap > 0:
             raise ValueError("evidence_cap: must be > 0")
 
@@ -220,6 +288,9 @@ class _Decision:
     confidence: float
     score: float
     """This sample's log-odds of dynamic (``log_odds``), whatever the rule."""
+    reported_speed: float = 0.0
+    """The largest speed (px/sample) a member reported with its own velocity estimate (a
+    tracking method such as ``kf``), 0 when none did."""
 
 
 @dataclass
@@ -238,6 +309,10 @@ class _Track:
     evidence: float = 0.0
     """Accumulated log-odds of being dynamic (kept under every rule, so a runtime switch to
     ``evidence`` starts warm)."""
+    model_evidence: float = 0.0
+    """The track rule's accumulated model log-odds (kept under every rule, as ``evidence``)."""
+    centers: list[np.ndarray] = field(default_factory=list)
+    """The last ``BASELINE_SAMPLES + 1`` candidate centres this track was updated with."""
 
     @property
     def state(self) -> TrackState:
@@ -292,6 +367,30 @@ def log_odds(
     return float(total)
 
 
+def track_features(t: _Track, reported_speed: float) -> np.ndarray:
+    """The track model's inputs after an update of `t` (:data:`TRACK_FEATURES`, in order):
+
+    - ``vote_evidence``: the track's decayed votes' log-odds (the evidence rule's ``L``);
+    - ``speed_significance``: |v| / sqrt(var vx + var vy) of the track's Kalman state, how
+      many standard deviations its speed is from standing still;
+    - ``baseline_speed``: mean displacement px/sample of its last ``BASELINE_SAMPLES``
+      updates (a steadier motion cue than the filter's velocity; 0 after one centre);
+    - ``age``: updates / 10, at most 1 (a young track's speed says little);
+    - ``reported_speed``: the largest speed a member method reported with its own velocity
+      estimate (``kf``'s tracks), px/sample.
+
+    Speeds and the significance are capped at :data:`SPEED_CAP_PX`.
+    """
+    speed = math.hypot(float(t.x[2]), float(t.x[3]))
+    spread = math.sqrt(max(float(t.P[2, 2] + t.P[3, 3]), 1e-12))
+    steps = len(t.centers) - 1
+    baseline = (float(np.linalg.norm(t.centers[-1] - t.centers[0])) / steps if steps >= 1
+                else 0.0)
+    return np.array([t.evidence, min(speed / spread, SPEED_CAP_PX),
+                     min(baseline, SPEED_CAP_PX), min(t.hits, 10) / 10.0,
+                     min(reported_speed, SPEED_CAP_PX)])
+
+
 def _sigmoid(x: float) -> float:
     return float(1.0 / (1.0 + np.exp(-x)))
 
@@ -309,7 +408,7 @@ def vote(
     `evidence` (this sample's table, :meth:`Fusion._evidence`) and `bias` are read by the
     ``evidence`` rule only (``log_odds``), which needs them.
     """
-    if rule == "evidence":
+    if rule in ("evidence", "track"):  # a candidate's label: its votes' evidence
         if evidence is None:
             raise ValueError("vote: the evidence rule needs an evidence table")
         score = log_odds(votes, evidence, bias)
@@ -386,7 +485,8 @@ class Fusion:
             label, conf = vote(votes, cfg.vote_rule, weights, evidence=table,
                                bias=cfg.evidence_bias)
             score = log_odds(votes, table, cfg.evidence_bias, cfg.default_evidence)
-            decided.append(_Decision(center, votes, label, conf, score))
+            speeds = [math.hypot(*d.velocity) for d in members.values() if d.velocity is not None]
+            decided.append(_Decision(center, votes, label, conf, score, max(speeds, default=0.0)))
         if cfg.background.enabled and scan is not None:
             self._background.add(scan, pose)
             on_bg = self._background.on_background(np.array([d.center for d in decided]), pose)
@@ -413,7 +513,23 @@ class Fusion:
         for ci, cand in enumerate(decided):
             if ci not in used:
                 self._spawn(cand)
-        return [self._publish(t) for t in self._tracks]
+        published = [self._publish(t) for t in self._tracks]
+        return self._without_duplicates(published) if cfg.suppress_duplicates else published
+
+    def _without_duplicates(self, tracks: list[FusedTrack]) -> list[FusedTrack]:
+        """`tracks` with each dynamic one near a stronger dynamic one published static
+        (``FusionConfig.suppress_duplicates``): stronger = more updates, ties the older."""
+        hits = {t.id: t.hits for t in self._tracks}
+        gate = self.config.association_gate_px
+        kept: list[tuple[float, float]] = []
+        duplicate: set[int] = set()
+        for t in sorted((t for t in tracks if t.label == "dynamic"),
+                        key=lambda t: (-hits[t.id], t.id)):
+            if any(math.dist(t.position, k) < gate for k in kept):
+                duplicate.add(t.id)
+            else:
+                kept.append(t.position)
+        return [replace(t, label="static") if t.id in duplicate else t for t in tracks]
 
     def _predict(self) -> None:
         for t in self._tracks:
@@ -446,25 +562,36 @@ class Fusion:
                                    cfg.evidence_cap))
 
     def _decision(self, t: _Track, d: _Decision) -> tuple[Label, float]:
-        """The label this sample argues for: the track's evidence under the evidence rule."""
-        if self.config.vote_rule != "evidence":
+        """The label this sample argues for: the track's evidence under the evidence rule,
+        its model evidence under the track rule (votes' evidence while it has no update)."""
+        rule = self.config.vote_rule
+        if rule == "track" and t.hits > 1:
+            score = t.model_evidence
+        elif rule in ("evidence", "track"):
+            score = t.evidence
+        else:
             return d.label, d.confidence
-        label: Label = "dynamic" if t.evidence > 0 else "static"
-        return label, _sigmoid(abs(t.evidence))
+        label: Label = "dynamic" if score > 0 else "static"
+        return label, _sigmoid(abs(score))
 
     def _correct(self, t: _Track, d: _Decision) -> None:
-        t.x, t.P = tracking.correct(t.x, t.P, d.center, self.config.measurement_noise_px)
+        cfg = self.config
+        t.x, t.P = tracking.correct(t.x, t.P, d.center, cfg.measurement_noise_px)
         t.hits += 1
         t.misses = 0
         t.votes = d.votes
+        t.centers = [*t.centers[-BASELINE_SAMPLES:], np.asarray(d.center, float)]
         self._accumulate(t, d.score)
+        z = cfg.track_model.log_odds(track_features(t, d.reported_speed))
+        t.model_evidence = float(np.clip(cfg.track_decay * t.model_evidence + z,
+                                         -cfg.evidence_cap, cfg.evidence_cap))
         self._apply_label(t, *self._decision(t, d))
 
     def _hysteresis(self) -> int:
-        # The evidence rule's decision is already a decayed sum over samples: one dissenting
-        # sample cannot undo it, and a second count on top only delays detections (decision:
-        # docs/decisions/fusion-evidence-table.md).
-        return 1 if self.config.vote_rule == "evidence" else self.config.label_hysteresis
+        # The evidence and track rules' decisions are already decayed sums over samples: one
+        # dissenting sample cannot undo them, and a second count on top only delays
+        # detections (decision: docs/decisions/fusion-evidence-table.md).
+        return 1 if self.config.vote_rule in ("evidence", "track") else self.config.label_hysteresis
 
     def _apply_label(self, t: _Track, label: Label, conf: float) -> None:
         if label == t.label:
@@ -490,6 +617,7 @@ class Fusion:
             confirm_hits=cfg.confirm_hits,
             confidence=d.confidence,
             votes=d.votes,
+            centers=[np.asarray(d.center, float)],
         )
         self._accumulate(t, d.score)
         t.label, t.confidence = self._decision(t, d)

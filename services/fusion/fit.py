@@ -18,25 +18,45 @@ silence is not identifiable; paper §2.1: STA reports only dynamic objects); a s
 penalty (``l2``) keeps a rarely seen vote finite. Everything is rounded to ``DECIMALS``
 places, so the written table is the same on every run and machine the optimiser agrees to
 that precision on (decision: docs/decisions/fusion-evidence-table.md).
+
+The ``track`` rule's model (:class:`services.fusion.core.TrackModel`) is fitted after the
+table, by :func:`fit_track_model`: fusion (with the fitted table) runs over each scene's
+samples in order; at every update of a track its :func:`services.fusion.core.track_features`
+are one row and the truth at the track's updated position (the same rule as a candidate's)
+its label. The tracker's association and the features do not depend on any label, so the
+model is not fitted on its own decisions. Logistic regression with a small L2 penalty
+(``TRACK_L2``), rounded to ``DECIMALS`` places (decision: docs/decisions/fusion-track-rule.md).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.optimize import minimize
 
-from services.fusion.core import FusionConfig, associate
+from services.fusion.core import (
+    TRACK_FEATURES,
+    Fusion,
+    FusionConfig,
+    TrackModel,
+    _Decision,
+    _Track,
+    associate,
+    track_features,
+)
 from services.types import Detection
 from sim.scoring import TruthFrame
 
-__all__ = ["DECIMALS", "EvidenceFit", "FitSample", "candidate_rows", "fit_evidence"]
+__all__ = ["DECIMALS", "TRACK_L2", "EvidenceFit", "FitSample", "TrackFit", "candidate_rows",
+           "fit_evidence", "fit_track_model", "track_rows"]
 
 DECIMALS = 2
 """Places the fitted log-likelihood ratios are rounded to."""
+TRACK_L2 = 1e-3
+"""L2 penalty on the track model's weights (keeps them finite on separable dev scenes)."""
 
 
 @dataclass(frozen=True)
@@ -132,3 +152,69 @@ def fit_evidence(samples: Sequence[FitSample], methods: Sequence[str],
     loss, _ = _loss(theta, X, y, 0.0)
     return EvidenceFit(evidence=evidence, bias=float(theta[0]), candidates=len(y),
                        dynamic=int(y.sum()), log_loss=round(loss, 4))
+
+
+@dataclass(frozen=True)
+class TrackFit:
+    """The fitted track model and what it was fitted on."""
+
+    model: TrackModel
+    updates: int
+    """Track updates (rows) fitted on."""
+    dynamic: int
+    log_loss: float
+    """Mean negative log-likelihood of the rounded model on the rows."""
+
+
+class _FeatureRecorder(Fusion):
+    """A real Fusion that keeps (track id, features) of every update of the current sample."""
+
+    def __init__(self, config: FusionConfig) -> None:
+        super().__init__(config)
+        self.rows: list[tuple[int, np.ndarray]] = []
+
+    def _correct(self, t: _Track, d: _Decision) -> None:
+        super()._correct(t, d)
+        self.rows.append((t.id, track_features(t, d.reported_speed)))
+
+
+def track_rows(scenes: Sequence[Sequence[FitSample]], config: FusionConfig
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """(N, len(TRACK_FEATURES)) features and (N,) truth (1 = dynamic) of every track update
+    when fusion with `config` runs over each scene of `scenes` in order."""
+    rows: list[np.ndarray] = []
+    truth: list[float] = []
+    for samples in scenes:
+        fusion = _FeatureRecorder(config)
+        for s in samples:
+            fusion.rows.clear()
+            fusion.update(s.reports, s.omega_rad)
+            where = {t.id: t.x[:2] for t in fusion._tracks}
+            for tid, features in fusion.rows:
+                if tid in where:
+                    rows.append(features)
+                    truth.append(1.0 if _truth_dynamic(s.frame, where[tid],
+                                                       config.association_gate_px) else 0.0)
+    width = len(TRACK_FEATURES)
+    return np.array(rows).reshape(-1, width), np.array(truth)
+
+
+def fit_track_model(scenes: Sequence[Sequence[FitSample]], evidence: EvidenceFit,
+                    config: FusionConfig | None = None, l2: float = TRACK_L2) -> TrackFit:
+    """The maximum-likelihood track model on `scenes` (each a scene's samples in order), with
+    fusion voting by the fitted `evidence` table (see the module docstring)."""
+    base = config or FusionConfig()
+    zero = TrackModel(0.0, (0.0,) * len(TRACK_FEATURES))  # the labels do not matter here
+    cfg = replace(base, evidence=evidence.evidence, evidence_bias=evidence.bias,
+                  track_model=zero)
+    X, y = track_rows(scenes, cfg)
+    if len(y) == 0 or y.min() == y.max():
+        raise ValueError(f"fit: need track updates of both labels, got {len(y)} of which "
+                         f"{int(y.sum())} dynamic")
+    result = minimize(_loss, np.zeros(1 + X.shape[1]), args=(X, y, l2), jac=True,
+                      method="L-BFGS-B", options={"maxiter": 10_000, "gtol": 1e-10,
+                                                  "ftol": 1e-14})
+    theta = np.round(result.x, DECIMALS) + 0.0
+    loss, _ = _loss(theta, X, y, 0.0)
+    model = TrackModel(float(theta[0]), tuple(float(v) for v in theta[1:]))
+    return TrackFit(model=model, updates=len(y), dynamic=int(y.sum()), log_loss=round(loss, 4))

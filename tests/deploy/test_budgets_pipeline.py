@@ -137,7 +137,9 @@ def test_hostile_messages_are_refused_before_work_and_fused_output_keeps_the_sca
     tmp_path: Path, capsys: pytest.CaptureFixture[str],
 ) -> None:
     port = 28100
-    scenario = _scenario(tmp_path, FIG18, 600)
+    # Long enough never to end during the probes (the test ends the run with SIGINT): a
+    # loaded machine took over 60 s for them once.
+    scenario = _scenario(tmp_path, FIG18, 3000)
     argv = ["-m", "deploy", "run", str(scenario), "--realtime", "--methods", "kf,mba,cba1,cba2",
             "--listen", endpoint(port), "--wait-for", "probe"]
     with process(argv) as proc:

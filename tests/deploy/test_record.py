@@ -167,8 +167,9 @@ def test_record_process_keeps_every_message_when_terminated(tmp_path: Path) -> N
         wait_until(lambda: arrived.qsize() >= n, 5.0)
     back = [arrived.get() for _ in range(arrived.qsize())]
     assert [(k, p) for k, p, _ in back] == [(reroot(k, "r2"), p) for k, p in sent]
-    recorded_span_s = (got[-1].log_ns - got[0].log_ns) / 1e9
-    assert back[-1][2] - back[0][2] >= 0.8 * recorded_span_s / 20
+    # The pacing (spacing / speed) is checked with an injected clock in
+    # test_replay_schedule_keeps_order_and_spacing_divided_by_speed: this recording spans a
+    # few ms, so its replay's wall-clock spacing at 20x would be a timing test.
 
 
 def test_a_killed_recorders_file_gives_back_its_complete_chunks(tmp_path: Path) -> None:

@@ -13,8 +13,16 @@ import pytest
 
 from deploy.cli import main
 from deploy.fit import SHIPPED_ARGS
-from services.fusion.core import EVIDENCE_FILE, FusionConfig, fitted_evidence, load_evidence
-from services.fusion.fit import FitSample, fit_evidence
+from services.fusion.core import (
+    EVIDENCE_FILE,
+    TRACK_FEATURES,
+    FusionConfig,
+    fitted_evidence,
+    fitted_track_model,
+    load_evidence,
+    load_track_model,
+)
+from services.fusion.fit import FitSample, fit_evidence, fit_track_model
 from services.types import Detection, Label
 from sim.scoring import TruthFrame, TruthObject
 
@@ -27,6 +35,7 @@ def test_the_shipped_table_is_what_the_shipped_command_writes(tmp_path: Path) ->
     assert (table, bias) == fitted_evidence()
     cfg = FusionConfig()
     assert dict(cfg.evidence) == table and cfg.evidence_bias == bias
+    assert load_track_model(out) == fitted_track_model() == cfg.track_model
     assert "`dynobs fit " + " ".join(SHIPPED_ARGS) + "`" in out.read_text(encoding="utf-8")
 
 
@@ -89,3 +98,40 @@ def test_fit_cba_prints_the_threshold_figures_on_dev_only(
     assert out.startswith("1 scenes, ")
     for bound in ("3.5 px", "PEMD fired", "pick: speed", "median centroid scatter"):
         assert bound in out
+
+
+def moving_scene(n: int, seed: int) -> list[FitSample]:
+    """A walker moving 3 px/sample and a box standing still, both voted by a coin."""
+    rng = np.random.default_rng(seed)
+    samples = []
+    for t in range(n):
+        x = 3.0 * t
+        objects = (TruthObject("w", True, circle=(x, 0.0, 3.0)),
+                   TruthObject("b", False, circle=(0.0, 100.0, 3.0)))
+        frame = TruthFrame(t, objects, frozenset({"w", "b"}), 0.0)
+        coin = [det(x, "dynamic" if rng.random() < 0.5 else "static"),
+                Detection(center=(0.0, 100.0), confidence=1.0,
+                          label="dynamic" if rng.random() < 0.5 else "static")]
+        samples.append(FitSample(reports={"noisy": coin}, omega_rad=0.0, frame=frame))
+    return samples
+
+
+def test_the_track_fit_reads_motion_when_the_votes_say_nothing() -> None:
+    scenes = [moving_scene(30, seed) for seed in range(4)]
+    evidence = fit_evidence([s for scene in scenes for s in scene], ["noisy"])
+    fit = fit_track_model(scenes, evidence)
+    w = dict(zip(TRACK_FEATURES, fit.model.weights, strict=True))
+    assert w["speed_significance"] + 3.0 * w["baseline_speed"] > 1.0  # motion is the cue
+    assert fit.updates > 100 and 0 < fit.dynamic < fit.updates
+    assert fit == fit_track_model(scenes, evidence)  # deterministic, rounded
+    assert all(v == round(v, 2) for v in (fit.model.bias, *fit.model.weights))
+
+
+def test_a_broken_track_model_file_is_named(tmp_path: Path) -> None:
+    bad = tmp_path / "evidence.toml"
+    for text in ("[evidence]\nbias = 0\n", "[track]\nbias = 0\n[track.weights]\nage = 1\n",
+                 "[track]\nbias = 'x'\n[track.weights]\n" + "".join(
+                     f"{n} = 0\n" for n in TRACK_FEATURES)):
+        bad.write_text(text, encoding="utf-8")
+        with pytest.raises(ValueError, match="not a fusion track model"):
+            load_track_model(bad)

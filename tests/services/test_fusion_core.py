@@ -7,7 +7,17 @@ import math
 import numpy as np
 import pytest
 
-from services.fusion.core import Fusion, FusionConfig, associate, log_odds, vote
+from services.fusion.core import (
+    BASELINE_SAMPLES,
+    SPEED_CAP_PX,
+    TRACK_FEATURES,
+    Fusion,
+    FusionConfig,
+    TrackModel,
+    associate,
+    log_odds,
+    vote,
+)
 from services.types import Detection, Label
 
 HAND_TABLE = {"sta": (2.0, 0.0), "mba": (1.5, -0.4), "cba1": (0.2, -0.8), "cba2": (0.0, -1.0),
@@ -124,7 +134,6 @@ def test_two_objects_keep_their_ids() -> None:
 
 
 def test_evidence_one_dissent_does_not_flip_a_dynamic_track() -> None:
-    assert Fusion().config.vote_rule == "majority"  # the default issue #6 asks for
     fusion = Fusion(EVIDENCE)
     for t in range(6):
         out = fusion.update({"mba": [det(10 + 3 * t, 50)], "cba1": [det(10 + 3 * t, 50)]})
@@ -216,3 +225,74 @@ def test_the_evidence_rule_never_falls_back_to_the_default_table() -> None:
     table = {"mba": (3.0, -3.0)}
     assert vote({"mba": "dynamic"}, "evidence", {}, evidence=table, bias=-2.0)[0] == "dynamic"
     assert vote({"mba": "dynamic"}, "evidence", {}, evidence=table, bias=-4.0)[0] == "static"
+
+
+MOTION = TrackModel(bias=-2.0, weights=(0.2, 0.5, 1.0, 0.0, 0.0))
+"""A hand-made track model: motion (speed significance, baseline speed) outweighs the prior."""
+TRACK = FusionConfig(vote_rule="track", evidence=HAND_TABLE, evidence_bias=-0.5,
+                     track_model=MOTION)
+
+
+def test_the_default_rule_is_the_track_rule_with_the_shipped_model() -> None:
+    cfg = Fusion().config
+    assert cfg.vote_rule == "track" and cfg.suppress_duplicates
+    assert len(cfg.track_model.weights) == len(TRACK_FEATURES)
+
+
+def test_the_track_rule_calls_a_steady_mover_dynamic_that_the_votes_call_static() -> None:
+    """CBA-II alone says static (HAND_TABLE: -1) about two objects; the one moving 3 px per
+    sample becomes dynamic from its motion, the one standing still stays static."""
+    fusion = Fusion(TRACK)
+    labels = []
+    for t in range(8):
+        out = fusion.update({"cba2": [det(10 + 3.0 * t, 50, "static"), det(200, 200, "static")]})
+        labels.append({round(tr.position[1]): tr.label for tr in out})
+    assert labels[0] == {50: "static", 200: "static"}  # a new track: its votes decide
+    assert labels[-1] == {50: "dynamic", 200: "static"}
+    # Under the evidence rule the same votes never make the mover dynamic.
+    evidence = Fusion(EVIDENCE)
+    for t in range(8):
+        out = evidence.update({"cba2": [det(10 + 3.0 * t, 50, "static")]})
+    assert out[0].label == "static"
+
+
+def test_the_track_model_reads_motion_through_its_features() -> None:
+    fusion = Fusion(TRACK)
+    for t in range(BASELINE_SAMPLES + 3):
+        fusion.update({"kf": [Detection(center=(4.0 * t, 0.0), label="static", confidence=1.0,
+                                        velocity=(40.0, 0.0))]})
+    from services.fusion.core import track_features
+
+    (track,) = fusion._tracks
+    f = dict(zip(TRACK_FEATURES, track_features(track, 40.0), strict=True))
+    assert f["baseline_speed"] == pytest.approx(4.0)  # 4 px/sample over the last updates
+    assert f["reported_speed"] == SPEED_CAP_PX  # capped
+    assert f["age"] == pytest.approx(min(BASELINE_SAMPLES + 3, 10) / 10)
+    assert 0 < f["speed_significance"] <= SPEED_CAP_PX
+    assert f["vote_evidence"] < 0  # kf said static every time
+
+
+def test_a_second_dynamic_track_on_one_object_is_published_static() -> None:
+    """Two candidates 20 px apart (beyond the association gate) become two tracks; when
+    they drift within the gate, only the one with more updates carries the dynamic claim."""
+    def run(suppress: bool) -> list[list[str]]:
+        fusion = Fusion(FusionConfig(vote_rule="majority", suppress_duplicates=suppress))
+        fusion.update({"kf": [det(0, 0)]})
+        fusion.update({"kf": [det(3, 0)]})
+        out = []
+        for t in range(2, 6):
+            tracks = fusion.update({"kf": [det(3.0 * t, 0), det(3.0 * t + 10, 0)]})
+            out.append([tr.label for tr in sorted(tracks, key=lambda tr: tr.id)])
+        return out
+
+    assert run(False)[-1] == ["dynamic", "dynamic"]
+    assert run(True)[-1] == ["dynamic", "static"]
+
+
+def test_a_broken_track_model_is_refused() -> None:
+    with pytest.raises(ValueError, match="weights"):
+        TrackModel(0.0, (1.0,))
+    with pytest.raises(ValueError, match="finite"):
+        TrackModel(float("nan"), (0.0,) * len(TRACK_FEATURES))
+    with pytest.raises(ValueError, match="track_decay"):
+        FusionConfig(track_decay=2.0)
