@@ -272,7 +272,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     parser.add_argument("--report", type=Path, metavar="DIR", help="write PNG plots + report.md")
     parser.add_argument(
         "--fusion-rule", choices=FUSION_RULES, default=None,
-        help="fusion's vote rule (default: fusion's own default, majority)",
+        help="fusion's vote rule (default: fusion's own default, track)",
     )
     parser.add_argument(
         "--treat-all-static", action="store_true",

@@ -35,8 +35,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         "fit", help="fit a number the code loads, on dev scenes only",
         description=__doc__.split("\n\n")[0] if __doc__ else None)
     sub = parser.add_subparsers(dest="what", metavar="WHAT", required=True)
-    fusion = sub.add_parser("fusion", help="the fusion evidence table (services/fusion/"
-                            "evidence.toml)")
+    fusion = sub.add_parser("fusion", help="the fusion evidence table and track model "
+                            "(services/fusion/evidence.toml)")
     fusion.add_argument("--suite", default="dev",
                         help="a dev suite: dev, or a generated suite with --seed >= 1000")
     fusion.add_argument("--count", type=int, default=None, help="scenes (default the suite's)")
@@ -44,9 +44,10 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     fusion.add_argument("--out", type=Path, default=None,
                         help="where to write the table (default the shipped file)")
     fusion.set_defaults(func=run_fusion)
-    from deploy import fit_cba
+    from deploy import fit_cba, fit_fusion_settings
 
     fit_cba.add_parser(sub)
+    fit_fusion_settings.add_parser(sub)
     return parser
 
 

@@ -14,7 +14,8 @@ The paper stops at per-method labels; fusing them is dynobs' addition. Per sampl
    the votes are dynamic; decision: docs/decisions/fusion-default-majority.md), ``evidence``
    (below), ``weighted`` (per-method weights; the weight of a rotation-sensitive method is
    multiplied by ``rotation_weight_factor`` while |ω| exceeds ``rotation_threshold_rad`` —
-   paper §3.2.1: STA "is however susceptible to rotation"), ``any`` or ``unanimous``.
+   paper §3.2.1: STA "is however susceptible to rotation"), ``track`` (the default,
+   below), ``any`` or ``unanimous``.
 3. **Track.** Candidates are assigned to tracks by gated Hungarian assignment on the
    Mahalanobis distance of the centre to each track's predicted position (chi-square gate,
    2 dof). Lifecycle: a new track is ``tentative``; after ``confirm_hits`` updates it is
@@ -22,6 +23,10 @@ The paper stops at per-method labels; fusing them is dynobs' addition. Per sampl
    a track is deleted after ``max_coast_samples`` consecutive misses (a tentative one after
    its first miss). A track's label flips only after ``label_hysteresis`` consecutive
    decisions for the other label, so one dissenting sample cannot flip a confirmed track.
+4. **One claim per object** (an addition, ``suppress_duplicates``): a dynamic track within
+   ``association_gate_px`` of a dynamic track with more updates is published ``static``.
+   Two tracks on one walker (a coasting one and its successor, or two methods' centres more
+   than the gate apart) were most of the evidence rule's false positives on dev.
 
 **The evidence rule.** Each vote adds a log-likelihood ratio (dynamic : static) to a
 prior ``evidence_bias``: ``evidence[m] = (dynamic report, static report)``; a silent method adds
@@ -42,6 +47,18 @@ motion), STA's silence is 0 by construction, and the CBA methods' ``static`` is 
 (paper §3.2 finds CBA-I the most reliable under rotation). Plugins get ``default_evidence``
 (decision: docs/decisions/fusion-evidence-table.md). The other rules are unchanged and
 selectable at runtime.
+
+**The track rule** (the default; an addition: track-level evidence). The votes say what each
+method thinks of one sample; the track also knows how it has moved. At each update a
+logistic model (:class:`TrackModel`) reads five :data:`TRACK_FEATURES` of the track
+(:func:`track_features`: the votes' decayed log-odds ``L`` as above, how many standard
+deviations its filtered speed is from 0, its mean speed over the last
+:data:`BASELINE_SAMPLES` updates, its age, and the speed a tracking method such as ``kf``
+reported with its own velocity); the track keeps ``M <- clip(track_decay * M + z,
+±evidence_cap)`` and is dynamic while ``M > 0``. A new track, with no motion yet, is labelled
+by its votes (``L``). The model is fitted with the table on the same dev scenes, from the
+tracker's own features (which no label changes), by ``dynobs fit fusion``; decision:
+docs/decisions/fusion-track-rule.md.
 """
 
 from __future__ import annotations

@@ -135,3 +135,18 @@ def test_a_broken_track_model_file_is_named(tmp_path: Path) -> None:
         bad.write_text(text, encoding="utf-8")
         with pytest.raises(ValueError, match="not a fusion track model"):
             load_track_model(bad)
+
+
+def test_fit_fusion_settings_prints_every_setting_on_dev_only(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    from deploy.fit_fusion_settings import settings
+
+    assert main(["fit", "fusion-settings", "--suite", "dev", "--count", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "dev seed 1001, 1 scenes" in out
+    for label, _ in settings():
+        row = next(line for line in out.splitlines() if line.strip().startswith(label))
+        f1 = float(row[len("  ") + 44:].split()[0])
+        assert 0.0 <= f1 <= 1.0, row
+    assert main(["fit", "fusion-settings", "--suite", "random", "--seed", "2"]) == 2
+    assert "not dev data" in capsys.readouterr().err
