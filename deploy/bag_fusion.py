@@ -16,10 +16,13 @@ def fusion_settings(playback: BagPlayback, rule: str | None = None) -> dict[str,
     """Fusion's config fields for a bag run (``--set`` names): the vote rule, the background
     model (for a moving scanner in its current frame, where it marks the robot's own body)
     and, for a moving scanner, the free-space gate (docs/decisions/bag-free-space-gate.md:
-    on positive_1's parked scanner it cost recall and removed no false alarm)."""
+    on positive_1's parked scanner it cost recall and removed no false alarm). Duplicate
+    suppression (the scenario default since docs/decisions/fusion-track-rule.md) stays off
+    on bags: the bag figures were measured without it, and it is not measured on bags yet."""
     return {"vote_rule": rule or DEFAULT_RULE, "background.enabled": True,
             "background.follow_scanner": not playback.stationary,
-            "free_space.enabled": not playback.stationary}
+            "free_space.enabled": not playback.stationary,
+            "suppress_duplicates": False}
 
 
 def make_fusion(playback: BagPlayback, rule: str | None = None) -> Any:

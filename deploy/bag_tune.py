@@ -43,7 +43,8 @@ def sweep(raw: Path, labels_path: Path, methods: Sequence[str], start: int = 0,
     for rule, fraction, count in settings:
         background = (BackgroundConfig() if fraction is None else BackgroundConfig(
             enabled=True, min_fraction=fraction, min_count=int(count or 0)))
-        fusion = Fusion(FusionConfig(vote_rule=rule, background=background))  # type: ignore[arg-type]
+        fusion = Fusion(FusionConfig(vote_rule=rule, background=background,  # type: ignore[arg-type]
+                                     suppress_duplicates=False))  # as bag runs (bag_fusion)
         fused = []
         for seq, bag_scan in enumerate(playback.scans):
             tracks = fusion.update({m: base.detections[m][seq] for m in base.methods},
