@@ -19,14 +19,16 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-RULES = ("evidence", "majority", "any")
+RULES = ("track", "evidence", "majority", "any")
 FRACTIONS = (0.05, 0.1, 0.2)
 COUNTS = (5, 10)
 
 
 def sweep(raw: Path, labels_path: Path, methods: Sequence[str], start: int = 0,
           stop: int | None = None) -> list[dict[str, Any]]:
-    """One row per (rule, background on/off, min_fraction, min_count)."""
+    """One row per (rule, background on/off, min_fraction, min_count), duplicate suppression
+    off as on bag runs; then one row per rule with the background model's defaults and
+    suppression on (``suppress_duplicates``, docs/decisions/fusion-track-rule.md)."""
     from deploy.bag_eval import BagRun, load_labels, run_inprocess, score_run
     from deploy.results import FUSED
     from services.background import BackgroundConfig
@@ -39,12 +41,15 @@ def sweep(raw: Path, labels_path: Path, methods: Sequence[str], start: int = 0,
     labels, _ = load_labels(labels_path, playback)
     base = run_inprocess(playback, [registry.create(m) for m in methods])
     rows = []
-    settings = [(r, None, None) for r in RULES] + list(itertools.product(RULES, FRACTIONS, COUNTS))
-    for rule, fraction, count in settings:
+    default = BackgroundConfig()
+    settings = [(r, None, None, False) for r in RULES]
+    settings += [(r, f, c, False) for r, f, c in itertools.product(RULES, FRACTIONS, COUNTS)]
+    settings += [(r, default.min_fraction, default.min_count, True) for r in RULES]
+    for rule, fraction, count, suppress in settings:
         background = (BackgroundConfig() if fraction is None else BackgroundConfig(
             enabled=True, min_fraction=fraction, min_count=int(count or 0)))
         fusion = Fusion(FusionConfig(vote_rule=rule, background=background,  # type: ignore[arg-type]
-                                     suppress_duplicates=False))  # as bag runs (bag_fusion)
+                                     suppress_duplicates=suppress))
         fused = []
         for seq, bag_scan in enumerate(playback.scans):
             tracks = fusion.update({m: base.detections[m][seq] for m in base.methods},
@@ -55,6 +60,7 @@ def sweep(raw: Path, labels_path: Path, methods: Sequence[str], start: int = 0,
         score = score_run(run, playback, labels)[FUSED]
         rows.append({"rule": rule, "background": fraction is not None,
                      "min_fraction": fraction, "min_count": count,
+                     "suppress_duplicates": suppress,
                      **{k: score[k] for k in ("frames", "recall", "fa_per_frame", "f1")}})
     return rows
 
@@ -82,6 +88,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.json.write_text(text, encoding="utf-8")
     for r in rows:
         print(f"{r['rule']:9} bg={str(r['min_fraction']):5} count={str(r['min_count']):4} "
+              f"suppress={str(r['suppress_duplicates']):5} "
               f"recall {r['recall']:.3f}  FA/frame {r['fa_per_frame']:.3f}  F1 {r['f1']:.3f}")
     return 0
 

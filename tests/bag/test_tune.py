@@ -16,9 +16,12 @@ def test_sweep_reruns_and_holds_the_chosen_setting(positive_1: Path,
     chosen = [r for r in rows if r["rule"] == DEFAULT_RULE and r["background"]
               and r["min_fraction"] == BackgroundConfig.min_fraction
               and r["min_count"] == BackgroundConfig.min_count]
-    assert len(chosen) == 1 and chosen[0]["frames"] > 20
+    # Bag runs' setting (suppression off) and the same with suppression on.
+    assert sorted(r["suppress_duplicates"] for r in chosen) == [False, True]
+    assert all(r["frames"] > 20 for r in chosen)
     off = [r for r in rows if r["rule"] == "any" and not r["background"]][0]
     on = [r for r in rows if r["rule"] == "any" and r["background"]
           and r["min_fraction"] == BackgroundConfig.min_fraction
-          and r["min_count"] == BackgroundConfig.min_count][0]
+          and r["min_count"] == BackgroundConfig.min_count
+          and not r["suppress_duplicates"]][0]
     assert on["fa_per_frame"] < off["fa_per_frame"]   # the background model's whole point
