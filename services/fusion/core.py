@@ -24,7 +24,8 @@ The paper stops at per-method labels; fusing them is dynobs' addition. Per sampl
    its first miss). A track's label flips only after ``label_hysteresis`` consecutive
    decisions for the other label, so one dissenting sample cannot flip a confirmed track.
 4. **One claim per object** (an addition, ``suppress_duplicates``): a dynamic track within
-   ``association_gate_px`` of a dynamic track with more updates is published ``static``.
+   ``association_gate_px`` of a stronger dynamic track (updated this sample rather than
+   coasting, then the larger accumulated evidence) is published ``static``.
    Two tracks on one walker (a coasting one and its successor, or two methods' centres more
    than the gate apart) were most of the evidence rule's false positives on dev.
 
@@ -214,9 +215,10 @@ class FusionConfig:
     """Track rule: factor on a track's accumulated model log-odds per update (bounded by
     ``evidence_cap``); chosen on dev scenes (docs/decisions/fusion-track-rule.md)."""
     suppress_duplicates: bool = True
-    """An addition: a dynamic track within ``association_gate_px`` of a dynamic track with
-    more updates (ties: the older) is published ``static``, so one moving object carries one
-    dynamic claim. The track lives on (and is still an obstacle to the controller)."""
+    """An addition: a dynamic track within ``association_gate_px`` of a stronger dynamic track
+    (updated this sample rather than coasting, then the larger accumulated evidence; ties: the
+    older) is published ``static``, so one moving object carries one dynamic claim. The track
+    lives on (and is still an obstacle to the controller)."""
     dynamic_only: tuple[str, ...] = ("sta",)
     """Methods that only report dynamic objects: their silence is a static vote."""
     association_gate_px: float = 15.0
@@ -535,13 +537,20 @@ class Fusion:
 
     def _without_duplicates(self, tracks: list[FusedTrack]) -> list[FusedTrack]:
         """`tracks` with each dynamic one near a stronger dynamic one published static
-        (``FusionConfig.suppress_duplicates``): stronger = more updates, ties the older."""
-        hits = {t.id: t.hits for t in self._tracks}
+        (``FusionConfig.suppress_duplicates``): stronger = updated this sample rather than
+        coasting, then the larger accumulated evidence of its rule (the track rule's model
+        evidence, else the votes'), ties the older."""
+        own = {t.id: t for t in self._tracks}
+        track_rule = self.config.vote_rule == "track"
+
+        def strength(t: FusedTrack) -> tuple[int, float, int]:
+            it = own[t.id]
+            return (it.misses, -(it.model_evidence if track_rule else it.evidence), t.id)
+
         gate = self.config.association_gate_px
         kept: list[tuple[float, float]] = []
         duplicate: set[int] = set()
-        for t in sorted((t for t in tracks if t.label == "dynamic"),
-                        key=lambda t: (-hits[t.id], t.id)):
+        for t in sorted((t for t in tracks if t.label == "dynamic"), key=strength):
             if any(math.dist(t.position, k) < gate for k in kept):
                 duplicate.add(t.id)
             else:
