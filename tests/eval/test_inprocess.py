@@ -177,7 +177,11 @@ def test_duplicate_method_names_are_rejected() -> None:
 
 def test_fusion_is_recorded_as_fused() -> None:
     fusion_core = pytest.importorskip("services.fusion.core")
-    result = run_scenario(tiny_scenario(), [LeftIsMoving()], fusion=fusion_core.Fusion())
+    # The majority rule follows a lone method; the default track rule weighs an unknown
+    # plugin's vote moderately against its prior and a 0.5 px/sample walker's slow motion,
+    # and would (rightly) not: this test is about how fusion's output is recorded.
+    fusion = fusion_core.Fusion(fusion_core.FusionConfig(vote_rule="majority"))
+    result = run_scenario(tiny_scenario(), [LeftIsMoving()], fusion=fusion)
     assert result.methods == ("left", "fused")
     assert len(result.detections["fused"]) == SAMPLES
     fused = result.score()["fused"].overall
