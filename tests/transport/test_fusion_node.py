@@ -155,7 +155,9 @@ def test_fusion_node_votes_by_majority_changes_rule_by_admin_and_survives_garbag
     with ExitStack() as stack:
         stack.enter_context(router(port))
         classifiers = [Classifier(stack, port, n) for n in ("sta", "mba", "cba1")]
-        probe, got, proc = stack.enter_context(fusion_node(port, "--deadline-s", "2.0"))
+        # The majority rule by name (the default is the track rule): this test is its votes.
+        probe, got, proc = stack.enter_context(fusion_node(port, "--rule", "majority",
+                                                           "--deadline-s", "2.0"))
         # Registered classifiers are expected from their token alone, before they publish.
         assert wait_until(lambda: _status(probe)["expected_classifiers"]
                           == ["cba1", "mba", "sta"], 5.0)
