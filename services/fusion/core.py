@@ -10,8 +10,8 @@ The paper stops at per-method labels; fusing them is dynobs' addition. Per sampl
 2. **Vote.** Each method that answered for this sample votes on each candidate: its own label
    when it reported the object; a *dynamic-only* method (STA reports only dynamic objects,
    paper §2.1) that did not report it votes ``static``; any other method that did not see it
-   abstains. The rule is one of ``majority`` (the default: dynamic when more than half of
-   the votes are dynamic; decision: docs/decisions/fusion-default-majority.md), ``evidence``
+   abstains. The rule is one of ``majority`` (dynamic when more than half of the votes are
+   dynamic; the default until the track rule, docs/decisions/fusion-track-rule.md), ``evidence``
    (below), ``weighted`` (per-method weights; the weight of a rotation-sensitive method is
    multiplied by ``rotation_weight_factor`` while |ω| exceeds ``rotation_threshold_rad`` —
    paper §3.2.1: STA "is however susceptible to rotation"), ``track`` (the default,
