@@ -19,7 +19,7 @@ import pytest
 from protocol import ObjectReport, ReportedObject, Tracks, decode, encode, keys
 from protocol.messages import Label
 from services.convert import reported_to_detection
-from services.fusion.core import Fusion
+from services.fusion.core import Fusion, FusionConfig
 from services.fusion.node import FusionNodeConfig, SeqGather, tracks_message
 from tests.transport.helpers import client, endpoint, output, process, router, wait_until
 from transport.session import query_json
@@ -75,7 +75,7 @@ def test_seq_gather_bounds_what_waits() -> None:
 
 
 def test_tracks_message_survives_the_codec() -> None:
-    fusion = Fusion()
+    fusion = Fusion(FusionConfig(vote_rule="majority"))  # one mba vote decides: dynamic
     obj = ReportedObject(center=P, label="dynamic", confidence=0.9)
     fused = fusion.update({"mba": [reported_to_detection(obj)]})
     msg = tracks_message(fused, ["mba"], "r1", 4, 1.5)
