@@ -41,10 +41,13 @@ def _attacker(port: int) -> zenoh.Session:
     return zenoh.open(conf)
 
 
-def _sizes(got: queue.Queue[int], timeout_s: float) -> list[int]:
-    out = []
+def _sizes(got: queue.Queue[int], timeout_s: float, last: int) -> list[int]:
+    """The sizes that arrive until one of size `last` (the last one sent) does, or for
+    `timeout_s`. One publisher's messages arrive in order (reliable, one priority), so once
+    the last one sent is in, nothing sent before it can still come."""
+    out: list[int] = []
     deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
+    while time.monotonic() < deadline and out[-1:] != [last]:
         with contextlib.suppress(queue.Empty):
             out.append(got.get(timeout=0.1))
     return out
@@ -67,15 +70,15 @@ def test_a_message_over_the_cap_is_dropped_and_no_link_closes() -> None:
                                              congestion_control=zenoh.CongestionControl.BLOCK)
             assert wait_until(lambda: pub.matching_status.matching, 5.0)
             pub.put(b"a" * 100)
-            assert _sizes(got, 1.0) == [100]
+            assert _sizes(got, 1.0, last=100) == [100]
             pub.put(b"o" * (RX_MAX_MESSAGE_BYTES + 1))  # one byte over the cap: dropped
             pub.put(b"b" * 100)  # the attacker's link still carries the next one
             pub.put(b"m" * MAX_MESSAGE_BYTES)  # the largest valid payload passes
-            assert _sizes(got, 3.0) == [100, MAX_MESSAGE_BYTES]
+            assert _sizes(got, 3.0, last=MAX_MESSAGE_BYTES) == [100, MAX_MESSAGE_BYTES]
             for _ in range(3):  # more over the cap: some may pass (see the module doc)
                 pub.put(b"o" * 2 * RX_MAX_MESSAGE_BYTES)
             pub.put(b"c" * 100)
-            assert _sizes(got, 5.0)[-1:] == [100]  # the links still carry what follows
+            assert _sizes(got, 5.0, last=100)[-1:] == [100]  # the links still carry what follows
             # The service is behind our router: what an attacker sends it is capped there.
             # Sent to it from a session with Zenoh's defaults that it reassembles itself
             # (the router relays fragments), the cap holds at the service too.
@@ -111,7 +114,7 @@ def test_a_service_behind_a_router_with_zenohs_default_drops_it_itself() -> None
             assert wait_until(lambda: pub.matching_status.matching, 5.0)
             pub.put(b"o" * (RX_MAX_MESSAGE_BYTES + 1))
             pub.put(b"b" * 100)
-            assert _sizes(got, 3.0) == [100]
+            assert _sizes(got, 3.0, last=100) == [100]
             assert gone == []
             token.undeclare()
         finally:
