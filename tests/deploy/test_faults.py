@@ -209,7 +209,9 @@ def test_a_5_s_cut_between_two_hosts_stops_the_robot_and_the_loop_resumes(
     from tests.deploy.netns import ip, launch_in, stop, veth_pair
 
     scene = tmp_path / "fig27-long.toml"
-    scene.write_text(re.sub(r"(?m)^samples\s*=\s*\d+", "samples = 300", FIG27.read_text()))
+    # 20 s of real time: the loop runs ~1.5 s before the cut and resumes ~8 s in (measured,
+    # start-up not counted: the simulator starts with the hosts); the rest is margin.
+    scene.write_text(re.sub(r"(?m)^samples\s*=\s*\d+", "samples = 200", FIG27.read_text()))
     launch = _launch_file(tmp_path, scene)
     commands = tmp_path / "cmd_vel.tsv"
     with veth_pair("f", ROBOT_IP, BASE_IP) as (ns_robot, ns_base):
