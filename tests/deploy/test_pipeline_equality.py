@@ -3,13 +3,12 @@ as the in-process runner; plus the recorder's pure parts (truth, clearance, gaps
 
 from __future__ import annotations
 
-import io
 import math
 from pathlib import Path
 
 import pytest
 
-from deploy.evaluate import resolve_methods, run_all, run_pipeline
+from deploy.evaluate import resolve_methods, run_all
 from deploy.recorder import (
     TRUTH,
     RunAccumulator,
@@ -21,6 +20,7 @@ from protocol import GroundTruth, ObjectReport, ReportedObject, Track, Tracks, d
 from services.convert import sample_to_truth, truth_frame
 from sim.scenario import load_scenario
 from sim.simulation import SimSample, Simulation
+from tests.deploy.conftest import PLAIN_PIPELINE_PORT, PlainPipeline
 
 PAPER = Path(__file__).resolve().parents[2] / "sim" / "scenarios" / "paper"
 PORT = 7910
@@ -119,19 +119,21 @@ def _reports(result: RunResult, method: str) -> list[list[tuple[tuple[float, flo
     return [[(p.center, p.label) for p in sample] for sample in result.reports(method)]
 
 
-def test_pipeline_metrics_equal_in_process_metrics() -> None:
-    """fig7 (two static walls, creeping forward) and fig19 (two walkers, three statics)."""
+def test_pipeline_metrics_equal_in_process_metrics(plain_pipeline: PlainPipeline) -> None:
+    """fig7 (two static walls, creeping forward) and fig19 (two walkers, three statics).
+
+    The pipeline runs are tests/deploy/conftest.py's (run_pipeline of both scenarios on this
+    file's PORT, shared with test_secure_pipeline)."""
     warnings: list[str] = []
     methods = resolve_methods(None, warnings.append)
     assert len(methods.classifiers) >= 4, warnings  # the paper's four at least
     assert methods.fusion is not None, warnings
     scenarios = [load_scenario(PAPER / "fig7.toml"), load_scenario(PAPER / "fig19.toml")]
 
-    log = io.StringIO()
-    runs = run_pipeline(scenarios, methods, listen=f"tcp/127.0.0.1:{PORT}", log=log,
-                        start_timeout_s=90.0, await_timeout_s=20.0)
+    assert PLAIN_PIPELINE_PORT == PORT
+    runs = [plain_pipeline.runs[s.name] for s in scenarios]
     for run in runs:
-        assert run.ok, (run.code, run.missing, log.getvalue()[-6000:])
+        assert run.ok, (run.code, run.missing, plain_pipeline.log[-6000:])
     piped = [run.result for run in runs if run.result is not None]
     local = run_all(scenarios, methods, show_progress=False)
 

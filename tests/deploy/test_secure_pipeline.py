@@ -27,6 +27,7 @@ from deploy.evaluate import resolve_methods, run_all, run_pipeline
 from deploy.results import eval_json
 from protocol import keys
 from sim.scenario import load_scenario
+from tests.deploy.conftest import PlainPipeline
 from tests.deploy.test_run import short_scenario
 from tests.transport.helpers import REPO, endpoint, output, process, wait_until
 from transport.auth import load_identity
@@ -167,7 +168,9 @@ def _client(e: str, identity: Any) -> Any:
         return None
 
 
-def test_the_secured_pipeline_scores_as_the_plain_one(tmp_path: Path) -> None:
+def test_the_secured_pipeline_scores_as_the_plain_one(
+    tmp_path: Path, plain_pipeline: PlainPipeline,
+) -> None:
     secrets = tmp_path / "secrets"
     assert cli.main(["secrets", "init", str(secrets)]) == 0
     warnings: list[str] = []
@@ -177,11 +180,13 @@ def test_the_secured_pipeline_scores_as_the_plain_one(tmp_path: Path) -> None:
     log = io.StringIO()
     secure = run_pipeline(scenes, methods, listen=endpoint(27631), log=log, secure=secrets,
                           start_timeout_s=90.0, await_timeout_s=20.0)
-    plain = run_pipeline(scenes, methods, listen=endpoint(27632), log=log,
-                         start_timeout_s=90.0, await_timeout_s=20.0)
+    # The plain run of the same scene, methods and options: tests/deploy/conftest.py's
+    # (also test_pipeline_equality's), made once per session.
+    plain = [plain_pipeline.runs[scene.name] for scene in scenes]
     for run in (*secure, *plain):
-        assert run.ok, (run.code, run.missing, log.getvalue()[-6000:])
-    assert "secured by" in log.getvalue() and "UNSECURED" in log.getvalue()
+        assert run.ok, (run.code, run.missing, log.getvalue()[-6000:], plain_pipeline.log[-6000:])
+    assert "secured by" in log.getvalue() and "UNSECURED" in plain_pipeline.log
+    assert "UNSECURED" not in log.getvalue()
     local = run_all(scenes, methods, show_progress=False)
     names = methods.names
     by_secure = eval_json([r.result for r in secure if r.result is not None], names)
