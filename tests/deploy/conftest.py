@@ -35,3 +35,31 @@ def plain_pipeline() -> PlainPipeline:
     runs = run_pipeline(scenarios, methods, listen=f"tcp/127.0.0.1:{PLAIN_PIPELINE_PORT}",
                         log=log, start_timeout_s=90.0, await_timeout_s=20.0)
     return PlainPipeline({run.scenario: run for run in runs}, log.getvalue())
+
+
+FIG3B = "sim/scenarios/paper/fig3b.toml"
+FIG3B_SAMPLES = 17
+RECORDED_RUN_PORT = 27530
+"""tests/deploy/test_render.py's port (its module-scoped recording, now this one)."""
+
+
+@dataclass(frozen=True)
+class RecordedRun:
+    path: Path
+    log: str
+
+
+@pytest.fixture(scope="session")
+def fig3b_recording(tmp_path_factory: pytest.TempPathFactory) -> RecordedRun:
+    """A real ``dynobs run fig3b --record FILE`` (default methods, lockstep, scored): what
+    test_render draws and test_record checks the recording of (every sample of every stage).
+    Both tests read it only."""
+    from tests.transport.helpers import endpoint, output, process
+
+    path = tmp_path_factory.mktemp("rec") / "fig3b.mcap"
+    with process(["-m", "deploy", "run", FIG3B, "--record", str(path), "--listen",
+                  endpoint(RECORDED_RUN_PORT)]) as proc:
+        log = output(proc, 240.0)
+    assert proc.returncode == 0, log
+    assert path.is_file(), log
+    return RecordedRun(path, log)

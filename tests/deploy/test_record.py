@@ -1,5 +1,6 @@
 """``dynobs record`` / ``dynobs replay`` (design §8): the MCAP format, real processes over
-loopback (ports 27430-27432, used by no other test), and ``dynobs run --record``."""
+loopback (ports 27430-27433, used by no other test), and ``dynobs run --record`` (the session's
+recorded fig3b run, tests/deploy/conftest.py)."""
 
 from __future__ import annotations
 
@@ -21,15 +22,12 @@ from deploy import cli
 from deploy.record import McapLog, RecordedMessage, RecordingError, read_recording
 from deploy.replay import reroot, schedule
 from protocol import decode, keys
-from tests.transport.helpers import REPO, client, endpoint, output, process, router, wait_until
+from tests.deploy.conftest import FIG3B_SAMPLES, RecordedRun
+from tests.transport.helpers import client, endpoint, output, process, router, wait_until
 
 RECORD_PORT = 27430
 REPLAY_PORT = 27431
-RUN_PORT = 27432
 KILL_PORT = 27433
-FIG7 = REPO / "sim/scenarios/paper/fig7.toml"
-"""The shortest paper scenario (12 samples, scripted: open loop, no controller)."""
-FIG7_SAMPLES = 12
 
 EVERY_BYTE = bytes(range(256))
 
@@ -193,22 +191,22 @@ def test_a_killed_recorders_file_gives_back_its_complete_chunks(tmp_path: Path) 
     assert [(m.key, m.payload) for m in got] == sent[: len(got)]
 
 
-def test_dynobs_run_record_writes_every_sample_of_every_stage(tmp_path: Path) -> None:
-    path = tmp_path / "fig7.mcap"
-    with process(["-m", "deploy", "run", str(FIG7), "--listen", endpoint(RUN_PORT),
-                  "--record", str(path)]) as proc:
-        log = output(proc, 60.0)
-    assert proc.returncode == 0, log
+def test_dynobs_run_record_writes_every_sample_of_every_stage(
+    fig3b_recording: RecordedRun,
+) -> None:
+    # `dynobs run fig3b --record FILE` (default methods): tests/deploy/conftest.py's, made
+    # once per session and drawn by test_render too.
+    path, log = fig3b_recording.path, fig3b_recording.log
     methods = re.search(r"methods ([^,]+(?:, [^,]+)*), lockstep", log)
     assert methods is not None, log
     names = methods.group(1).split(", ")
     assert names and names != ["none"], log
     counts = Counter(m.key for m in read_recording(path))
     for key in (keys.scan(), keys.points(), *(keys.perception(m) for m in names)):
-        assert counts[key] == FIG7_SAMPLES, (key, counts)
+        assert counts[key] == FIG3B_SAMPLES, (key, counts)
     assert not [k for k in counts if is_control(k)], counts
     for m in read_recording(path):  # every recorded payload is a message of the protocol
-        assert decode(m.payload).seq in range(FIG7_SAMPLES)
+        assert decode(m.payload).seq in range(FIG3B_SAMPLES)
 
 
 def is_control(key: str) -> bool:

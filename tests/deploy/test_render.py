@@ -1,8 +1,9 @@
 """deploy.render: ``dynobs render`` on a real recorded run, the drawing functions, bad input.
 
-The recording is made once per module by a real ``dynobs run --record`` of paper Fig. 3(b)
-(17 samples, one walker coming head-on: the shortest paper scenario with a moving object, so
-the pictures have dynamic detections and a dynamic track to draw).
+The recording is made once per session (tests/deploy/conftest.py, shared with test_record)
+by a real ``dynobs run --record`` of paper Fig. 3(b) (17 samples, one walker coming head-on:
+the shortest paper scenario with a moving object, so the pictures have dynamic detections
+and a dynamic track to draw).
 """
 
 from __future__ import annotations
@@ -26,7 +27,12 @@ from deploy.drawing import DYNAMIC_COLOR, SampleFrame, draw_sample, draw_summary
 from deploy.record import read_recording  # noqa: E402
 from deploy.render import Collected, choose_seqs, collect  # noqa: E402
 from protocol import Pose, encode, keys, unpack  # noqa: E402
-from tests.transport.helpers import endpoint, output, process  # noqa: E402
+from tests.deploy.conftest import (  # noqa: E402
+    FIG3B,
+    FIG3B_SAMPLES,
+    RECORDED_RUN_PORT,
+    RecordedRun,
+)
 
 PORT = 27530
 SCENARIO = "sim/scenarios/paper/fig3b.toml"
@@ -59,14 +65,12 @@ def write_mcap(path: Path, messages: Sequence[tuple[str, bytes]], robot: str = "
 
 
 @pytest.fixture(scope="module")
-def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    path = tmp_path_factory.mktemp("rec") / "fig3b.mcap"
-    with process(["-m", "deploy", "run", SCENARIO, "--record", str(path), "--listen",
-                  endpoint(PORT)]) as proc:
-        log = output(proc, 240.0)
-    assert proc.returncode == 0, log
-    assert path.is_file(), log
-    return path
+def recording(fig3b_recording: RecordedRun) -> Path:
+    """``dynobs run SCENARIO --record`` on PORT: tests/deploy/conftest.py's, once per session
+    (test_record checks the same recording)."""
+    assert (fig3b_recording.path.name, FIG3B, FIG3B_SAMPLES, RECORDED_RUN_PORT) == (
+        "fig3b.mcap", SCENARIO, SAMPLES, PORT)
+    return fig3b_recording.path
 
 
 @pytest.fixture(scope="module")
