@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -64,15 +65,21 @@ def bad_inputs(tmp: Path, positive_1: Path) -> list[tuple[list[str], Path, str]]
 
 
 def test_eval_and_run_exit_2_naming_file_and_topic(tmp_path: Path, positive_1: Path) -> None:
+    cases = []
     for k, (extra, path, topic) in enumerate(bad_inputs(tmp_path, positive_1)):
         # dynobs run shares the reading (services.bag.source.load_bag) with eval: two cases.
         commands = [["eval", "--methods", "kf"]] + (
             [["run", "--methods", "kf", "--no-score"]] if k in (1, 5) else [])
-        for command in commands:
-            got = dynobs(*command, "--bag", str(path), *extra)
-            assert got.returncode == 2, (command, path, got.stderr)
-            assert str(path) in got.stderr and topic in got.stderr, got.stderr
-            assert "Traceback" not in got.stderr + got.stdout
+        cases += [([*command, "--bag", str(path), *extra], path, topic) for command in commands]
+    # In parallel: each process pays for importing every subcommand's module; none of them
+    # opens a port (each exits before any network).
+    with ThreadPoolExecutor(max_workers=len(cases)) as pool:
+        results = list(pool.map(lambda case: dynobs(*case[0]), cases))
+    assert len(results) == 8
+    for (argv, path, topic), got in zip(cases, results, strict=True):
+        assert got.returncode == 2, (argv, path, got.stderr)
+        assert str(path) in got.stderr and topic in got.stderr, got.stderr
+        assert "Traceback" not in got.stderr + got.stdout
 
 
 def test_several_laser_topics_must_be_chosen(negative_2: Path) -> None:
