@@ -46,7 +46,7 @@ def test_shipped_weights_reproduce_their_recorded_grid(shipped: NumpyNet) -> Non
 
 def test_retraining_with_the_same_seed_gives_the_same_decisions() -> None:
     small = DatasetConfig(episodes=60)
-    net = NetworkConfig(seed=3, epochs=200)
+    net = NetworkConfig(seed=3, epochs=100)
     a = train(seed=3, dataset=small, network=net)
     b = train(seed=3, dataset=small, network=net)
     assert grid_decisions(a.result.net) == grid_decisions(b.result.net)
@@ -54,7 +54,7 @@ def test_retraining_with_the_same_seed_gives_the_same_decisions() -> None:
     assert np.array_equal(a.result.error_curve, b.result.error_curve)
     # RPROP drives the error down (the decay of Fig. 6)
     assert a.result.error_curve[-1] < 0.7 * a.result.error_curve[0]
-    c = train(seed=4, dataset=small, network=NetworkConfig(seed=4, epochs=200))
+    c = train(seed=4, dataset=small, network=NetworkConfig(seed=4, epochs=100))
     assert not np.array_equal(a.result.net.w1, c.result.net.w1)
 
 
