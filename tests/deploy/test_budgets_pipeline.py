@@ -124,8 +124,10 @@ def _hit(s: Any, payloads: list[tuple[str, bytes]], scans: _Seqs, fused: _Seqs) 
 
 
 def _keeps_the_scan_rate(scans: _Seqs, fused: _Seqs, hit_at: float, watch_s: float) -> None:
-    """Every scan published from 1 s after the hostile message on has its fused tracks."""
-    time.sleep(1.0 + watch_s)
+    """Every scan published from 1 s after the hostile message on has its fused tracks: the
+    first 5 or more of them, watched for at most `watch_s` after that second."""
+    time.sleep(max(0.0, hit_at + 1.0 - time.monotonic()))
+    wait_until(lambda: len(scans.since(hit_at + 1.0)) >= 5, watch_s)
     expected = set(scans.since(hit_at + 1.0))
     assert len(expected) >= 5, "the simulator stopped publishing"
     assert wait_until(lambda: expected <= set(fused.since(hit_at)), 5.0), (
