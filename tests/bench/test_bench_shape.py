@@ -63,7 +63,9 @@ def test_the_bare_graph_waits_for_what_each_service_waits_for() -> None:
 
 
 def test_realtime_runs_the_graph_and_the_bare_graph_side_by_side() -> None:
-    rt = realtime_section(["kf"], samples=40, port=PORT, compute_ms={"kf": 0.1})
+    # 30 samples: the CPU window is samples 20-25 (WARMUP, TAIL), then the swap's 40; only
+    # the shape is asserted, which needs a non-empty window.
+    rt = realtime_section(["kf"], samples=30, port=PORT, compute_ms={"kf": 0.1})
     graph, bare = rt["graph"], rt["bare"]
     processes = {"launcher", "simulator", "odometry", "features", "kf", "fusion", "controller"}
     for side in (graph, bare):
