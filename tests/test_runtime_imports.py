@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -16,9 +18,54 @@ NODE_MODULES = sorted(
 )
 
 
-def _fresh(code: str) -> subprocess.CompletedProcess[str]:
+def _run(code: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
                           text=True, timeout=120)
+
+
+_STARTED: dict[str, Future[subprocess.CompletedProcess[str]]] = {}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _start_every_check() -> Iterator[None]:
+    """Every check's interpreter started at once (each pays for its own imports; they share
+    nothing but the machine); each test then waits for its own."""
+    codes = [_node_code(m) for m in NODE_MODULES] + [REGISTRY_CODE, TRAINING_CODE]
+    with ThreadPoolExecutor(max_workers=4) as pool:
+        _STARTED.update({code: pool.submit(_run, code) for code in codes})
+        try:
+            yield
+        finally:
+            _STARTED.clear()
+
+
+def _fresh(code: str) -> subprocess.CompletedProcess[str]:
+    """`code` in a fresh interpreter: the one started for it, else a new one."""
+    started = _STARTED.get(code)
+    return started.result() if started is not None else _run(code)
+
+
+def _node_code(module: str) -> str:
+    return f"import sys, {module}\nassert 'torch' not in sys.modules, 'torch'"
+
+
+REGISTRY_CODE = (
+    "import sys\n"
+    "import services.classifiers.node\n"
+    "from services.classifiers import registry\n"
+    "names = registry.available()\n"
+    "assert {'sta', 'mba', 'cba1', 'cba2', 'kf'} <= set(names), names\n"
+    "for name in names:\n"
+    "    registry.create(name)\n"
+    "assert 'torch' not in sys.modules, 'torch'\n"
+)
+TRAINING_CODE = (
+    "import sys\n"
+    "import services.classifiers.sta.train\n"
+    "assert 'torch' not in sys.modules, 'the train module imports torch only to train'\n"
+    "import services.classifiers.sta.fit\n"
+    "assert 'torch' in sys.modules\n"
+)
 
 
 def test_every_node_module_is_found() -> None:
@@ -28,30 +75,15 @@ def test_every_node_module_is_found() -> None:
 
 @pytest.mark.parametrize("module", NODE_MODULES)
 def test_a_node_does_not_import_torch(module: str) -> None:
-    run = _fresh(f"import sys, {module}\nassert 'torch' not in sys.modules, 'torch'")
+    run = _fresh(_node_code(module))
     assert run.returncode == 0, run.stderr
 
 
 def test_building_every_registered_classifier_does_not_import_torch() -> None:
-    run = _fresh(
-        "import sys\n"
-        "import services.classifiers.node\n"
-        "from services.classifiers import registry\n"
-        "names = registry.available()\n"
-        "assert {'sta', 'mba', 'cba1', 'cba2', 'kf'} <= set(names), names\n"
-        "for name in names:\n"
-        "    registry.create(name)\n"
-        "assert 'torch' not in sys.modules, 'torch'\n"
-    )
+    run = _fresh(REGISTRY_CODE)
     assert run.returncode == 0, run.stderr
 
 
 def test_training_is_where_torch_is() -> None:
-    run = _fresh(
-        "import sys\n"
-        "import services.classifiers.sta.train\n"
-        "assert 'torch' not in sys.modules, 'the train module imports torch only to train'\n"
-        "import services.classifiers.sta.fit\n"
-        "assert 'torch' in sys.modules\n"
-    )
+    run = _fresh(TRAINING_CODE)
     assert run.returncode == 0, run.stderr

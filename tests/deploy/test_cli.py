@@ -7,6 +7,8 @@ import contextlib
 import io
 import subprocess
 import sys
+from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -16,9 +18,32 @@ from deploy import cli
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def _fresh(code: str) -> subprocess.CompletedProcess[str]:
+def _run(code: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
                           text=True, timeout=120)
+
+
+_STARTED: dict[str, Future[subprocess.CompletedProcess[str]]] = {}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _start_every_fresh_check() -> Iterator[None]:
+    """The interpreter of every fresh-import check below started at once (each pays for its
+    own imports; they share nothing but the machine); each test then waits for its own."""
+    codes = [HELP_CODE, *(_torch_code(c) for c in sorted(set(cli.COMMANDS) - {"train"})),
+             *(_numpy_code(c) for c in CONTROL_COMMANDS)]
+    with ThreadPoolExecutor(max_workers=4) as pool:
+        _STARTED.update({code: pool.submit(_run, code) for code in codes})
+        try:
+            yield
+        finally:
+            _STARTED.clear()
+
+
+def _fresh(code: str) -> subprocess.CompletedProcess[str]:
+    """`code` in a fresh interpreter: the one started for it, else a new one."""
+    started = _STARTED.get(code)
+    return started.result() if started is not None else _run(code)
 
 
 def _help_of(argv: list[str]) -> str:
@@ -50,27 +75,34 @@ def test_the_listed_help_is_the_commands_own(command: str) -> None:
     assert listed[command] == cli.COMMANDS[command][1]
 
 
+HELP_CODE = (
+    "import sys, contextlib, io\n"
+    "from deploy import cli\n"
+    "with contextlib.redirect_stdout(io.StringIO()), contextlib.suppress(SystemExit):\n"
+    "    cli.main(['--help'])\n"
+    "heavy = {'numpy', 'zenoh', 'torch', 'msgspec', 'deploy.launcher', 'bench.cli'}\n"
+    "assert not heavy & set(sys.modules), heavy & set(sys.modules)\n"
+)
+
+
 def test_help_imports_no_command_module() -> None:
-    run = _fresh(
-        "import sys, contextlib, io\n"
-        "from deploy import cli\n"
-        "with contextlib.redirect_stdout(io.StringIO()), contextlib.suppress(SystemExit):\n"
-        "    cli.main(['--help'])\n"
-        "heavy = {'numpy', 'zenoh', 'torch', 'msgspec', 'deploy.launcher', 'bench.cli'}\n"
-        "assert not heavy & set(sys.modules), heavy & set(sys.modules)\n"
-    )
+    run = _fresh(HELP_CODE)
     assert run.returncode == 0, run.stderr
 
 
-@pytest.mark.parametrize("command", sorted(set(cli.COMMANDS) - {"train"}))
-def test_no_command_but_train_imports_torch(command: str) -> None:
-    run = _fresh(
+def _torch_code(command: str) -> str:
+    return (
         "import sys, contextlib, io\n"
         "from deploy import cli\n"
         "with contextlib.redirect_stdout(io.StringIO()), contextlib.suppress(SystemExit):\n"
         f"    cli.main([{command!r}, '--help'])\n"
         "assert 'torch' not in sys.modules\n"
     )
+
+
+@pytest.mark.parametrize("command", sorted(set(cli.COMMANDS) - {"train"}))
+def test_no_command_but_train_imports_torch(command: str) -> None:
+    run = _fresh(_torch_code(command))
     assert run.returncode == 0, run.stderr
 
 
@@ -80,11 +112,11 @@ def test_an_unknown_command_is_a_usage_error() -> None:
     assert info.value.code == 2
 
 
-@pytest.mark.parametrize("command", ["swap", "stop", "status", "echo"])
-def test_control_commands_load_no_numpy(command: str) -> None:
-    # The commands that only talk to a running pipeline need key names and a session, not
-    # the codec: `from protocol import keys` must not pull numpy and msgspec in.
-    run = _fresh(
+CONTROL_COMMANDS = ["swap", "stop", "status", "echo"]
+
+
+def _numpy_code(command: str) -> str:
+    return (
         "import sys, contextlib, io\n"
         "from deploy import cli\n"
         "with contextlib.redirect_stdout(io.StringIO()), contextlib.suppress(SystemExit):\n"
@@ -92,4 +124,11 @@ def test_control_commands_load_no_numpy(command: str) -> None:
         "heavy = {'numpy', 'msgspec'} & set(sys.modules)\n"
         "assert not heavy, heavy\n"
     )
+
+
+@pytest.mark.parametrize("command", CONTROL_COMMANDS)
+def test_control_commands_load_no_numpy(command: str) -> None:
+    # The commands that only talk to a running pipeline need key names and a session, not
+    # the codec: `from protocol import keys` must not pull numpy and msgspec in.
+    run = _fresh(_numpy_code(command))
     assert run.returncode == 0, run.stderr

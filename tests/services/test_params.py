@@ -320,14 +320,19 @@ NODES = ["services.simulator.node", "services.odometry.node", "services.features
 
 @pytest.mark.parametrize("module", NODES)
 def test_every_node_takes_set_and_refuses_a_bad_one_with_status_2(module: str) -> None:
-    help_text = subprocess.run([sys.executable, "-m", module, "--help"], capture_output=True,
-                               text=True, cwd=REPO, timeout=60)
-    assert help_text.returncode == 0 and "--set FIELD=VALUE" in help_text.stdout
+    from concurrent.futures import ThreadPoolExecutor
+
     needs = {"services.simulator.node": [str(FIG18)],
              "services.odometry.node": ["--scenario", str(FIG18)],
              "services.classifiers.node": ["--method", "mba"],
              "services.controller.node": ["--scenario", str(FIG27)]}.get(module, [])
-    bad = subprocess.run([sys.executable, "-m", module, *needs, "--set", "node.nosuch=1"],
-                         capture_output=True, text=True, cwd=REPO, timeout=60)
+    # Both at once (each pays for its imports); neither reaches the network.
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        help_run, bad_run = (pool.submit(
+            subprocess.run, [sys.executable, "-m", module, *args], capture_output=True,
+            text=True, cwd=REPO, timeout=60)
+            for args in (["--help"], [*needs, "--set", "node.nosuch=1"]))
+        help_text, bad = help_run.result(), bad_run.result()
+    assert help_text.returncode == 0 and "--set FIELD=VALUE" in help_text.stdout
     assert bad.returncode == 2, bad.stderr
     assert "nosuch" in bad.stderr and "Traceback" not in bad.stderr, bad.stderr
