@@ -42,7 +42,8 @@ def sweep(raw: Path, labels_path: Path, methods: Sequence[str], start: int = 0,
     base = run_inprocess(playback, [registry.create(m) for m in methods])
     rows = []
     default = BackgroundConfig()
-    settings = [(r, None, None, False) for r in RULES]
+    settings: list[tuple[str, float | None, int | None, bool]] = [
+        (r, None, None, False) for r in RULES]
     settings += [(r, f, c, False) for r, f, c in itertools.product(RULES, FRACTIONS, COUNTS)]
     settings += [(r, default.min_fraction, default.min_count, True) for r in RULES]
     for rule, fraction, count, suppress in settings:
