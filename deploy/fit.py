@@ -1,11 +1,14 @@
-"""``dynobs fit fusion``: fit the fusion evidence table on dev scenes and write the shipped file.
+"""``dynobs fit fusion``: fit fusion's evidence table and track model on dev scenes, into the
+shipped file.
 
 Held-out protocol (docs/evaluation.md): a number may be fitted on dev data only, so the
 command refuses any suite that is not dev (``sim.suites.is_dev``: ``dev``, or a generated
 suite with a seed >= 1000). Every scene runs in process (:func:`deploy.inprocess.run_scenario`)
 open loop, with every default classifier and a fusion whose inputs are recorded: the reports
-of the methods do not depend on fusion's table then, so the fit is not chasing itself. The
-table comes from :func:`services.fusion.fit.fit_evidence`, rounded, and is written as TOML to
+of the methods do not depend on fusion's table then, so the fit is not chasing itself
+(:func:`deploy.fit_data.collect`). The table comes from
+:func:`services.fusion.fit.fit_evidence`, then the track model from
+:func:`services.fusion.fit.fit_track_model`, both rounded, and both are written as TOML to
 ``--out`` (default ``services/fusion/evidence.toml``, the file fusion loads).
 
 ``tests/eval/test_fit.py`` reruns the shipped command (:data:`SHIPPED_ARGS`) and compares
@@ -16,17 +19,12 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 SHIPPED_ARGS = ("fusion", "--suite", "dev", "--count", "12")
 """The arguments of ``dynobs fit`` that wrote the shipped ``evidence.toml``: 12 dev scenes
 keep its rerun in the test near a minute (decision: docs/decisions/fusion-evidence-table.md)."""
-
-
-FIT_METHODS = ("sta", "mba", "cba1", "cba2", "kf")
-"""The methods the table is fitted for (the shipped ones; a plugin gets ``default_evidence``)."""
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -49,43 +47,6 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     fit_cba.add_parser(sub)
     fit_fusion_settings.add_parser(sub)
     return parser
-
-
-def _recording_fusion() -> Any:
-    """A real Fusion that also keeps what it was fed each sample: (reports, omega_rad)."""
-    from services.fusion.core import Fusion
-
-    class RecordingFusion(Fusion):
-        def __init__(self) -> None:
-            super().__init__()
-            self.fed: list[tuple[dict[str, tuple[Any, ...]], float]] = []
-
-        def update(self, reports: Mapping[str, Sequence[Any]], omega_rad: float = 0.0,
-                   **kwargs: Any) -> Any:
-            self.fed.append(({m: tuple(d) for m, d in reports.items()}, omega_rad))
-            return super().update(reports, omega_rad, **kwargs)
-
-    return RecordingFusion()
-
-
-def collect(scenarios: Sequence[Any], methods: Sequence[str]) -> list[list[Any]]:
-    """Every sample of `scenarios` as :class:`services.fusion.fit.FitSample`, open loop: one
-    list per scene, in order."""
-    from tqdm import tqdm
-
-    from deploy.inprocess import run_scenario
-    from services.classifiers import registry
-    from services.fusion.fit import FitSample
-
-    scenes = []
-    for scenario in tqdm(scenarios, desc="fit", unit="scenario", file=sys.stderr,
-                         disable=None):
-        fusion = _recording_fusion()
-        result = run_scenario(scenario, [registry.create(m) for m in methods], fusion=fusion)
-        scenes.append([FitSample(reports=reports, omega_rad=omega, frame=frame)
-                       for (reports, omega), frame in zip(fusion.fed, result.frames,
-                                                          strict=True)])
-    return scenes
 
 
 def table_toml(fit: Any, track: Any, command: str, scenes: int) -> str:
@@ -115,6 +76,7 @@ def table_toml(fit: Any, track: Any, command: str, scenes: int) -> str:
 
 def run_fusion(args: argparse.Namespace) -> int:
     """Carry out ``dynobs fit fusion``; exit 2 for a suite that is not dev."""
+    from deploy.fit_data import FIT_METHODS, collect
     from services.fusion.core import EVIDENCE_FILE
     from services.fusion.fit import fit_evidence, fit_track_model
     from sim.suites import get_suite, is_dev

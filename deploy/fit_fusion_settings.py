@@ -6,7 +6,7 @@ track rule's ``track_decay`` (decision: docs/decisions/fusion-track-rule.md). Th
 measures them on dev scenes only and prints the figures the decision file records.
 
 Every scene runs once in process, open loop, with every shipped classifier
-(:func:`deploy.fit.collect`); fusion then replays the recorded reports under each setting, so
+(:func:`deploy.fit_data.collect`); fusion then replays the recorded reports under each setting, so
 the methods' reports are the same for all of them. Fused is scored as ``dynobs eval`` scores
 it (:func:`sim.scoring.score_run` on every published track). The default suite is dev seed
 1001 (30 scenes): disjoint from the 12 scenes of seed 1000 that ``dynobs fit fusion`` fits
@@ -66,7 +66,7 @@ def fused_score(scenes: Sequence[Sequence[Any]], overrides: dict[str, Any]) -> A
 
 def run_settings(args: argparse.Namespace) -> int:
     """Carry out ``dynobs fit fusion-settings``: print fused's dev figures per setting."""
-    from deploy.fit import FIT_METHODS, collect
+    from deploy.fit_data import FIT_METHODS, collect
     from sim.suites import get_suite, is_dev
 
     seed = args.seed if args.seed is not None or args.suite != "dev" else DEFAULT_SEED

@@ -1,0 +1,53 @@
+"""What the fits of ``dynobs fit`` read: every sample of some dev scenes, as fusion saw it.
+
+Shared by ``dynobs fit fusion`` (:mod:`deploy.fit`) and ``dynobs fit fusion-settings``
+(:mod:`deploy.fit_fusion_settings`). Every scene runs in process
+(:func:`deploy.inprocess.run_scenario`) open loop, with every default classifier and a fusion
+whose inputs are recorded: the methods' reports do not depend on fusion then.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+FIT_METHODS = ("sta", "mba", "cba1", "cba2", "kf")
+"""The methods the table is fitted for (the shipped ones; a plugin gets ``default_evidence``)."""
+
+
+def _recording_fusion() -> Any:
+    """A real Fusion that also keeps what it was fed each sample: (reports, omega_rad)."""
+    from services.fusion.core import Fusion
+
+    class RecordingFusion(Fusion):
+        def __init__(self) -> None:
+            super().__init__()
+            self.fed: list[tuple[dict[str, tuple[Any, ...]], float]] = []
+
+        def update(self, reports: Mapping[str, Sequence[Any]], omega_rad: float = 0.0,
+                   **kwargs: Any) -> Any:
+            self.fed.append(({m: tuple(d) for m, d in reports.items()}, omega_rad))
+            return super().update(reports, omega_rad, **kwargs)
+
+    return RecordingFusion()
+
+
+def collect(scenarios: Sequence[Any], methods: Sequence[str]) -> list[list[Any]]:
+    """Every sample of `scenarios` as :class:`services.fusion.fit.FitSample`, open loop: one
+    list per scene, in order."""
+    from tqdm import tqdm
+
+    from deploy.inprocess import run_scenario
+    from services.classifiers import registry
+    from services.fusion.fit import FitSample
+
+    scenes = []
+    for scenario in tqdm(scenarios, desc="fit", unit="scenario", file=sys.stderr,
+                         disable=None):
+        fusion = _recording_fusion()
+        result = run_scenario(scenario, [registry.create(m) for m in methods], fusion=fusion)
+        scenes.append([FitSample(reports=reports, omega_rad=omega, frame=frame)
+                       for (reports, omega), frame in zip(fusion.fed, result.frames,
+                                                          strict=True)])
+    return scenes
