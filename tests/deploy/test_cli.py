@@ -5,45 +5,26 @@ from __future__ import annotations
 import argparse
 import contextlib
 import io
-import subprocess
-import sys
 from collections.abc import Iterator
-from concurrent.futures import Future, ThreadPoolExecutor
-from pathlib import Path
 
 import pytest
 
 from deploy import cli
+from tests.fresh_python import FreshChecks
 
-ROOT = Path(__file__).resolve().parents[2]
-
-
-def _run(code: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
-                          text=True, timeout=120)
-
-
-_STARTED: dict[str, Future[subprocess.CompletedProcess[str]]] = {}
+_CHECKS = FreshChecks()
 
 
 @pytest.fixture(scope="module", autouse=True)
 def _start_every_fresh_check() -> Iterator[None]:
-    """The interpreter of every fresh-import check below started at once (each pays for its
-    own imports; they share nothing but the machine); each test then waits for its own."""
+    """Every fresh-interpreter check below started at once (tests/fresh_python.py)."""
     codes = [HELP_CODE, *(_torch_code(c) for c in sorted(set(cli.COMMANDS) - {"train"})),
              *(_numpy_code(c) for c in CONTROL_COMMANDS)]
-    with ThreadPoolExecutor(max_workers=4) as pool:
-        _STARTED.update({code: pool.submit(_run, code) for code in codes})
-        try:
-            yield
-        finally:
-            _STARTED.clear()
+    with _CHECKS.started(codes):
+        yield
 
 
-def _fresh(code: str) -> subprocess.CompletedProcess[str]:
-    """`code` in a fresh interpreter: the one started for it, else a new one."""
-    started = _STARTED.get(code)
-    return started.result() if started is not None else _run(code)
+_fresh = _CHECKS.result
 
 
 def _help_of(argv: list[str]) -> str:
