@@ -16,6 +16,9 @@ import re
 import signal
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -102,6 +105,45 @@ class _Seqs:
             return self.got[-1][1] if self.got else -1
 
 
+PROBED_SAMPLES = 3000
+"""The probed run's length: long enough never to end during the probes (the run is ended
+with SIGINT once they are done; a loaded machine once took over 60 s for them)."""
+
+
+@dataclass
+class ProbedRun:
+    """A running probed pipeline (:func:`probed_run`): its client session, the seqs of scans
+    and fused tracks it has seen, and, once the run is over, the launcher's log."""
+
+    session: Any
+    scans: _Seqs
+    fused: _Seqs
+    log: str = ""
+
+
+@contextmanager
+def probed_run(tmp_path: Path, port: int) -> Iterator[ProbedRun]:
+    """``dynobs run --realtime`` of fig18 with kf, mba, cba1, cba2 and fusion, started by a
+    client's ``probe`` token; yields once 30 fused messages are in, then ends the run with
+    SIGINT (its log in :attr:`ProbedRun.log`)."""
+    scenario = _scenario(tmp_path, FIG18, PROBED_SAMPLES)
+    argv = ["-m", "deploy", "run", str(scenario), "--realtime", "--methods", "kf,mba,cba1,cba2",
+            "--listen", endpoint(port), "--wait-for", "probe"]
+    with process(argv) as proc:
+        s = wait_until(lambda: _open_client(port), 60.0, step_s=0.2)
+        assert s is not None, output(proc, 1.0)
+        try:
+            run = ProbedRun(s, _Seqs(s, keys.scan()), _Seqs(s, keys.tracks()))
+            token = s.liveliness().declare_token(keys.alive("probe"))
+            assert wait_until(lambda: len(run.fused.got) >= 30, 60.0), output(proc, 1.0)
+            yield run
+            token.undeclare()
+            proc.send_signal(signal.SIGINT)
+            run.log = output(proc, 30.0)
+        finally:
+            s.close()
+
+
 def _rss(statuses: dict[str, dict[str, Any]]) -> dict[str, int]:
     return {name: _rss_kib(st["pid"]) for name, st in statuses.items()}
 
@@ -139,51 +181,37 @@ def test_hostile_messages_are_refused_before_work_and_fused_output_keeps_the_sca
     tmp_path: Path, capsys: pytest.CaptureFixture[str],
 ) -> None:
     port = 28100
-    # Long enough never to end during the probes (the test ends the run with SIGINT): a
-    # loaded machine took over 60 s for them once.
-    scenario = _scenario(tmp_path, FIG18, 3000)
-    argv = ["-m", "deploy", "run", str(scenario), "--realtime", "--methods", "kf,mba,cba1,cba2",
-            "--listen", endpoint(port), "--wait-for", "probe"]
-    with process(argv) as proc:
-        s = wait_until(lambda: _open_client(port), 60.0, step_s=0.2)
-        assert s is not None, output(proc, 1.0)
-        try:
-            scans, fused = _Seqs(s, keys.scan()), _Seqs(s, keys.tracks())
-            token = s.liveliness().declare_token(keys.alive("probe"))
-            assert wait_until(lambda: len(fused.got) >= 30, 60.0), output(proc, 1.0)
-            before = _statuses(s)
-            baseline = _rss_split(before)
-            probes: list[tuple[str, bytes]] = [
-                # 16 MB: over Zenoh's receive cap (RX_MAX_MESSAGE_BYTES), dropped by the router
-                (keys.features(), hostile.big_features(seq=scans.last + 2)),
-                (keys.perception("madeup"), hostile.big_report("madeup", seq=scans.last + 2)),
-                # 7.8 MB: the largest that reaches a service, over its type's budget
-                (keys.features(), hostile.big_features(scans.last + 2, MAX_MESSAGE_BYTES)),
-                (keys.perception("madeup"),
-                 hostile.big_report("madeup", scans.last + 2, MAX_MESSAGE_BYTES)),
-                (keys.points(), hostile.big_window(20_000, seq=scans.last + 2)),  # 0.74 MB
-                (keys.points(), hostile.big_window(50_000, seq=scans.last + 2)),  # 1.85 MB
-                (keys.features(), hostile.many_element_features(seq=scans.last + 2)),
-                (keys.points(), hostile.window(hostile.time_span_rows(scans.last + 2),
-                                               scans.last + 2)),
-            ]
-            for key, payload in probes:
-                _hit(s, [(key, payload)], scans, fused)
-            big = probes[:6]  # again: the receivers' memory reaches a plateau and stays
-            _hit(s, big, scans, fused)
-            rss1 = _rss_split(_statuses(s))
-            _hit(s, big, scans, fused)
-            after = _statuses(s)
-            rss2 = _rss_split(after)
-            capsys.readouterr()
-            assert cli.main(["status", "--connect", endpoint(port)]) == 0
-            text = capsys.readouterr().out
-            token.undeclare()
-            proc.send_signal(signal.SIGINT)
-            log = output(proc, 30.0)
-        finally:
-            s.close()
-    assert set(after) >= {"kf", "mba", "cba1", "cba2", "fusion", "features", "odometry"}, log
+    with probed_run(tmp_path, port) as run:
+        s, scans, fused = run.session, run.scans, run.fused
+        before = _statuses(s)
+        baseline = _rss_split(before)
+        probes: list[tuple[str, bytes]] = [
+            # 16 MB: over Zenoh's receive cap (RX_MAX_MESSAGE_BYTES), dropped by the router
+            (keys.features(), hostile.big_features(seq=scans.last + 2)),
+            (keys.perception("madeup"), hostile.big_report("madeup", seq=scans.last + 2)),
+            # 7.8 MB: the largest that reaches a service, over its type's budget
+            (keys.features(), hostile.big_features(scans.last + 2, MAX_MESSAGE_BYTES)),
+            (keys.perception("madeup"),
+             hostile.big_report("madeup", scans.last + 2, MAX_MESSAGE_BYTES)),
+            (keys.points(), hostile.big_window(20_000, seq=scans.last + 2)),  # 0.74 MB
+            (keys.points(), hostile.big_window(50_000, seq=scans.last + 2)),  # 1.85 MB
+            (keys.features(), hostile.many_element_features(seq=scans.last + 2)),
+            (keys.points(), hostile.window(hostile.time_span_rows(scans.last + 2),
+                                           scans.last + 2)),
+        ]
+        for key, payload in probes:
+            _hit(s, [(key, payload)], scans, fused)
+        big = probes[:6]  # again: the receivers' memory reaches a plateau and stays
+        _hit(s, big, scans, fused)
+        rss1 = _rss_split(_statuses(s))
+        _hit(s, big, scans, fused)
+        after = _statuses(s)
+        rss2 = _rss_split(after)
+        capsys.readouterr()
+        assert cli.main(["status", "--connect", endpoint(port)]) == 0
+        text = capsys.readouterr().out
+    assert set(after) >= {"kf", "mba", "cba1", "cba2", "fusion", "features", "odometry"}, (
+        run.log)
     # The recorder is left out: it keeps every sample of the run for the score
     # (deploy/recorder.py), so its memory grows with the run, probes or not.
     names = [name for name in baseline if name != "recorder"]

@@ -13,7 +13,6 @@ file's.
 from __future__ import annotations
 
 import re
-import signal
 import time
 from pathlib import Path
 from typing import Any
@@ -24,18 +23,16 @@ import pytest
 from deploy import cli
 from protocol import Features, ObjectReport, Odometry, Scan, keys
 from tests.deploy.test_budgets_pipeline import (
-    FIG18,
     RSS_SLACK,
     _hit,
     _rss,
-    _scenario,
     _Seqs,
     _statuses,
     _valid,
+    probed_run,
 )
-from tests.deploy.test_run import _open_client
 from tests.protocol import hostile
-from tests.transport.helpers import endpoint, output, process, wait_until
+from tests.transport.helpers import endpoint
 
 FAR = 10**9
 FUTURE_S = 10**6
@@ -54,51 +51,39 @@ def test_hostile_seqs_robots_methods_and_stamps_leave_the_fused_rate_and_memory_
     tmp_path: Path, capsys: pytest.CaptureFixture[str],
 ) -> None:
     port = 28802
-    scenario = _scenario(tmp_path, FIG18, 600)
-    argv = ["-m", "deploy", "run", str(scenario), "--realtime", "--methods", "kf,mba,cba1,cba2",
-            "--listen", endpoint(port), "--wait-for", "probe"]
-    with process(argv) as proc:
-        s = wait_until(lambda: _open_client(port), 60.0, step_s=0.2)
-        assert s is not None, output(proc, 1.0)
-        try:
-            scans, fused = _Seqs(s, keys.scan()), _Seqs(s, keys.tracks())
-            poses = _Seqs(s, keys.pose())
-            token = s.liveliness().declare_token(keys.alive("probe"))
-            assert wait_until(lambda: len(fused.got) >= 30, 60.0), output(proc, 1.0)
-            baseline = _rss(_statuses(s))
-            # One Features message at seq + 10^9: before, it stopped kf and latched fusion.
-            _hit(s, [(keys.features(), _msg(Features, scans.last + FAR))], scans, fused)
-            # One Odometry + Scan pair at seq + 10^9: before, it stopped every stage.
-            _hit(s, [(keys.odom(), _msg(Odometry, scans.last + FAR)),
-                     (keys.scan(), _msg(Scan, scans.last + FAR))], scans, fused)
-            # One seq-0 Odometry + Scan pair: before, the pose went back to the start.
-            reset_at = time.monotonic()
-            _hit(s, [(keys.odom(), _msg(Odometry, 0)), (keys.scan(), _msg(Scan, 0))],
-                 scans, fused)
-            # A report naming another robot on r1's key of a live method: before, fused.
-            _hit(s, [(keys.perception("kf"),
-                      _msg(ObjectReport, scans.last + 2, robot="r2", method="kf"))],
-                 scans, fused)
-            # A report from a made-up method: before, fused into 50 of 60 messages.
-            _hit(s, [(keys.perception("madeup"),
-                      _msg(ObjectReport, scans.last + 2, method="madeup"))], scans, fused)
-            # A far-future stamp (on a scan whose seq is long done): before, not even counted.
-            _hit(s, [(keys.scan(), _msg(Scan, scans.last - 20, stamp=time.time() + FUTURE_S))],
-                 scans, fused)
-            # A window spanning 10^9 samples: before, cba1 grew from 97 MB to 5.2 GB in 6 s.
-            _hit(s, [(keys.points(), hostile.window(hostile.time_span_rows(scans.last + 2),
-                                                    scans.last + 2))], scans, fused)
-            after = _statuses(s)
-            rss = _rss(after)
-            capsys.readouterr()
-            assert cli.main(["status", "--connect", endpoint(port)]) == 0
-            text = capsys.readouterr().out
-            token.undeclare()
-            proc.send_signal(signal.SIGINT)
-            log = output(proc, 30.0)
-        finally:
-            s.close()
-    assert set(after) >= {"kf", "mba", "cba1", "cba2", "fusion", "features", "odometry"}, log
+    with probed_run(tmp_path, port) as run:
+        s, scans, fused = run.session, run.scans, run.fused
+        poses = _Seqs(s, keys.pose())
+        baseline = _rss(_statuses(s))
+        # One Features message at seq + 10^9: before, it stopped kf and latched fusion.
+        _hit(s, [(keys.features(), _msg(Features, scans.last + FAR))], scans, fused)
+        # One Odometry + Scan pair at seq + 10^9: before, it stopped every stage.
+        _hit(s, [(keys.odom(), _msg(Odometry, scans.last + FAR)),
+                 (keys.scan(), _msg(Scan, scans.last + FAR))], scans, fused)
+        # One seq-0 Odometry + Scan pair: before, the pose went back to the start.
+        reset_at = time.monotonic()
+        _hit(s, [(keys.odom(), _msg(Odometry, 0)), (keys.scan(), _msg(Scan, 0))],
+             scans, fused)
+        # A report naming another robot on r1's key of a live method: before, fused.
+        _hit(s, [(keys.perception("kf"),
+                  _msg(ObjectReport, scans.last + 2, robot="r2", method="kf"))],
+             scans, fused)
+        # A report from a made-up method: before, fused into 50 of 60 messages.
+        _hit(s, [(keys.perception("madeup"),
+                  _msg(ObjectReport, scans.last + 2, method="madeup"))], scans, fused)
+        # A far-future stamp (on a scan whose seq is long done): before, not even counted.
+        _hit(s, [(keys.scan(), _msg(Scan, scans.last - 20, stamp=time.time() + FUTURE_S))],
+             scans, fused)
+        # A window spanning 10^9 samples: before, cba1 grew from 97 MB to 5.2 GB in 6 s.
+        _hit(s, [(keys.points(), hostile.window(hostile.time_span_rows(scans.last + 2),
+                                                scans.last + 2))], scans, fused)
+        after = _statuses(s)
+        rss = _rss(after)
+        capsys.readouterr()
+        assert cli.main(["status", "--connect", endpoint(port)]) == 0
+        text = capsys.readouterr().out
+    assert set(after) >= {"kf", "mba", "cba1", "cba2", "fusion", "features", "odometry"}, (
+        run.log)
     seq_in = {name: st["seq_inputs"] for name, st in after.items() if "seq_inputs" in st}
     for name in ("kf", "mba"):  # the Features message, then the Scan of the pair
         assert seq_in[name]["ahead"].get("features") == 1, (name, seq_in[name])
