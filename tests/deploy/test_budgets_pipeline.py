@@ -186,6 +186,8 @@ def test_hostile_messages_are_refused_before_work_and_fused_output_keeps_the_sca
         before = _statuses(s)
         baseline = _rss_split(before)
         probes: list[tuple[str, bytes]] = [
+            # First, on a clean link (module doc of the asserts below)
+            (keys.features(), hostile.many_element_features(seq=scans.last + 2)),
             # 16 MB: over Zenoh's receive cap (RX_MAX_MESSAGE_BYTES), dropped by the router
             (keys.features(), hostile.big_features(seq=scans.last + 2)),
             (keys.perception("madeup"), hostile.big_report("madeup", seq=scans.last + 2)),
@@ -195,13 +197,12 @@ def test_hostile_messages_are_refused_before_work_and_fused_output_keeps_the_sca
              hostile.big_report("madeup", scans.last + 2, MAX_MESSAGE_BYTES)),
             (keys.points(), hostile.big_window(20_000, seq=scans.last + 2)),  # 0.74 MB
             (keys.points(), hostile.big_window(50_000, seq=scans.last + 2)),  # 1.85 MB
-            (keys.features(), hostile.many_element_features(seq=scans.last + 2)),
             (keys.points(), hostile.window(hostile.time_span_rows(scans.last + 2),
                                            scans.last + 2)),
         ]
         for key, payload in probes:
             _hit(s, [(key, payload)], scans, fused)
-        big = probes[:6]  # again: the receivers' memory reaches a plateau and stays
+        big = probes[1:7]  # again: the receivers' memory reaches a plateau and stays
         _hit(s, big, scans, fused)
         rss1 = _rss_split(_statuses(s))
         _hit(s, big, scans, fused)
@@ -234,17 +235,17 @@ def test_hostile_messages_are_refused_before_work_and_fused_output_keeps_the_sca
     # are over Zenoh's receive cap, which Zenoh 1.10 enforces only now and then (one right
     # after a dropped one may pass whole: docs/decisions/rx-max-message-size.md); those that
     # pass are refused by the budget too, the others never reach a service.
-    # The one many-element Features is refused by its element budget. It was counted twice in
-    # some runs (2 of 3 one day, with and without the malloc change); the cause is not found
-    # (a guess: Zenoh 1.10's reassembly right after it dropped an oversized message on the
-    # link). Once or twice, it is refused by its budget and never decoded further.
+    # The one many-element Features is refused by its element budget, once: it goes first, on
+    # a clean link. Sent right after the oversized ones, it was counted twice in some runs
+    # (2 of 3 one day; cause not found, a guess: Zenoh 1.10's reassembly right after it
+    # dropped an over-cap message on the link); sent first, once in 4 of 4 runs.
     for name in ("kf", "mba"):
-        assert by[name][keys.features()].get("too_many_elements") in (1, 2), by[name]
+        assert by[name][keys.features()].get("too_many_elements") == 1, by[name]
         assert 3 <= by[name][keys.features()].get("too_large", 0) <= 6, by[name]
     assert by["fusion"][keys.perception("*")].keys() == {"too_large"}, by["fusion"]
     assert 3 <= by["fusion"][keys.perception("*")]["too_large"] <= 6, by["fusion"]
     # dynobs status names the reasons too
-    assert re.search(r"features/objects .* too_large [3-6]  too_many_elements [12]", text), text
+    assert re.search(r"features/objects .* too_large [3-6]  too_many_elements 1", text), text
     assert re.search(r"map/points .* over_budget 6", text), text
     for name in ("cba1", "cba2"):
         assert by[name][keys.points()] == {"over_budget": 6}, by[name]

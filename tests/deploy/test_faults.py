@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 import msgpack
+import pytest
 
 from deploy.graph import load_graph
 from deploy.run_plan import RunOptions, plan, process_specs
@@ -38,6 +39,9 @@ from tests.deploy.test_orphans import client_when_up
 from tests.transport.helpers import REPO, endpoint, wait_until
 from transport.config import RUN_ID_ENV, new_run_id
 from transport.session import alive_services, query_json
+
+pytestmark = pytest.mark.timeout(180)
+"""Each fault test is bounded in time (issue #16 item 7): about 30 s each here."""
 
 FIG18 = REPO / "sim/scenarios/paper/fig18.toml"
 

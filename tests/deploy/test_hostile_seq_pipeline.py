@@ -57,6 +57,9 @@ def test_hostile_seqs_robots_methods_and_stamps_leave_the_fused_rate_and_memory_
         baseline = _rss(_statuses(s))
         # One Features message at seq + 10^9: before, it stopped kf and latched fusion.
         _hit(s, [(keys.features(), _msg(Features, scans.last + FAR))], scans, fused)
+        # kf's report at seq + 10^9, sent to fusion itself: before, such a report latched it.
+        _hit(s, [(keys.perception("kf"), _msg(ObjectReport, scans.last + FAR, method="kf"))],
+             scans, fused)
         # One Odometry + Scan pair at seq + 10^9: before, it stopped every stage.
         _hit(s, [(keys.odom(), _msg(Odometry, scans.last + FAR)),
                  (keys.scan(), _msg(Scan, scans.last + FAR))], scans, fused)
@@ -94,11 +97,11 @@ def test_hostile_seqs_robots_methods_and_stamps_leave_the_fused_rate_and_memory_
     assert 0 not in poses.since(reset_at), poses.since(reset_at)[:5]
     assert seq_in["features"]["ahead"]["scan"] == 1, seq_in["features"]
     by = after["fusion"]["keys"][keys.perception("*")]["rejected_by"]
-    assert by == {"robot": 1, "unknown_method": 1}, by
+    assert by == {"ahead": 1, "robot": 1, "unknown_method": 1}, by
     for name in ("odometry", "features"):
         assert after[name]["keys"][keys.scan()]["far_stamps"] == 1, (name, after[name]["keys"])
     # dynobs status shows them too
-    assert re.search(r"perception/\*/objects .* robot 1  unknown_method 1", text), text
+    assert re.search(r"perception/\*/objects .* ahead 1  robot 1  unknown_method 1", text), text
     assert re.search(r"odometry: .*seq_inputs=\{'late': \{'odom': 1, 'scan': 2\}", text), text
     # The recorder is left out: it keeps every sample of the run for the score
     # (deploy/recorder.py), so its memory grows with the run, probes or not.

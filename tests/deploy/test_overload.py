@@ -36,6 +36,9 @@ from tests.transport.helpers import endpoint, output, process, wait_until
 from transport.config import profile, to_zenoh
 from transport.session import query_json
 
+pytestmark = pytest.mark.timeout(180)
+"""Each overload test is bounded in time (issue #16 item 7): about 25 s each here."""
+
 SCENE = """\
 name = "{name}"
 description = "A parked robot amid static boxes and two walkers looping every 100 samples."
