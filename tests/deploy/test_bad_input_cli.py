@@ -5,6 +5,7 @@ Ports 27850-27859 are this file's.
 
 from __future__ import annotations
 
+import re
 import socket
 from pathlib import Path
 
@@ -68,6 +69,31 @@ def test_scenario_limits_match_the_wire_and_name_the_key() -> None:
     base = sc.load_scenario(FIG18)
     with pytest.raises(ValueError, match="samples: at most 1000000"):
         sc.Scenario(**{**base.__dict__, "samples": 10**12})
+
+
+def test_run_and_eval_refuse_a_scenario_beyond_the_limits_with_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str],
+) -> None:
+    # Before: samples = 10^12 was accepted, and 10^8 beams took over 5 GB before sample 0.
+    text = FIG18.read_text()
+    many = tmp_path / "many_samples.toml"
+    many.write_text(re.sub(r"(?m)^samples\s*=\s*\d+", "samples = 1000000000000", text))
+    wide = tmp_path / "many_beams.toml"
+    wide.write_text(text.replace("[robot]", "[sensor]\ncount = 100000000\ncone_deg = 0.0\n\n"
+                                 "[robot]", 1))
+    cases = [(many, "samples: at most 1000000, got 1000000000000"),
+             (wide, "sensor.count: at most 40000 beams")]
+    for path, why in cases:
+        for argv in (["run", str(path), "--listen", "tcp/127.0.0.1:27852"],
+                     ["eval", "--scenario", str(path)]):
+            code: int | str | None
+            try:  # run returns its status, eval's argument check exits
+                code = cli.main(argv)
+            except SystemExit as exc:
+                code = exc.code
+            assert code == 2, argv
+            err = capsys.readouterr().err
+            assert f"{path}: {why}" in err and "Traceback" not in err, (argv, err)
 
 
 def test_open_listen_warns_only_beyond_loopback_without_secure(tmp_path: Path) -> None:

@@ -126,3 +126,27 @@ def test_the_spine_is_essential_and_the_classifiers_restart() -> None:
     assert {n for n, s in specs.items() if s.essential} == {"simulator", "odometry", "features"}
     assert {n for n, s in specs.items() if s.policy.restart} == {"mba", "kf"}
     assert list(specs)[-1] == "simulator"
+
+
+def test_a_child_that_ignores_sigterm_is_killed_after_its_grace_and_reported() -> None:
+    # Issue #16's orphans ignored SIGTERM: the ordered stop must not rely on it. The child
+    # ignores SIGTERM; a well-behaved one beside it ends on SIGTERM alone.
+    stubborn = ("import signal, time\n"
+                "signal.signal(signal.SIGTERM, signal.SIG_IGN)\n"
+                "print('ready', flush=True)\n"
+                "time.sleep(60)\n")
+    with Supervisor(set) as sup:
+        sup.start(ProcessSpec("stubborn", _python(stubborn), stop_grace_s=1.0))
+        sup.start(ProcessSpec("polite", _python(
+            "import signal, sys, time\n"
+            "signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))\n"
+            "time.sleep(60)\n"), stop_grace_s=1.0))
+        time.sleep(1.0)  # the stubborn one has set SIG_IGN
+        started = time.monotonic()
+    waited_s = time.monotonic() - started
+    by = {c.name: c for c in sup.children}
+    assert by["stubborn"].killed and by["stubborn"].proc.returncode == -signal.SIGKILL
+    assert not by["polite"].killed and by["polite"].proc.returncode == 0
+    assert 1.0 <= waited_s < 30.0  # waited for its grace, then SIGKILL, not for its sleep
+    sup.report_exits()
+    assert sup.failed == ["stubborn"]  # "exited with status -9 after SIGKILL"
