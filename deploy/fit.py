@@ -42,10 +42,11 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     fusion.add_argument("--out", type=Path, default=None,
                         help="where to write the table (default the shipped file)")
     fusion.set_defaults(func=run_fusion)
-    from deploy import fit_cba, fit_fusion_settings
+    from deploy import fit_cba, fit_fusion_settings, fit_parked
 
     fit_cba.add_parser(sub)
     fit_fusion_settings.add_parser(sub)
+    fit_parked.add_parser(sub)
     return parser
 
 

@@ -28,7 +28,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-__all__ = ["LabelRule", "LabelScore", "frame_outcome", "score_labelled", "scored_frames"]
+__all__ = ["LabelRule", "LabelScore", "frame_outcome", "output_classes", "score_labelled",
+           "scored_frames"]
 
 
 @dataclass(frozen=True)
@@ -60,21 +61,30 @@ def scored_frames(labelled: Sequence[int], skip_first: int = 3) -> list[int]:
     return out
 
 
-def frame_outcome(outputs_m: np.ndarray, legs_m: np.ndarray, rule: LabelRule = LabelRule()
-                  ) -> tuple[bool, int]:
-    """(hit, false alarms) of one labelled frame: `outputs_m` (K, 2) dynamic outputs, `legs_m`
-    (L >= 1, 2) labelled legs, both metres in one frame."""
+def output_classes(outputs_m: np.ndarray, legs_m: np.ndarray, rule: LabelRule = LabelRule()
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Per output of one labelled frame, by the module's rule: (hit, far), two (K,) masks.
+    `hit`: within ``person_hit_m`` of the person (the legs' mean) or ``leg_hit_m`` of a leg;
+    `far`: beyond ``false_alarm_m`` of every leg and of the person (a dynamic one there is a
+    false alarm). An output that is neither is not judged. `outputs_m` (K, 2), `legs_m`
+    (L >= 1, 2), metres in one frame."""
     out = np.asarray(outputs_m, dtype=np.float64).reshape(-1, 2)
     legs = np.asarray(legs_m, dtype=np.float64).reshape(-1, 2)
     if legs.shape[0] == 0:
         raise ValueError("a labelled frame needs at least one leg")
-    if out.shape[0] == 0:
-        return False, 0
     person = legs.mean(axis=0)
     d_person = np.linalg.norm(out - person, axis=1)
     d_leg = np.linalg.norm(out[:, None, :] - legs[None, :, :], axis=2).min(axis=1)
     hit = (d_person <= rule.person_hit_m) | (d_leg <= rule.leg_hit_m)
     far = (d_person > rule.false_alarm_m) & (d_leg > rule.false_alarm_m)
+    return hit, far
+
+
+def frame_outcome(outputs_m: np.ndarray, legs_m: np.ndarray, rule: LabelRule = LabelRule()
+                  ) -> tuple[bool, int]:
+    """(hit, false alarms) of one labelled frame: `outputs_m` (K, 2) dynamic outputs, `legs_m`
+    (L >= 1, 2) labelled legs, both metres in one frame."""
+    hit, far = output_classes(outputs_m, legs_m, rule)
     return bool(hit.any()), int(far.sum())
 
 

@@ -51,7 +51,7 @@ from services.types import Detection
 from sim.scoring import TruthFrame
 
 __all__ = ["DECIMALS", "TRACK_L2", "EvidenceFit", "FitSample", "TrackFit", "candidate_rows",
-           "fit_evidence", "fit_track_model", "track_rows"]
+           "fit_evidence", "fit_table", "fit_track_model", "track_rows", "vote_row"]
 
 DECIMALS = 2
 """Places the fitted log-likelihood ratios are rounded to."""
@@ -91,27 +91,35 @@ def _truth_dynamic(frame: TruthFrame, center: np.ndarray, gate_px: float) -> boo
     return best is not None and best_d <= gate_px and best.dynamic
 
 
+def vote_row(members: Mapping[str, Detection], answered: Sequence[str], methods: Sequence[str],
+             config: FusionConfig, rotating: bool) -> np.ndarray:
+    """One candidate's row of the design matrix, (2M,): per method of `methods`, its dynamic
+    and its static vote, as fusion counts them (a dynamic-only method of `answered` that is
+    silent votes static; a rotation-sensitive method's vote scaled while `rotating`)."""
+    index = {m: i for i, m in enumerate(methods)}
+    x = np.zeros(2 * len(methods))
+    votes = {m: d.label for m, d in members.items()}
+    for m in answered:
+        if m not in votes and m in config.dynamic_only:
+            votes[m] = "static"
+    for m, label in votes.items():
+        scale = (config.rotation_weight_factor
+                 if rotating and m in config.rotation_sensitive else 1.0)
+        x[2 * index[m] + (0 if label == "dynamic" else 1)] = scale
+    return x
+
+
 def candidate_rows(samples: Sequence[FitSample], methods: Sequence[str],
                    config: FusionConfig) -> tuple[np.ndarray, np.ndarray]:
-    """(N, 2M) design matrix (per method: dynamic vote, static vote, scaled while turning)
-    and (N,) truth (1 = dynamic) of every fused candidate of `samples`."""
-    index = {m: i for i, m in enumerate(methods)}
+    """(N, 2M) design matrix (:func:`vote_row`) and (N,) truth (1 = dynamic) of every fused
+    candidate of `samples`."""
     rows: list[np.ndarray] = []
     truth: list[float] = []
     for s in samples:
         rotating = abs(s.omega_rad) > config.rotation_threshold_rad
         answered = sorted(s.reports)
         for center, members in associate(s.reports, config.association_gate_px):
-            x = np.zeros(2 * len(methods))
-            votes = {m: d.label for m, d in members.items()}
-            for m in answered:
-                if m not in votes and m in config.dynamic_only:
-                    votes[m] = "static"
-            for m, label in votes.items():
-                scale = (config.rotation_weight_factor
-                         if rotating and m in config.rotation_sensitive else 1.0)
-                x[2 * index[m] + (0 if label == "dynamic" else 1)] = scale
-            rows.append(x)
+            rows.append(vote_row(members, answered, methods, config, rotating))
             truth.append(1.0 if _truth_dynamic(s.frame, center, config.association_gate_px)
                          else 0.0)
     width = 2 * len(methods)
@@ -135,13 +143,19 @@ def fit_evidence(samples: Sequence[FitSample], methods: Sequence[str],
     """The maximum-likelihood table for `methods` on `samples` (see the module docstring)."""
     cfg = config or FusionConfig()
     X, y = candidate_rows(samples, methods, cfg)
+    return fit_table(X, y, methods, cfg, l2)
+
+
+def fit_table(X: np.ndarray, y: np.ndarray, methods: Sequence[str], config: FusionConfig,
+              l2: float = 1e-4) -> EvidenceFit:
+    """The rounded maximum-likelihood table on rows `X` (:func:`vote_row`) with truth `y`."""
     if len(y) == 0 or y.min() == y.max():
         raise ValueError(f"fit: need candidates of both labels, got {len(y)} candidates of "
                          f"which {int(y.sum())} dynamic")
     bounds: list[tuple[float | None, float | None]] = [(None, None)]
     for m in methods:
         bounds.append((0.0, None))
-        bounds.append((0.0, 0.0) if m in cfg.dynamic_only else (None, 0.0))
+        bounds.append((0.0, 0.0) if m in config.dynamic_only else (None, 0.0))
     theta0 = np.zeros(1 + X.shape[1])
     result = minimize(_loss, theta0, args=(X, y, l2), jac=True, method="L-BFGS-B",
                       bounds=bounds, options={"maxiter": 10_000, "gtol": 1e-10,
