@@ -20,6 +20,8 @@ instead).
 
 from __future__ import annotations
 
+import contextlib
+import io
 import re
 import threading
 import time
@@ -30,6 +32,7 @@ from typing import Any
 import pytest
 import zenoh
 
+from deploy import cli
 from protocol import keys
 from services.inbox import MAX_LAG_S
 from tests.transport.helpers import endpoint, output, process, wait_until
@@ -122,6 +125,8 @@ class Run:
     log: str
     returncode: int
     polls: list[Poll]
+    status_text: str = ""
+    """What ``dynobs status`` printed once, STATUS_AT_S into the run."""
 
     def table(self, header: str) -> list[list[str]]:
         """The rows of the printed end table whose header matches `header` (a regex), each
@@ -158,6 +163,7 @@ def run_polled(scenario: Path, port: int, pace: str = "--realtime") -> Run:
     """``dynobs run --realtime`` (or `pace`) of `scenario`, its status polled once a second."""
     lines: list[str] = []
     polls: list[Poll] = []
+    status_text = ""
     with process(["-m", "deploy", "run", str(scenario), pace, "--no-score",
                   "--listen", endpoint(port), "--wait-for", "probe",
                   "--start-timeout-s", "90"]) as proc:
@@ -181,6 +187,8 @@ def run_polled(scenario: Path, port: int, pace: str = "--realtime") -> Run:
                     rss = {n: kb for n, st in by_service.items()
                            if (kb := _rss_kb(int(st.get("pid", 0)))) is not None}
                     polls.append(Poll(time.monotonic() - first, by_service, rss))
+                    if not status_text and polls[-1].at_s >= STATUS_AT_S:
+                        status_text = _status_command(port)
                 time.sleep(1.0)
             token.undeclare()
         finally:
@@ -189,7 +197,19 @@ def run_polled(scenario: Path, port: int, pace: str = "--realtime") -> Run:
             output(proc, 0.1)  # kills it: the run did not end in time
         proc.wait(timeout=30)
         reader.join(timeout=10)
-    return Run("".join(lines), proc.returncode, polls)
+    return Run("".join(lines), proc.returncode, polls, status_text)
+
+
+STATUS_AT_S = 6.0
+"""When (s after the first sample) run_polled asks ``dynobs status`` once."""
+
+
+def _status_command(port: int) -> str:
+    """``dynobs status``'s output (run in this process, as a user would from a shell)."""
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        assert cli.main(["status", "--connect", endpoint(port)]) == 0
+    return out.getvalue()
 
 
 def latest(run: Run, service: str) -> dict[str, Any]:
@@ -280,6 +300,12 @@ def test_a_360_beam_laser_at_50_hz_shows_its_overload_in_status(tmp_path: Path) 
     assert re.search(r"(?m)^\[.*\| cba[12] \d+ (q\d+ )?drop \d+ \d+/\d+ms", run.log), run.log
     overload = {row[0]: row for row in run.table(OVERLOAD_HEADER)}
     assert any("behind" in overload[m][3] for m in behind), run.log
+    # And `dynobs status`, asked during the run: each classifier's queue, drops and latency.
+    for method in CLASSIFIERS:
+        assert re.search(rf"(?m)^{method}: .*\n  inbox \d+ \(peak \d+, .*\)  dropped .*"
+                         r"  latency p50 \d+ ms p99 \d+ ms", run.status_text), run.status_text
+    assert re.search(r"(?m)^cba[12]: .*\n  inbox .*  dropped behind [1-9]", run.status_text) or (
+        not {"cba1", "cba2"} & set(behind)), run.status_text
     assert_latency_bounded(run)
     assert_every_scan_accounted_for(run, samples)
 
