@@ -16,6 +16,7 @@ import itertools
 import json
 import sys
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -27,19 +28,27 @@ COUNTS = (5, 10)
 def sweep(raw: Path, labels_path: Path, methods: Sequence[str], start: int = 0,
           stop: int | None = None) -> list[dict[str, Any]]:
     """One row per (rule, background on/off, min_fraction, min_count), duplicate suppression
-    off as on bag runs; then one row per rule with the background model's defaults and
-    suppression on (``suppress_duplicates``, docs/decisions/fusion-track-rule.md)."""
+    off; then one row per rule with the background model's defaults and suppression on
+    (``suppress_duplicates``, docs/decisions/fusion-track-rule.md: bag runs of a parked
+    scanner). Every row with the evidence table bag runs use (:mod:`deploy.bag_fusion`)."""
     from deploy.bag_eval import BagRun, load_labels, run_inprocess, score_run
+    from deploy.bag_fusion import fusion_settings
     from deploy.results import FUSED
     from services.background import BackgroundConfig
     from services.bag.source import BagConfig, load_bag
     from services.classifiers import registry
     from services.convert import track_to_detection
     from services.fusion.core import Fusion, FusionConfig
+    from services.params import override
 
     playback = load_bag(BagConfig(path=raw, start=start, stop=stop))
     labels, _ = load_labels(labels_path, playback)
     base = run_inprocess(playback, [registry.create(m) for m in methods])
+    # The table bag runs use (for a parked scanner the one fitted on positive_1,
+    # docs/decisions/bag-evidence-table.md); the swept settings replace the rest.
+    parked = {k: v for k, v in fusion_settings(playback).items()
+              if k in ("evidence", "evidence_bias")}
+    table = override(FusionConfig(), parked)
     rows = []
     default = BackgroundConfig()
     settings: list[tuple[str, float | None, int | None, bool]] = [
@@ -49,8 +58,8 @@ def sweep(raw: Path, labels_path: Path, methods: Sequence[str], start: int = 0,
     for rule, fraction, count, suppress in settings:
         background = (BackgroundConfig() if fraction is None else BackgroundConfig(
             enabled=True, min_fraction=fraction, min_count=int(count or 0)))
-        fusion = Fusion(FusionConfig(vote_rule=rule, background=background,  # type: ignore[arg-type]
-                                     suppress_duplicates=suppress))
+        fusion = Fusion(replace(table, vote_rule=rule, background=background,  # type: ignore[arg-type]
+                                suppress_duplicates=suppress))
         fused = []
         for seq, bag_scan in enumerate(playback.scans):
             tracks = fusion.update({m: base.detections[m][seq] for m in base.methods},
