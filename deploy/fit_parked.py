@@ -3,13 +3,13 @@ the labelled scans of positive_1 only (issue #11), into the file bag runs load.
 
 The shipped table (``services/fusion/evidence.toml``) is fitted on simulated dev scenes: a
 sonar ring on a moving robot. On a parked laser the methods err differently (STA reads
-every beam, no self-motion disturbs it; CBA's clusters split a person's legs), and that table
-left fused at recall 0.68 on positive_1. This command fits the same naive-Bayes table
+every beam, and no self-motion disturbs a beam's history), and that table left fused at
+recall 0.68 on positive_1. This command fits the same naive-Bayes table
 (:func:`services.fusion.fit.fit_table`, the evidence rule's model) on real scans instead:
 
 1. every classifier runs once over the recording in process (:func:`deploy.bag_eval.run_inprocess`,
-   no fusion), and its reports are written to ``--reports`` (a gzipped JSON of the seqs'
-   poses and each method's (x, y, label) per scan);
+   no fusion), and its reports are written to ``--reports`` (a gzipped JSON of every scan's
+   pose and of each method's (x, y, label) on the labelled scans);
 2. fusion's candidates are built from those reports as fusion builds them
    (:func:`services.fusion.core.associate`, :func:`services.fusion.fit.vote_row`); a candidate
    the causal background model marks (fusion votes those static whatever the table says,
@@ -39,6 +39,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from deploy.fit_data import FIT_METHODS
+
 if TYPE_CHECKING:
     from deploy.bag_eval import BagRun
     from services.bag.source import BagPlayback
@@ -49,10 +51,6 @@ REPORTS_FILE = REPO / "docs" / "eval" / "bags" / "positive_1_reports.json.gz"
 """The shipped reports of every classifier on positive_1 (step 1), refitted by the test."""
 HELD_OUT = ("positive_2",)
 """Recordings only reported (their stems): the fit refuses them."""
-FIT_METHODS = ("sta", "mba", "cba1", "cba2", "kf")
-"""The methods a bag eval runs by default (``services.classifiers.registry`` order)."""
-
-
 PLACES_PX = 3
 """Decimals of the reports' coordinates in the file (a thousandth of a px, 0.05 mm at 20 px/m:
 far below any gate, so the candidates are the same; the fit reads the file's values)."""
