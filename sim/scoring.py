@@ -72,7 +72,6 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 Label = Literal["dynamic", "static"]
 Point2 = tuple[float, float]
@@ -335,6 +334,10 @@ def assign_dynamic(
     feasible = ~np.isnan(distance)
     if not feasible.any():
         return {}
+    # Imported here: scipy.optimize costs every process that imports this module (each
+    # service does, through services.convert) about 40 MB and 0.7 s; only scoring needs it.
+    from scipy.optimize import linear_sum_assignment
+
     pairs = min(len(indices), len(movers))
     infeasible_cost = match_radius_px * (pairs + 1) + 1.0
     rows, cols = linear_sum_assignment(np.where(feasible, distance, infeasible_cost))

@@ -1,5 +1,7 @@
 """torch is for training only (issue #13): no service and no command but ``dynobs train``
-imports it. Each check runs in a fresh interpreter, so nothing another test imported counts."""
+imports it. Nor does a service module import scipy.optimize (the scoring's assignment and
+the fits use it: about 40 MB and 0.7 s in every process that imports it). Each check runs in a
+fresh interpreter, so nothing another test imported counts."""
 
 from __future__ import annotations
 
@@ -32,7 +34,8 @@ _fresh = _CHECKS.result
 
 
 def _node_code(module: str) -> str:
-    return f"import sys, {module}\nassert 'torch' not in sys.modules, 'torch'"
+    return (f"import sys, {module}\nassert 'torch' not in sys.modules, 'torch'\n"
+            "assert 'scipy.optimize' not in sys.modules, 'scipy.optimize'")
 
 
 REGISTRY_CODE = (
