@@ -116,6 +116,9 @@ _COMMON: dict[str, Any] = {
     "transport/link/rx/max_message_size": RX_MAX_MESSAGE_BYTES,
     # Stamps on every sample let `dynobs echo` and the benchmarks read the send time.
     "timestamping/enabled": True,
+    # No shared-memory pools: a receiver would map each sender's 16 MiB pool, and its pages
+    # would count in the receiver's memory (docs/decisions/no-zenoh-shared-memory.md).
+    "transport/shared_memory/enabled": False,
 }
 
 PROFILES: dict[str, dict[str, Any]] = {

@@ -5,7 +5,7 @@
 loopback). A client publishes the probe's hostile payloads (tests/protocol/hostile.py) while
 data flows, and shows for each: every scan published from 1 s after it on has its fused
 tracks, the rejection is counted in ``status`` with its reason, and every service's own RSS
-(VmRSS less Zenoh's shared-memory pages) stays within 20 % of its baseline.
+(VmRSS) stays within 20 % of its baseline.
 Ports 28100-28109 are this file's.
 """
 
@@ -50,9 +50,6 @@ from transport.session import alive_services, query_json
 FIG18 = REPO / "sim/scenarios/paper/fig18.toml"
 FIG27 = REPO / "sim/scenarios/paper/fig27.toml"
 RSS_SLACK = 0.20
-ZENOH_SHM_POOL_KIB = 16 * 1024
-"""Zenoh 1.10's shared-memory pool per process (transport/shared_memory/transport_optimization/
-pool_size, its default; measured: one 16 MiB /dev/shm/*.zenoh segment)."""
 
 
 def _scenario(tmp_path: Path, source: Path, samples: int) -> Path:
@@ -148,16 +145,6 @@ def _rss(statuses: dict[str, dict[str, Any]]) -> dict[str, int]:
     return {name: _rss_kib(st["pid"]) for name, st in statuses.items()}
 
 
-def _rss_split(statuses: dict[str, dict[str, Any]]) -> dict[str, tuple[int, int]]:
-    """Per service, (private, shared) resident KiB: VmRSS less RssShmem, and RssShmem (the
-    pages of Zenoh's shared-memory segments it has touched, its own and its senders')."""
-    split = {}
-    for name, st in statuses.items():
-        shared = _status_kib(st["pid"], "RssShmem")
-        split[name] = (_rss_kib(st["pid"]) - shared, shared)
-    return split
-
-
 def _hit(s: Any, payloads: list[tuple[str, bytes]], scans: _Seqs, fused: _Seqs) -> None:
     hit_at = time.monotonic()
     for key, payload in payloads:
@@ -184,9 +171,9 @@ def test_hostile_messages_are_refused_before_work_and_fused_output_keeps_the_sca
     with probed_run(tmp_path, port) as run:
         s, scans, fused = run.session, run.scans, run.fused
         before = _statuses(s)
-        baseline = _rss_split(before)
+        baseline = _rss(before)
         probes: list[tuple[str, bytes]] = [
-            # First, on a clean link (module doc of the asserts below)
+            # First, on a clean link (see the assert on its count below)
             (keys.features(), hostile.many_element_features(seq=scans.last + 2)),
             # 16 MB: over Zenoh's receive cap (RX_MAX_MESSAGE_BYTES), dropped by the router
             (keys.features(), hostile.big_features(seq=scans.last + 2)),
@@ -204,10 +191,10 @@ def test_hostile_messages_are_refused_before_work_and_fused_output_keeps_the_sca
             _hit(s, [(key, payload)], scans, fused)
         big = probes[1:7]  # again: the receivers' memory reaches a plateau and stays
         _hit(s, big, scans, fused)
-        rss1 = _rss_split(_statuses(s))
+        rss1 = _rss(_statuses(s))
         _hit(s, big, scans, fused)
         after = _statuses(s)
-        rss2 = _rss_split(after)
+        rss2 = _rss(after)
         capsys.readouterr()
         assert cli.main(["status", "--connect", endpoint(port)]) == 0
         text = capsys.readouterr().out
@@ -217,18 +204,17 @@ def test_hostile_messages_are_refused_before_work_and_fused_output_keeps_the_sca
     # (deploy/recorder.py), so its memory grows with the run, probes or not.
     names = [name for name in baseline if name != "recorder"]
     rows = {n: tuple(r[n] for r in (baseline, rss1, rss2)) for n in names}
-    print("RSS KiB (private, shared) (baseline, after 2 rounds, after 3 rounds):", rows)
-    print("private over 20 %:", {n: round(r[2][0] / r[0][0] - 1, 3) for n, r in rows.items()
-                                 if r[2][0] > r[0][0] * (1 + RSS_SLACK)})
+    print("RSS KiB (baseline, after 2 rounds, after 3 rounds):", rows)
+    print("over 20 %:", {n: round(r[2] / r[0] - 1, 3) for n, r in rows.items()
+                         if r[2] > r[0] * (1 + RSS_SLACK)})
     for name, (base, _, third) in rows.items():
-        # The issue's 20 %, on the service's own memory: with glibc's thresholds fixed
-        # (services/memory.py) freed payload buffers go back to the system
-        # (docs/decisions/malloc-thresholds.md). Zenoh's shared-memory segments are not the
-        # service's: each sending process on the host has one pool of ZENOH_SHM_POOL_KIB
-        # that a receiver maps, and its pages count in VmRSS once a large message touched
-        # them. They are bounded by that pool per process of the run (and the probe's).
-        assert third[0] <= base[0] * (1 + RSS_SLACK), (name, rows)
-        assert third[1] <= ZENOH_SHM_POOL_KIB * (len(after) + 1), (name, rows)
+        # The issue's 20 %, on the whole resident memory (VmRSS): with glibc's thresholds
+        # fixed (services/memory.py) freed payload buffers go back to the system
+        # (docs/decisions/malloc-thresholds.md), and with Zenoh's shared memory off
+        # (transport/config.py) no sender's pool is mapped into a receiver
+        # (docs/decisions/no-zenoh-shared-memory.md).
+        assert third <= base * (1 + RSS_SLACK), (name, rows)
+        assert _status_kib(after[name]["pid"], "RssShmem") == 0, name
     by = {name: {key: c["rejected_by"] for key, c in st["keys"].items()}
           for name, st in after.items()}
     # The three 7.8 MB payloads of each key are refused by their budget. The three 16 MB ones
