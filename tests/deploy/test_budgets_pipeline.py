@@ -195,6 +195,7 @@ def test_hostile_messages_are_refused_before_work_and_fused_output_keeps_the_sca
         _hit(s, big, scans, fused)
         after = _statuses(s)
         rss2 = _rss(after)
+        shared = {name: _status_kib(st["pid"], "RssShmem") for name, st in after.items()}
         capsys.readouterr()
         assert cli.main(["status", "--connect", endpoint(port)]) == 0
         text = capsys.readouterr().out
@@ -214,7 +215,7 @@ def test_hostile_messages_are_refused_before_work_and_fused_output_keeps_the_sca
         # (transport/config.py) no sender's pool is mapped into a receiver
         # (docs/decisions/no-zenoh-shared-memory.md).
         assert third <= base * (1 + RSS_SLACK), (name, rows)
-        assert _status_kib(after[name]["pid"], "RssShmem") == 0, name
+        assert shared[name] == 0, (name, shared)
     by = {name: {key: c["rejected_by"] for key, c in st["keys"].items()}
           for name, st in after.items()}
     # The three 7.8 MB payloads of each key are refused by their budget. The three 16 MB ones
