@@ -4,8 +4,8 @@
 ``dynobs run`` in real time (real service processes, the launcher's Zenoh router on
 loopback). A client publishes the probe's hostile payloads (tests/protocol/hostile.py) while
 data flows, and shows for each: every scan published from 1 s after it on has its fused
-tracks, the rejection is counted in ``status`` with its reason, and every service's own RSS
-(VmRSS) stays within 20 % of its baseline.
+tracks, the rejection is counted in ``status`` with its reason, and every service's resident
+memory (VmRSS) stays within 20 % of its baseline.
 Ports 28100-28109 are this file's.
 """
 
