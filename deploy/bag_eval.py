@@ -144,6 +144,14 @@ def run_from_recording(path: Path, playback: BagPlayback) -> BagRun:
                   {m: () for m in names})
 
 
+def in_scanner_m(xy_px: np.ndarray, pose: PoseEstimate, px_per_m: float) -> np.ndarray:
+    """(K, 2) world px -> metres in the scanner's frame at `pose` (the label rule's frame)."""
+    c, s = math.cos(pose.theta_rad), math.sin(pose.theta_rad)
+    dx, dy = xy_px[:, 0] - pose.x, xy_px[:, 1] - pose.y
+    out: np.ndarray = np.column_stack([c * dx + s * dy, -s * dx + c * dy]) / px_per_m
+    return out
+
+
 def dynamic_outputs_m(run: BagRun, method: str, px_per_m: float) -> dict[int, np.ndarray]:
     """Seq -> (K, 2) the method's dynamic outputs in metres, in the scanner's frame at that
     scan (world px through the scan's pose)."""
@@ -153,10 +161,7 @@ def dynamic_outputs_m(run: BagRun, method: str, px_per_m: float) -> dict[int, np
                       dtype=np.float64).reshape(-1, 2)
         if xy.shape[0] == 0:
             continue
-        p = run.poses[seq]
-        c, s = math.cos(p.theta_rad), math.sin(p.theta_rad)
-        dx, dy = xy[:, 0] - p.x, xy[:, 1] - p.y
-        out[seq] = np.column_stack([c * dx + s * dy, -s * dx + c * dy]) / px_per_m
+        out[seq] = in_scanner_m(xy, run.poses[seq], px_per_m)
     return out
 
 

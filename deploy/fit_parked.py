@@ -32,7 +32,6 @@ from __future__ import annotations
 import argparse
 import gzip
 import json
-import math
 import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -117,14 +116,19 @@ def parked_rows(log: ReportLog, playback: BagPlayback, labels: Mapping[int, Any]
     """Steps 2 and 3: the (N, 2M) design matrix and (N,) truth of the labelled candidates."""
     import numpy as np
 
-    from services.background import BackgroundConfig, BackgroundModel
+    from deploy.bag_eval import in_scanner_m
+    from deploy.bag_fusion import fusion_settings
+    from services.background import BackgroundModel
     from services.fusion.core import FusionConfig, associate
     from services.fusion.fit import vote_row
+    from services.params import override
     from services.types import Detection, PoseEstimate
     from sim.label_scoring import LabelRule, output_classes
 
-    config = FusionConfig()
-    background = BackgroundModel(BackgroundConfig(enabled=True))  # bag runs' (bag_fusion)
+    # Bag runs' fusion settings (its background model, gate and vote conventions); the table
+    # being fitted plays no part in the rows.
+    config = override(FusionConfig(), fusion_settings(playback))
+    background = BackgroundModel(config.background)
     rule = LabelRule()
     rows: list[Any] = []
     truth: list[float] = []
@@ -141,10 +145,8 @@ def parked_rows(log: ReportLog, playback: BagPlayback, labels: Mapping[int, Any]
             continue
         centers = np.array([c for c, _ in candidates])
         on_background = background.on_background(centers, pose)
-        c, s = math.cos(theta), math.sin(theta)
-        dx, dy = centers[:, 0] - x, centers[:, 1] - y
-        in_laser_m = np.column_stack([c * dx + s * dy, -s * dx + c * dy]) / playback.px_per_m
-        hit, far = output_classes(in_laser_m, labels[seq], rule)
+        hit, far = output_classes(in_scanner_m(centers, pose, playback.px_per_m),
+                                  labels[seq], rule)
         rotating = abs(omega) > config.rotation_threshold_rad
         for (_, members), bg, is_hit, is_far in zip(candidates, on_background, hit, far,
                                                     strict=True):
