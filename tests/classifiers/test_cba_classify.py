@@ -254,6 +254,44 @@ def test_a_far_wall_is_one_component_per_sample_with_the_range_scaled_link(
     assert len(np.unique(fixed)) == len(rows)
 
 
+@pytest.mark.parametrize("seed", range(20))
+def test_the_large_window_components_equal_a_graph_search(seed: int) -> None:
+    # Above 64 vectors with a sensor origin, the components are the runs of (t, beam) order
+    # between unlinked neighbours. A graph search over the same links (scipy's
+    # connected_components, as this path was before) must give the same labels, numbered
+    # alike: windows of 65-400 echoes with gaps in the beams, shuffled rows.
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    rng = np.random.default_rng(seed)
+    n_beams = int(rng.integers(20, 120))
+    rows = []
+    for t in range(int(rng.integers(1, 6))):
+        for b in np.flatnonzero(rng.random(n_beams) < 0.8):
+            r = 40.0 + 30.0 * np.sin(b / 7.0) + rng.normal(0.0, 3.0)
+            a = np.deg2rad(0.36 * b)
+            rows.append([r * np.cos(a), r * np.sin(a), float(t), float(b)])
+    pts = np.array(rows)[rng.permutation(len(rows))]
+    if len(pts) <= 64:
+        pts = np.concatenate([pts, pts[: 65 - len(pts)] + [0.0, 0.0, 9.0, 0.0]])
+    xy, t, beams = pts[:, :2], pts[:, 2], pts[:, 3]
+    cfg = ClassifyConfig()
+    origin = np.zeros(2)
+    comp = sample_components(xy, t, beams, cfg.decouple_link_px, origin, cfg.decouple_link_rad)
+
+    order = np.lexsort((beams, t))
+    i, j = order[:-1], order[1:]
+    rng_px = np.hypot(xy[:, 0], xy[:, 1])
+    reach = np.maximum(cfg.decouple_link_px, cfg.decouple_link_rad * 0.5 * (rng_px[i] + rng_px[j]))
+    keep = (np.sum((xy[i] - xy[j]) ** 2, axis=1) <= reach * reach) & (t[i] == t[j]) & (
+        np.abs(beams[i] - beams[j]) <= 1)
+    n = len(pts)
+    graph = csr_matrix((np.ones(int(keep.sum())), (i[keep], j[keep])), shape=(n, n))
+    _, expected = connected_components(graph, directed=False)
+    assert 1 < len(np.unique(comp)) < n
+    np.testing.assert_array_equal(comp, expected)
+
+
 def test_two_near_objects_on_neighbouring_beams_stay_apart() -> None:
     # The same 15 deg beam step at 40 px: neighbouring echoes ~10 px apart on one surface;
     # two echoes 19 px apart there are two objects (Fig. 24), however the link scales.

@@ -273,26 +273,43 @@ def sample_components(
                 r = root[r]
             small[v] = comp_of.setdefault(r, len(comp_of))
         return small
-    else:
-        if rng is None:
-            pairs = kd_tree(xy).query_pairs(link_px, output_type="ndarray")
-            i, j = pairs[:, 0], pairs[:, 1]
-            keep = np.ones(len(i), dtype=bool)
-        else:
-            # Neighbouring beams of one sample: candidates are consecutive in (t, beam) order.
-            order = np.lexsort((beams, t))
-            i, j = order[:-1], order[1:]
-            gap = xy[i] - xy[j]
-            reach = np.maximum(link_px, link_rad * 0.5 * (rng[i] + rng[j]))
-            keep = np.einsum("ij,ij->i", gap, gap) <= reach * reach
-        keep &= (t[i] == t[j]) & (np.abs(beams[i] - beams[j]) <= 1)
-        from scipy.sparse import csr_matrix  # only here: the large-window path
-        from scipy.sparse.csgraph import connected_components
+    if rng is not None:
+        return _sorted_runs(xy, t, beams, rng, link_px, link_rad)
+    pairs = kd_tree(xy).query_pairs(link_px, output_type="ndarray")
+    i, j = pairs[:, 0], pairs[:, 1]
+    keep = (t[i] == t[j]) & (np.abs(beams[i] - beams[j]) <= 1)
+    from scipy.sparse import csr_matrix  # only here: the large-window path
+    from scipy.sparse.csgraph import connected_components
 
-        graph = csr_matrix((np.ones(int(keep.sum())), (i[keep], j[keep])), shape=(n, n))
-        _, labels = connected_components(graph, directed=False)
-        out: np.ndarray = labels.astype(np.intp)
-        return out
+    graph = csr_matrix((np.ones(int(keep.sum())), (i[keep], j[keep])), shape=(n, n))
+    _, labels = connected_components(graph, directed=False)
+    out: np.ndarray = labels.astype(np.intp)
+    return out
+
+
+def _sorted_runs(
+    xy: np.ndarray, t: np.ndarray, beams: np.ndarray, rng: np.ndarray, link_px: float,
+    link_rad: float,
+) -> np.ndarray:
+    """:func:`sample_components` with a sensor origin for more than 64 vectors.
+
+    Neighbouring beams of one sample are consecutive in (t, beam) order, so only those
+    consecutive pairs can link, and the components are the runs of that order between
+    two unlinked neighbours: one cumulative sum, no graph. They are numbered in order of
+    their smallest vector, as the small-window path and a graph search number them."""
+    order = np.lexsort((beams, t))
+    i, j = order[:-1], order[1:]
+    gap = xy[i] - xy[j]
+    reach = np.maximum(link_px, link_rad * 0.5 * (rng[i] + rng[j]))
+    keep = np.einsum("ij,ij->i", gap, gap) <= reach * reach
+    keep &= (t[i] == t[j]) & (np.abs(beams[i] - beams[j]) <= 1)
+    run = np.empty(len(order), dtype=np.intp)
+    run[order] = np.concatenate(([0], np.cumsum(~keep)))
+    _, first = np.unique(run, return_index=True)  # each run's smallest vector, by run
+    rank = np.empty(len(first), dtype=np.intp)
+    rank[np.argsort(first, kind="stable")] = np.arange(len(first))
+    out: np.ndarray = rank[run]
+    return out
 
 
 def decouple(
