@@ -10,7 +10,9 @@ import pytest
 
 from services.classifiers.cba import (
     Cba1Classifier,
+    Cba1Config,
     Cba2Classifier,
+    Cba2Config,
     ClassifyConfig,
     cba1_analyse,
     cba2_analyse,
@@ -18,6 +20,7 @@ from services.classifiers.cba import (
     decouple,
     pemd_time,
 )
+from services.classifiers.cba.classifier import cba1_stages, cba2_stages
 from services.classifiers.cba.classify import (
     centroid_motion,
     line_scatter_px,
@@ -58,6 +61,40 @@ def test_fig23_like_scene_is_classified_as_table_ii(analyse, max_reports) -> Non
     assert moving.stats.std_ratio > 0.3
     assert moving.label == "dynamic" and moving.rule == "eigen"
     assert all(0.5 <= r.confidence <= 1.0 for r in reports)
+
+
+@pytest.mark.parametrize("stages", [cba1_stages, cba2_stages])
+def test_a_beam_stride_clusters_only_the_kept_beams_and_names_the_windows_beams(
+    stages: Any,
+) -> None:
+    # A window twice as dense as fig23's: every beam b becomes beams 2b (the same echo) and
+    # 2b + 1 (an echo 0.3 px away). Stride 2 keeps exactly the first, so it must give
+    # fig23's own result, with every beam number doubled back to the dense window's.
+    rows, _ = fig23_like()
+    dense = np.repeat(rows, 2, axis=0)
+    dense[0::2, 3] = 2 * rows[:, 3]
+    dense[1::2, 3] = 2 * rows[:, 3] + 1
+    dense[1::2, 0] += 0.3
+    config = (Cba1Config if stages is cba1_stages else Cba2Config)
+    sparse = stages(rows, POSE)
+    strided = stages(dense, POSE, config(beam_stride=2))
+    assert len(strided.points) == len(rows)
+    np.testing.assert_array_equal(strided.points[:, :3], rows[:, :3])
+    np.testing.assert_array_equal(strided.points[:, 3], 2 * rows[:, 3])
+    assert [r.label for r in strided.reports] == [r.label for r in sparse.reports]
+    assert [r.beams for r in strided.reports] == [
+        tuple(2 * b for b in r.beams) for r in sparse.reports]
+    assert [r.stats.center.tolist() for r in strided.reports] == [
+        r.stats.center.tolist() for r in sparse.reports]
+    # Every beam: the dense window clusters both echoes of each beam.
+    assert len(stages(dense, POSE).points) == len(dense)
+
+
+@pytest.mark.parametrize("bad", [0, -1, 1.5, True])
+def test_a_beam_stride_must_be_a_whole_number_of_beams(bad: Any) -> None:
+    for config in (Cba1Config, Cba2Config):
+        with pytest.raises(ValueError, match="beam_stride"):
+            config(beam_stride=bad)
 
 
 def test_detections_carry_centre_endpoints_and_beams() -> None:

@@ -26,11 +26,20 @@ centres), so a window of more than ``max_points`` finite rows (default 7200: a 1
 laser's five samples; settable, ``--set max_points=N`` or ``[params.cba1]``) is refused with
 :class:`InputOverBudget` before any clustering; the node counts it as ``over_budget`` and
 publishes an empty report for that sample (decision: docs/decisions/message-budgets.md).
+
+Dense lasers (our addition, not the paper's): with ``beam_stride`` k > 1 both cluster only the
+rows of beams 0, k, 2k, ... of the window (after the budget, which counts every row). The
+paper's ring has 24 sonars 15 deg apart; a laser 0.35 deg apart puts 40 times as many echoes
+on an object, and the walk and the shared tail cost at least linearly in them. The kept beams
+are renumbered so the decoupling reads them as neighbours, and the reports name the window's
+own beam numbers. Bag runs set k from the scan's beam spacing
+(``deploy.bag_fusion.classifier_settings``; decision: docs/decisions/cba-laser-beam-stride.md).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
 from typing import ClassVar
 
 import numpy as np
@@ -69,12 +78,16 @@ class Cba1Config:
     """Noise rule, decoupling, CBA-I_CLAS and PEMD, §2.3.2-3, §3.1."""
     max_points: int = MAX_POINTS
     """Budget: the most finite window rows one sample may bring (module doc)."""
+    beam_stride: int = 1
+    """Our addition for dense lasers: cluster only every ``beam_stride``-th beam of the window
+    (module doc). 1, the paper's sonar ring, keeps every beam."""
 
     def __post_init__(self) -> None:
         for name, kind in (("clus", ClusConfig), ("ccm", CcmConfig), ("classify", ClassifyConfig)):
             if not isinstance(getattr(self, name), kind):
                 raise ValueError(f"{name} must be a {kind.__name__}")
         _check_budget(self.max_points)
+        _check_stride(self.beam_stride)
 
 
 @dataclass(frozen=True)
@@ -91,6 +104,9 @@ class Cba2Config:
     """Noise rule, decoupling, CBA-I_CLAS and PEMD, §2.3.2-3, §3.1."""
     max_points: int = MAX_POINTS
     """Budget: the most finite window rows one sample may bring (module doc)."""
+    beam_stride: int = 1
+    """Our addition for dense lasers: cluster only every ``beam_stride``-th beam of the window
+    (module doc). 1, the paper's sonar ring, keeps every beam."""
 
     def __post_init__(self) -> None:
         for name, kind in (
@@ -102,6 +118,12 @@ class Cba2Config:
             if not isinstance(getattr(self, name), kind):
                 raise ValueError(f"{name} must be a {kind.__name__}")
         _check_budget(self.max_points)
+        _check_stride(self.beam_stride)
+
+
+def _check_stride(beam_stride: int) -> None:
+    if isinstance(beam_stride, bool) or not isinstance(beam_stride, int) or beam_stride < 1:
+        raise ValueError(f"beam_stride must be an integer >= 1, got {beam_stride!r}")
 
 
 def _check_budget(max_points: int) -> None:
@@ -122,7 +144,8 @@ class Stages:
     """Every intermediate result of one CBA run on one window (for tests and diagnosis)."""
 
     points: np.ndarray
-    """(N, 4) the finite rows of the window that were clustered; indices below refer to it."""
+    """(N, 4) the finite rows of the window that were clustered (with ``beam_stride`` > 1,
+    those of the kept beams); indices below refer to it."""
     labels: np.ndarray
     """(N,) cluster of every vector straight out of CBA1.CLUS or GK (+ reassignment)."""
     groups: tuple[np.ndarray, ...]
@@ -176,10 +199,14 @@ def cba1_stages(
     """The whole CBA-I chain on a window ``points`` (N, 4) with its intermediate results;
     :class:`InputOverBudget` beyond ``config.max_points`` rows or ``clus.max_clusters``."""
     pts = _within_budget(finite_rows(points), config.max_points, "cba1")
-    if len(pts) == 0:
-        return _empty(pts)
-    res = cba1_clus(pts[:, :2], config.clus)
-    return _shared_tail(pts, res.labels, res.v_th_px, pose, config.ccm, config.classify)
+
+    def run(rows: np.ndarray) -> Stages:
+        if len(rows) == 0:
+            return _empty(rows)
+        res = cba1_clus(rows[:, :2], config.clus)
+        return _shared_tail(rows, res.labels, res.v_th_px, pose, config.ccm, config.classify)
+
+    return _run_thinned(pts, config.beam_stride, run)
 
 
 def cba1_analyse(
@@ -198,20 +225,48 @@ def cba2_labels(xy: np.ndarray, config: Cba2Config = Cba2Config()) -> np.ndarray
     return out
 
 
+def _every_kth_beam(pts: np.ndarray, stride: int) -> np.ndarray:
+    """The rows of beams 0, k, 2k, ... with the beam column renumbered 0, 1, 2, ..., so that
+    the decoupling's neighbouring-beam test (module doc of ``classify``) reads the kept beams
+    as neighbours."""
+    kept = pts[pts[:, 3] % stride == 0]
+    kept[:, 3] //= stride
+    return kept
+
+
+def _beams_restored(stages: Stages, stride: int) -> Stages:
+    """`stages` of a window thinned by :func:`_every_kth_beam` in the window's own beam
+    numbers again (the points' beam column and every report's beams)."""
+    points = stages.points.copy()
+    points[:, 3] *= stride
+    reports = tuple(replace(r, beams=tuple(b * stride for b in r.beams)) for r in stages.reports)
+    return replace(stages, points=points, reports=reports)
+
+
+def _run_thinned(pts: np.ndarray, stride: int, run: Callable[[np.ndarray], Stages]) -> Stages:
+    if stride == 1:
+        return run(pts)
+    return _beams_restored(run(_every_kth_beam(pts, stride)), stride)
+
+
 def cba2_stages(
     points: np.ndarray, pose: PoseEstimate | None, config: Cba2Config = Cba2Config()
 ) -> Stages:
     """The whole CBA-II chain on a window ``points`` (N, 4) with its intermediate results;
     :class:`InputOverBudget` beyond ``config.max_points`` rows."""
     pts = _within_budget(finite_rows(points), config.max_points, "cba2")
-    if len(pts) == 0:
-        return _empty(pts)
-    xy = pts[:, :2]
-    labels = cba2_labels(xy, config)
-    v_ss = np.array(
-        [mean_nn_distance_px(xy[labels == k]) for k in range(int(labels.max()) + 1)]
-    )
-    return _shared_tail(pts, labels, v_ss, pose, config.ccm, config.classify)
+
+    def run(rows: np.ndarray) -> Stages:
+        if len(rows) == 0:
+            return _empty(rows)
+        xy = rows[:, :2]
+        labels = cba2_labels(xy, config)
+        v_ss = np.array(
+            [mean_nn_distance_px(xy[labels == k]) for k in range(int(labels.max()) + 1)]
+        )
+        return _shared_tail(rows, labels, v_ss, pose, config.ccm, config.classify)
+
+    return _run_thinned(pts, config.beam_stride, run)
 
 
 def cba2_analyse(
