@@ -32,11 +32,12 @@ SPEEDS = (0.25, 0.5, 1.0, 2.0)
 
 def compute_section(methods: Sequence[str], path: Path = DATA) -> dict[str, Any]:
     from deploy.bag_eval import make_fusion, run_inprocess
+    from deploy.bag_fusion import make_classifier
     from services.bag.source import BagConfig, load_bag
-    from services.classifiers import registry
 
     playback = load_bag(BagConfig(path=path, start=STRETCH[0], stop=STRETCH[1]))
-    run = run_inprocess(playback, [registry.create(m) for m in methods], make_fusion(playback))
+    run = run_inprocess(playback, [make_classifier(m, playback) for m in methods],
+                        make_fusion(playback))
     out: dict[str, Any] = {"scans": len(playback.scans),
                            "beams": int(playback.scans[0].scan.ranges_px.shape[0])}
     for name, ms in run.compute_ms.items():

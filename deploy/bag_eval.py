@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from deploy.bag_fusion import fusion_settings, make_fusion
+from deploy.bag_fusion import classifier_settings, fusion_settings, make_classifier, make_fusion
 from deploy.results import FUSED, default_order
 from services.background import BackgroundConfig, BackgroundModel
 from services.bag.reader import BagError, read_pose_arrays
@@ -224,10 +224,17 @@ def eval_doc(playback: BagPlayback, labels_path: Path | None, metrics: Mapping[s
         "rule": {"person_hit_m": LabelRule.person_hit_m, "leg_hit_m": LabelRule.leg_hit_m,
                  "false_alarm_m": LabelRule.false_alarm_m, "skip_first": LabelRule.skip_first},
         "fusion": fusion_settings(playback, rule),
+        "classifiers": classifier_settings(playback),
         "sta_laser": sta_reading(),
         "methods": list(metrics),
         "metrics": dict(metrics),
     }
+
+
+def _cba_reading(doc: Mapping[str, Any]) -> str:
+    stride = doc.get("classifiers", {}).get("cba1", {}).get("beam_stride", 1)
+    nth = {2: "second", 3: "third"}.get(stride, f"{stride}th")
+    return f"; cba1 and cba2 read every {nth} beam" if stride > 1 else ""
 
 
 def format_bag_table(doc: Mapping[str, Any], run: BagRun | None = None) -> str:
@@ -240,7 +247,8 @@ def format_bag_table(doc: Mapping[str, Any], run: BagRun | None = None) -> str:
         head += ["frames", "recall", "FA/frame", "precision", "F1"]
     head.append("ms/scan")
     lines = [f"{doc['bag']['bag']}: {doc['bag']['scans']} scans of {doc['bag']['scan_topic']}, "
-             f"odometry {doc['bag']['odometry']}; sta reads the laser as {doc['sta_laser']}",
+             f"odometry {doc['bag']['odometry']}; sta reads the laser as {doc['sta_laser']}"
+             + _cba_reading(doc),
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for method, m in doc["metrics"].items():
         cells = [method, str(m["scans"]), f"{m['dynamic_per_scan']:.3f}"]
@@ -266,18 +274,18 @@ def add_bag_eval_arguments(parser: argparse.ArgumentParser) -> None:
                         help="--bag: leg_tracker-style labels (PoseArrays of legs per scan)")
 
 
-def _classifiers(methods: Sequence[str] | None) -> tuple[list[Classifier], bool]:
-    """The classifiers to run and whether fusion runs: `methods`, or every registered one
-    (as ``dynobs eval``) plus fused; ValueError naming one that cannot be created."""
-    from services.classifiers import registry
-
+def _classifiers(methods: Sequence[str] | None, playback: BagPlayback
+                 ) -> tuple[list[Classifier], bool]:
+    """The classifiers to run (with the bag run's settings) and whether fusion runs:
+    `methods`, or every registered one (as ``dynobs eval``) plus fused; ValueError naming one
+    that cannot be created."""
     names = list(methods) if methods is not None else [*default_order(), FUSED]
     out = []
     for name in names:
         if name == FUSED:
             continue
         try:
-            out.append(registry.create(name))
+            out.append(make_classifier(name, playback))
         except Exception as exc:
             if methods is not None:
                 raise ValueError(f"method {name!r} is not available: {exc}") from exc
@@ -292,7 +300,7 @@ def evaluate_bag(config: BagConfig, labels_path: Path | None, methods: Sequence[
     playback = load_bag(config)
     labels, unmatched = (load_labels(labels_path, playback) if labels_path is not None
                          else (None, 0))
-    classifiers, fused = _classifiers(methods)
+    classifiers, fused = _classifiers(methods, playback)
     if pipeline:
         run = _pipeline(config, playback, [c.name for c in classifiers], fused, rule, listen)
     else:

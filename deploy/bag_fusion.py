@@ -1,13 +1,28 @@
-"""Fusion's settings on bag runs, one place for ``dynobs eval --bag`` (in process) and
-``dynobs run --bag`` (the fusion node's ``[params]``), so both fuse alike (issue #11)."""
+"""The settings of bag runs, one place for ``dynobs eval --bag`` (in process) and ``dynobs
+run --bag`` (the nodes' ``[params]``), so both classify and fuse alike (issue #11): fusion's
+(:func:`fusion_settings`) and the classifiers' (:func:`classifier_settings`)."""
 
 from __future__ import annotations
 
+import math
+from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from services.bag.source import BagPlayback
+    from services.classifiers.base import Classifier
+
+LEG_WIDTH_M = 0.12
+"""A leg's width as the laser sees it, for :data:`CBA_MAX_BEAM_SPACING_DEG`."""
+LEG_RANGE_M = 5.0
+"""The range out to which a leg must meet a beam in every scan: the paper's 100 px sensor
+range at the default 20 px/m."""
+CBA_MAX_BEAM_SPACING_DEG = math.degrees(2.0 * math.atan(LEG_WIDTH_M / 2.0 / LEG_RANGE_M))
+"""The coarsest beam spacing both CBAs read a laser at (1.375 deg): ``beam_stride`` is the
+largest whole number of the scan's beams within it (3 for leg_tracker's 0.35 deg lasers; 1
+for anything coarser than 1.375 deg, such as the paper's 15 deg ring). Strides 1-3 measured
+on positive_1 (docs/decisions/cba-laser-beam-stride.md)."""
 
 DEFAULT_RULE = "evidence"
 """Fusion's vote rule on bag runs (decision: docs/decisions/bag-fusion.md)."""
@@ -48,3 +63,36 @@ def make_fusion(playback: BagPlayback, rule: str | None = None) -> Any:
     from services.params import override
 
     return Fusion(override(FusionConfig(), fusion_settings(playback, rule)))
+
+
+def beam_stride(playback: BagPlayback) -> int:
+    """Both CBAs' ``beam_stride`` for `playback`'s scans (:data:`CBA_MAX_BEAM_SPACING_DEG`)."""
+    import numpy as np
+
+    bearings = np.asarray(playback.scans[0].scan.bearings_rad, dtype=float)
+    if bearings.size < 2:
+        return 1
+    spacing_deg = math.degrees(float(np.median(np.abs(np.diff(bearings)))))
+    if not spacing_deg > 0:
+        return 1
+    return max(1, math.floor(CBA_MAX_BEAM_SPACING_DEG / spacing_deg))
+
+
+def classifier_settings(playback: BagPlayback) -> dict[str, dict[str, Any]]:
+    """Per classifier its config fields (``--set`` names) on a bag run: both CBAs' beam
+    stride (:func:`beam_stride`); every other method runs on its defaults."""
+    stride = beam_stride(playback)
+    return {m: {"beam_stride": stride} for m in ("cba1", "cba2")}
+
+
+def make_classifier(name: str, playback: BagPlayback) -> Classifier:
+    """Classifier `name` configured by :func:`classifier_settings`, through the node's own
+    ``--set`` path (``services.classifiers.node.build_classifier``)."""
+    from services.classifiers import registry
+    from services.params import override
+
+    classifier = registry.create(name)
+    sets: Mapping[str, Any] = classifier_settings(playback).get(name, {})
+    if not sets:
+        return classifier
+    return type(classifier)(config=override(classifier.config, sets))  # type: ignore[attr-defined, call-arg]

@@ -41,7 +41,7 @@ def node_args(config: BagConfig, topic: str) -> tuple[str, ...]:
 
 def bag_graph(graph: Graph, opts: RunOptions, playback: BagPlayback) -> Graph:
     """`graph` with the bag source in the simulator's place (module docstring)."""
-    from deploy.bag_fusion import fusion_settings
+    from deploy.bag_fusion import classifier_settings, fusion_settings
 
     assert opts.bag is not None
     sim = graph.service(SIMULATOR)
@@ -62,7 +62,8 @@ def bag_graph(graph: Graph, opts: RunOptions, playback: BagPlayback) -> Graph:
         else:
             services.append(s)
     g = replace(graph, services=tuple(services))
-    return g.with_params({"fusion": fusion_settings(playback, opts.fusion_rule)})
+    return g.with_params({"fusion": fusion_settings(playback, opts.fusion_rule),
+                          **classifier_settings(playback)})
 
 
 def prepare_bag(opts: RunOptions) -> tuple[None, list[str], Graph] | int:

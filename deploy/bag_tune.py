@@ -32,18 +32,17 @@ def sweep(raw: Path, labels_path: Path, methods: Sequence[str], start: int = 0,
     (``suppress_duplicates``, docs/decisions/fusion-track-rule.md: bag runs of a parked
     scanner). Every row with the evidence table bag runs use (:mod:`deploy.bag_fusion`)."""
     from deploy.bag_eval import BagRun, load_labels, run_inprocess, score_run
-    from deploy.bag_fusion import fusion_settings
+    from deploy.bag_fusion import fusion_settings, make_classifier
     from deploy.results import FUSED
     from services.background import BackgroundConfig
     from services.bag.source import BagConfig, load_bag
-    from services.classifiers import registry
     from services.convert import track_to_detection
     from services.fusion.core import Fusion, FusionConfig
     from services.params import override
 
     playback = load_bag(BagConfig(path=raw, start=start, stop=stop))
     labels, _ = load_labels(labels_path, playback)
-    base = run_inprocess(playback, [registry.create(m) for m in methods])
+    base = run_inprocess(playback, [make_classifier(m, playback) for m in methods])
     # The table bag runs use (for a parked scanner the one fitted on positive_1,
     # docs/decisions/bag-evidence-table.md); the swept settings replace the rest.
     parked = {k: v for k, v in fusion_settings(playback).items()

@@ -106,9 +106,10 @@ def collect(playback: BagPlayback, seqs: Sequence[int],
     """Step 1: every classifier of `methods` over the whole recording, in process; the reports
     of `seqs` kept."""
     from deploy.bag_eval import run_inprocess
-    from services.classifiers import registry
+    from deploy.bag_fusion import make_classifier
 
-    return ReportLog.of(run_inprocess(playback, [registry.create(m) for m in methods]), seqs)
+    return ReportLog.of(
+        run_inprocess(playback, [make_classifier(m, playback) for m in methods]), seqs)
 
 
 def parked_rows(log: ReportLog, playback: BagPlayback, labels: Mapping[int, Any]

@@ -1,6 +1,7 @@
 """``dynobs run --bag`` (issue #11, Done when): every service starts on a recording, exits 0,
 two lockstep runs give identical eval JSON, and the same counts as ``dynobs eval --bag`` in
-process (one set of converters, deploy/bag_eval.py). A slice of positive_1 keeps it short."""
+process (one set of converters, deploy/bag_eval.py; one set of bag settings,
+deploy/bag_fusion.py). A slice of positive_1 keeps it short."""
 
 from __future__ import annotations
 
@@ -15,10 +16,10 @@ from deploy.bag_eval import (
     run_inprocess,
     score_run,
 )
+from deploy.bag_fusion import make_classifier
 from deploy.launcher import execute
 from deploy.run_plan import RunOptions
 from services.bag.source import BagConfig, load_bag
-from services.classifiers import registry
 
 PORT = 7950
 METHODS = ["sta", "mba", "cba1", "cba2", "kf"]
@@ -47,6 +48,7 @@ def test_two_pipeline_runs_give_identical_eval_json_and_the_in_process_counts(
         docs.append(json.dumps(eval_doc(playback, positive_1_labels,
                                         score_run(run, playback, labels), 0, None)))
     assert docs[0] == docs[1]
-    local = run_inprocess(playback, [registry.create(m) for m in METHODS], make_fusion(playback))
+    local = run_inprocess(playback, [make_classifier(m, playback) for m in METHODS],
+                          make_fusion(playback))
     assert json.dumps(eval_doc(playback, positive_1_labels, score_run(local, playback, labels),
                                0, None)) == docs[0]
