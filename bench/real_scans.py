@@ -26,8 +26,9 @@ import numpy as np
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "leg_tracker" / "positive_1.bag"
 STRETCH = (114, 174)
 TARGET_HZ = 15.0
-SPEEDS = (0.25, 0.5, 1.0, 2.0)
-"""Playback speeds tried in turn (the recording is ~7.5 Hz) until one does not keep up."""
+SPEEDS = (0.25, 0.5, 1.0, 2.0, 3.0)
+"""Playback speeds tried in turn (the recording is ~7.5 Hz: 1.9 to 22.5 Hz) until one does
+not keep up."""
 
 
 def compute_section(methods: Sequence[str], path: Path = DATA) -> dict[str, Any]:
