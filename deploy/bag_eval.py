@@ -232,6 +232,8 @@ def eval_doc(playback: BagPlayback, labels_path: Path | None, metrics: Mapping[s
 
 
 def _cba_reading(doc: Mapping[str, Any]) -> str:
+    if not {"cba1", "cba2"} & set(doc.get("methods", ())):
+        return ""
     stride = doc.get("classifiers", {}).get("cba1", {}).get("beam_stride", 1)
     nth = {2: "second", 3: "third"}.get(stride, f"{stride}th")
     return f"; cba1 and cba2 read every {nth} beam" if stride > 1 else ""

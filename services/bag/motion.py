@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
@@ -45,6 +45,7 @@ __all__ = [
     "ScanMatchConfig",
     "ScanMatcher",
     "increments_from_poses",
+    "self_echo_beams",
     "interpolate_poses",
     "scan_points_m",
 ]
@@ -130,13 +131,49 @@ class ScanMatchConfig:
     """... or turned this much."""
     min_points: int = 20
     """Fewer echoes than this: no match, the scanner is taken to keep its last velocity."""
+    self_echo_range_m: float = 1.0
+    """Self echoes (:func:`self_echo_beams`): a beam whose echo stays within this range ..."""
+    self_echo_spread_m: float = 0.02
+    """... and within this interquartile spread over the recording ..."""
+    self_echo_fraction: float = 0.9
+    """... in at least this fraction of its scans sees the robot's own body, not the world."""
 
     def __post_init__(self) -> None:
-        for name in ("downsampling_m", "max_correspondence_m", "keyframe_m", "keyframe_rad"):
+        for name in ("downsampling_m", "max_correspondence_m", "keyframe_m", "keyframe_rad",
+                     "self_echo_range_m", "self_echo_spread_m"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name}: must be > 0, got {getattr(self, name)!r}")
         if self.max_iterations < 1 or self.min_points < 3:
             raise ValueError("max_iterations: must be >= 1; min_points: must be >= 3")
+        if not 0.0 < self.self_echo_fraction <= 1.0:
+            raise ValueError(
+                f"self_echo_fraction: must be in (0, 1], got {self.self_echo_fraction!r}")
+
+
+def self_echo_beams(scans: Sequence[ScanData], px_per_m: float,
+                    config: ScanMatchConfig | None = None) -> np.ndarray:
+    """(B,) which beams see the robot's own body in a recording of a *moving* scanner: their
+    echo is near (``self_echo_range_m``), present in most scans (``self_echo_fraction``) and
+    still (interquartile range ``self_echo_spread_m``) while the world moves past. All False
+    when the scans differ in beam count.
+
+    Registering those echoes pulls every match towards no motion: they lie at the same place
+    in every scan (docs/decisions/bag-scan-matching.md). The thresholds are set from what a
+    body is (a mast, a bumper, a cable within a metre of the laser, still to the centimetre),
+    not measured on any recording's score."""
+    cfg = config or ScanMatchConfig()
+    if not scans or len({s.ranges_px.shape[0] for s in scans}) != 1:
+        return np.zeros(scans[0].ranges_px.shape[0] if scans else 0, dtype=bool)
+    r = np.stack([np.asarray(s.ranges_px, dtype=float) for s in scans]) / px_per_m
+    echo = np.isfinite(r)
+    often = echo.mean(axis=0) >= cfg.self_echo_fraction
+    out = np.zeros(r.shape[1], dtype=bool)
+    if not often.any():
+        return out
+    seen = np.where(echo[:, often], r[:, often], np.nan)
+    q25, q50, q75 = np.nanpercentile(seen, [25, 50, 75], axis=0)
+    out[often] = (q50 <= cfg.self_echo_range_m) & (q75 - q25 <= cfg.self_echo_spread_m)
+    return out
 
 
 def _se2(x: float, y: float, yaw: float) -> np.ndarray:
@@ -152,6 +189,7 @@ class ScanMatcher:
     """The scanner's pose at each scan from the scans alone (an addition for bags without
     odometry): each scan is registered against the last keyframe, starting from the
     constant-velocity guess; the keyframe moves on after ``keyframe_m``/``keyframe_rad``.
+    The beams that see the robot's own body (:func:`self_echo_beams`) are left out.
 
     ``small_gicp`` works in 3-D: the points get z = 0 and the result is read back as x, y,
     yaw. Deterministic (single-threaded).
@@ -161,6 +199,8 @@ class ScanMatcher:
         self.config = config or ScanMatchConfig()
         self.failed = 0
         """Scans that could not be matched (too few points): their motion was extrapolated."""
+        self.self_echoes = 0
+        """Beams left out of every match as the robot's own body (:func:`self_echo_beams`)."""
 
     def poses(self, scans: Sequence[ScanData], px_per_m: float) -> np.ndarray:
         """(N, 3) ``[x m, y m, yaw]`` of each scan in the frame of the first."""
@@ -170,6 +210,10 @@ class ScanMatcher:
         out = np.zeros((len(scans), 3))
         if not scans:
             return out
+        body = self_echo_beams(scans, px_per_m, cfg)
+        self.self_echoes = int(body.sum())
+        if self.self_echoes:
+            scans = [replace(s, ranges_px=np.where(body, np.inf, s.ranges_px)) for s in scans]
         world = np.eye(4)            # T_world_scan of the latest scan
         velocity = np.eye(4)         # T_prev_cur of the latest step
         key_cloud = self._cloud(scans[0], px_per_m)

@@ -159,9 +159,11 @@ def load_bag(config: BagConfig) -> BagPlayback:
         poses = interpolate_poses(tf_table, stamps)
         described = f"tf {config.tf_parent}->{config.tf_child}"
     elif odom == "scan-matching":
-        poses = ScanMatcher(config.scan_matching).poses([s.scan for s in scans], config.px_per_m)
+        matcher = ScanMatcher(config.scan_matching)
+        poses = matcher.poses([s.scan for s in scans], config.px_per_m)
         scans, poses, mount = _face_travel(scans, poses)
-        described = f"scan-matching (travel at {math.degrees(mount):.0f} deg in the laser frame)"
+        described = (f"scan-matching (travel at {math.degrees(mount):.0f} deg in the laser "
+                     f"frame; {matcher.self_echoes} self-echo beams left out)")
     else:
         described = "stationary (no odometry in the bag)" if config.odom == "auto" \
             else "stationary"

@@ -3,11 +3,18 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from services.bag.motion import ScanMatcher, increments_from_poses, interpolate_poses
+from services.bag.motion import (
+    ScanMatchConfig,
+    ScanMatcher,
+    increments_from_poses,
+    interpolate_poses,
+    self_echo_beams,
+)
 from services.types import ScanData
 
 
@@ -64,6 +71,31 @@ def test_scan_matching_recovers_the_motion() -> None:
     truth = [(0.05 * k, 0.01 * k, math.radians(1.0) * k) for k in range(8)]
     poses = ScanMatcher().poses([room_scan(*p) for p in truth], px_per_m=20)
     np.testing.assert_allclose(poses, np.array(truth), atol=0.02)
+
+
+def _with_body(scan: ScanData, beams: slice, range_m: float) -> ScanData:
+    ranges = scan.ranges_px.copy()
+    ranges[beams] = range_m * 20  # the robot's own mast: the same echo in every scan
+    return replace(scan, ranges_px=ranges)
+
+
+def test_scan_matching_leaves_the_robots_own_echoes_out() -> None:
+    # The room of the test above seen past a mast 0.4 m behind-left of the laser (beams
+    # 0-29, the first 15 deg): those echoes move with the scanner. Matched with them, the
+    # travel comes out short (pulled towards no motion); left out, it comes back.
+    truth = np.array([(0.05 * k, 0.0, math.radians(1.5) * k) for k in range(10)])
+    scans = [_with_body(room_scan(*p), slice(0, 30), 0.4) for p in truth]
+    body = self_echo_beams(scans, px_per_m=20)
+    assert np.flatnonzero(body).tolist() == list(range(30))
+    matcher = ScanMatcher()
+    masked = matcher.poses(scans, px_per_m=20)
+    assert matcher.self_echoes == 30
+    np.testing.assert_allclose(masked, truth, atol=0.015)
+    unmasked = ScanMatcher(ScanMatchConfig(self_echo_range_m=0.1)).poses(scans, px_per_m=20)
+    assert unmasked[-1, 0] - truth[-1, 0] < -0.01
+    assert abs(masked[-1, 0] - truth[-1, 0]) < 0.005
+    # Without a mast nothing is within a metre of the laser: no beam is left out.
+    assert not self_echo_beams([room_scan(*p) for p in truth], px_per_m=20).any()
 
 
 def test_travel_direction_of_a_sideways_laser() -> None:
