@@ -45,9 +45,9 @@ __all__ = [
     "ScanMatchConfig",
     "ScanMatcher",
     "increments_from_poses",
-    "self_echo_beams",
     "interpolate_poses",
     "scan_points_m",
+    "self_echo_beams",
 ]
 
 

@@ -213,7 +213,8 @@ def cba1_analyse(
     points: np.ndarray, pose: PoseEstimate | None, config: Cba1Config = Cba1Config()
 ) -> list[ClusterReport]:
     """The whole CBA-I chain on a window ``points`` (N, 4): CLUS, noise, CCM, decoupling,
-    classification. Report indices refer to the finite rows of ``points``."""
+    classification. Report indices refer to the finite rows of ``points`` (with ``beam_stride`` > 1,
+    to those of the kept beams: ``Stages.points``)."""
     return list(cba1_stages(points, pose, config).reports)
 
 
@@ -273,7 +274,8 @@ def cba2_analyse(
     points: np.ndarray, pose: PoseEstimate | None, config: Cba2Config = Cba2Config()
 ) -> list[ClusterReport]:
     """The whole CBA-II chain on a window ``points`` (N, 4): GK, reassignment, noise, CCM,
-    decoupling, classification. Report indices refer to the finite rows of ``points``."""
+    decoupling, classification. Report indices refer to the finite rows of ``points`` (with
+    ``beam_stride`` > 1, to those of the kept beams: ``Stages.points``)."""
     return list(cba2_stages(points, pose, config).reports)
 
 
