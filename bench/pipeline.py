@@ -10,7 +10,7 @@ graph (:mod:`bench.bare`): the same processes, keys and payload sizes
 - ``e2e_p50_ms``/``e2e_p99_ms``: sample t's ``control/cmd_vel`` receive time minus the stamp
   of ``sim/scan`` t (taken as the simulator publishes it), seen by a client in this process
   (same host, so one clock);
-- ``cpu_ms_per_sample`` per process: utime + stime from ``/proc/<pid>/stat`` between two
+- ``cpu_ms_per_sample`` per process: its CPU time (:func:`proc_cpu_s`) between two
   samples of the steady state (after :data:`WARMUP` samples, until :data:`TAIL` before the
   end), divided by the samples in between; ``rss_mb`` per process (``VmRSS`` at the end of
   that window).
