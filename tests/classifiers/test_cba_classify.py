@@ -291,42 +291,52 @@ def test_a_far_wall_is_one_component_per_sample_with_the_range_scaled_link(
     assert len(np.unique(fixed)) == len(rows)
 
 
-@pytest.mark.parametrize("seed", range(20))
-def test_the_large_window_components_equal_a_graph_search(seed: int) -> None:
-    # Above 64 vectors with a sensor origin, the components are the runs of (t, beam) order
-    # between unlinked neighbours. A graph search over the same links (scipy's
-    # connected_components, as this path was before) must give the same labels, numbered
-    # alike: windows of 65-400 echoes with gaps in the beams, shuffled rows.
+@pytest.mark.parametrize("seed", range(24))
+def test_the_components_equal_a_graph_search_over_every_pair(seed: int) -> None:
+    # With a sensor origin the components are the runs of (t, beam) order between unlinked
+    # neighbours. A graph search (scipy's connected_components) over every pair that the
+    # rule links (same sample, same or neighbouring beam, within the range-scaled link) must
+    # give the same labels, numbered alike: windows of 2-400 echoes, one per beam and
+    # sample, with gaps in the beams and the rows shuffled.
     from scipy.sparse import csr_matrix
     from scipy.sparse.csgraph import connected_components
 
     rng = np.random.default_rng(seed)
-    n_beams = int(rng.integers(20, 120))
+    n_beams = int(rng.integers(2, 12)) if seed % 2 else int(rng.integers(20, 120))
     rows = []
     for t in range(int(rng.integers(1, 6))):
         for b in np.flatnonzero(rng.random(n_beams) < 0.8):
             r = 40.0 + 30.0 * np.sin(b / 7.0) + rng.normal(0.0, 3.0)
-            a = np.deg2rad(0.36 * b)
+            a = np.deg2rad((15.0 if seed % 2 else 0.36) * b)
             rows.append([r * np.cos(a), r * np.sin(a), float(t), float(b)])
+    if len(rows) < 2:
+        rows += [[40.0, 0.0, 9.0, 0.0], [40.0, 5.0, 9.0, 1.0]]
     pts = np.array(rows)[rng.permutation(len(rows))]
-    if len(pts) <= 64:
-        pts = np.concatenate([pts, pts[: 65 - len(pts)] + [0.0, 0.0, 9.0, 0.0]])
     xy, t, beams = pts[:, :2], pts[:, 2], pts[:, 3]
     cfg = ClassifyConfig()
-    origin = np.zeros(2)
-    comp = sample_components(xy, t, beams, cfg.decouple_link_px, origin, cfg.decouple_link_rad)
+    comp = sample_components(xy, t, beams, cfg.decouple_link_px, np.zeros(2),
+                             cfg.decouple_link_rad)
 
-    order = np.lexsort((beams, t))
-    i, j = order[:-1], order[1:]
+    n = len(pts)
+    i, j = np.triu_indices(n, 1)
     rng_px = np.hypot(xy[:, 0], xy[:, 1])
     reach = np.maximum(cfg.decouple_link_px, cfg.decouple_link_rad * 0.5 * (rng_px[i] + rng_px[j]))
     keep = (np.sum((xy[i] - xy[j]) ** 2, axis=1) <= reach * reach) & (t[i] == t[j]) & (
         np.abs(beams[i] - beams[j]) <= 1)
-    n = len(pts)
     graph = csr_matrix((np.ones(int(keep.sum())), (i[keep], j[keep])), shape=(n, n))
     _, expected = connected_components(graph, directed=False)
-    assert 1 < len(np.unique(comp)) < n
     np.testing.assert_array_equal(comp, expected)
+
+
+def test_two_echoes_of_one_beam_and_sample_still_link_pairwise() -> None:
+    # Two echoes of beam 0 in one sample (not a window the map builder makes) take the
+    # pairwise path: the near one links with beam 1's echo 8 px away, the far one stays alone.
+    # (Runs of (t, beam) order would put the far one between them and link nothing.)
+    rows = np.array([[40.0, 0.0, 0.0, 0.0], [40.0, 30.0, 0.0, 0.0], [40.0, 8.0, 0.0, 1.0]])
+    cfg = ClassifyConfig()
+    comp = sample_components(rows[:, :2], rows[:, 2], rows[:, 3], cfg.decouple_link_px,
+                             np.zeros(2), cfg.decouple_link_rad)
+    assert comp.tolist() == [0, 1, 0]
 
 
 def test_two_near_objects_on_neighbouring_beams_stay_apart() -> None:

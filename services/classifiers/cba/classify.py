@@ -245,6 +245,8 @@ def sample_components(
     if n < 2:
         return np.zeros(n, dtype=np.intp)
     rng = np.hypot(xy[:, 0] - origin[0], xy[:, 1] - origin[1]) if origin is not None else None
+    if rng is not None and (n > 64 or _one_echo_per_beam(t, beams)):
+        return _sorted_runs(xy, t, beams, rng, link_px, link_rad)
     if n <= 64:
         d = xy[:, None, :] - xy[None, :, :]
         close = np.einsum("ijk,ijk->ij", d, d) <= link_px * link_px
@@ -273,8 +275,6 @@ def sample_components(
                 r = root[r]
             small[v] = comp_of.setdefault(r, len(comp_of))
         return small
-    if rng is not None:
-        return _sorted_runs(xy, t, beams, rng, link_px, link_rad)
     pairs = kd_tree(xy).query_pairs(link_px, output_type="ndarray")
     i, j = pairs[:, 0], pairs[:, 1]
     keep = (t[i] == t[j]) & (np.abs(beams[i] - beams[j]) <= 1)
@@ -287,16 +287,25 @@ def sample_components(
     return out
 
 
+def _one_echo_per_beam(t: np.ndarray, beams: np.ndarray) -> bool:
+    """Whether no two vectors share a sample and a beam (as the map builder's windows are)."""
+    keys = t * (float(np.max(np.abs(beams))) * 2.0 + 3.0) + beams
+    return bool(np.unique(keys).size == keys.size)
+
+
 def _sorted_runs(
     xy: np.ndarray, t: np.ndarray, beams: np.ndarray, rng: np.ndarray, link_px: float,
     link_rad: float,
 ) -> np.ndarray:
-    """:func:`sample_components` with a sensor origin for more than 64 vectors.
+    """:func:`sample_components` with a sensor origin, for more than 64 vectors or any window
+    with one echo per beam and sample.
 
     Neighbouring beams of one sample are consecutive in (t, beam) order, so only those
     consecutive pairs can link, and the components are the runs of that order between
     two unlinked neighbours: one cumulative sum, no graph. They are numbered in order of
-    their smallest vector, as the small-window path and a graph search number them."""
+    their smallest vector, as the pairwise path and a graph search number them. (With one echo
+    per beam and sample, the pairwise path's links are exactly these: its linked pairs lie on
+    neighbouring beams of one sample, so they are neighbours in this order.)"""
     order = np.lexsort((beams, t))
     i, j = order[:-1], order[1:]
     gap = xy[i] - xy[j]
