@@ -3,8 +3,8 @@
 Two figures:
 
 - **compute**: every method's and fusion's per-scan compute (p50, p99 ms) in process
-  (``deploy.bag_eval.run_inprocess``) over a stretch of ``positive_1`` where the person walks
-  (scans 114–174);
+  (``deploy.bag_eval.run_inprocess``, with bag runs' settings: both CBAs at the scan's beam
+  stride) over a stretch of ``positive_1`` where the person walks (scans 114–174);
 - **realtime**: ``dynobs run --bag --realtime`` over the same stretch played at increasing
   speeds (the recording's ~7.5 Hz times ``node.speed``); at each rate, whether every service
   kept up: no message dropped by any node, and every classifier and fusion answered every

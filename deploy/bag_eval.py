@@ -5,10 +5,11 @@ The cores run in one process, per scan exactly what the nodes do over Zenoh (as
 (:mod:`services.bag.source`), ``MapBuilder.update`` from the start pose (0, 0, 0), the feature
 extractor on this scan's window rows, every classifier on its observation
 (:func:`services.convert.observation`), fusion on the reports with this scan and pose (its
-background model, :mod:`services.background`, is on for a stationary scanner). Fusion's
-config is built by :func:`fusion_settings` as ``--set`` items, the same ones the launcher
-passes the fusion node of ``dynobs run --bag``, so ``--pipeline`` (the real processes in
-lockstep, scored from the run's MCAP recording) gives the same counts.
+background model, :mod:`services.background`, is on for a stationary scanner). Fusion's and
+the classifiers' configs are built by :func:`deploy.bag_fusion.fusion_settings` and
+:func:`deploy.bag_fusion.classifier_settings` (both CBAs' beam stride) as ``--set`` items, the
+same ones the launcher passes the nodes of ``dynobs run --bag``, so ``--pipeline`` (the real
+processes in lockstep, scored from the run's MCAP recording) gives the same counts.
 
 Scoring (:mod:`sim.label_scoring`, metres in the scanner's frame at each scan):
 
@@ -22,7 +23,7 @@ Scoring (:mod:`sim.label_scoring`, metres in the scanner's frame at each scan):
 
 The JSON (``--json``) holds no timings, so two runs write identical files; the table adds
 ms per scan. STA's reading of a laser (every beam a sensor, ``services/classifiers/sta/laser.py``)
-is named in the table and the JSON.
+and the CBAs' beam stride are named in the table and the JSON.
 """
 
 from __future__ import annotations
@@ -235,8 +236,12 @@ def _cba_reading(doc: Mapping[str, Any]) -> str:
     if not {"cba1", "cba2"} & set(doc.get("methods", ())):
         return ""
     stride = doc.get("classifiers", {}).get("cba1", {}).get("beam_stride", 1)
-    nth = {2: "second", 3: "third"}.get(stride, f"{stride}th")
-    return f"; cba1 and cba2 read every {nth} beam" if stride > 1 else ""
+    if stride <= 1:
+        return ""
+    words = {2: "second", 3: "third", 4: "fourth", 5: "fifth"}
+    last = {1: "st", 2: "nd", 3: "rd"}
+    suffix = "th" if 10 <= stride % 100 <= 20 else last.get(stride % 10, "th")
+    return f"; cba1 and cba2 read every {words.get(stride, f'{stride}{suffix}')} beam"
 
 
 def format_bag_table(doc: Mapping[str, Any], run: BagRun | None = None) -> str:

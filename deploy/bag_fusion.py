@@ -86,8 +86,9 @@ def classifier_settings(playback: BagPlayback) -> dict[str, dict[str, Any]]:
 
 
 def make_classifier(name: str, playback: BagPlayback) -> Classifier:
-    """Classifier `name` configured by :func:`classifier_settings`, through the node's own
-    ``--set`` path (``services.classifiers.node.build_classifier``)."""
+    """Classifier `name` configured by :func:`classifier_settings`: its default config with
+    those fields overridden by ``services.params.override``, as the node applies ``--set``
+    (``services.classifiers.node.build_classifier``)."""
     from services.classifiers import registry
     from services.params import override
 

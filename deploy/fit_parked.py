@@ -8,8 +8,9 @@ recall 0.68 on positive_1. This command fits the same naive-Bayes table
 (:func:`services.fusion.fit.fit_table`, the evidence rule's model) on real scans instead:
 
 1. every classifier runs once over the recording in process (:func:`deploy.bag_eval.run_inprocess`,
-   no fusion), and its reports are written to ``--reports`` (a gzipped JSON of every scan's
-   pose and of each method's (x, y, label) on the labelled scans);
+   no fusion, with bag runs' classifier settings: :func:`deploy.bag_fusion.make_classifier`),
+   and its reports are written to ``--reports`` (a gzipped JSON of every scan's pose and of
+   each method's (x, y, label) on the labelled scans);
 2. fusion's candidates are built from those reports as fusion builds them
    (:func:`services.fusion.core.associate`, :func:`services.fusion.fit.vote_row`); a candidate
    the causal background model marks (fusion votes those static whatever the table says,

@@ -32,7 +32,8 @@ def test_leg_trackers_lasers_are_read_at_every_third_beam_by_both_cbas(
             assert getattr(made, "config", None) == getattr(default, "config", None)
 
 
-def test_a_coarse_scanner_keeps_every_beam(positive_1: Path) -> None:
+def test_the_stride_is_the_largest_whole_number_of_beams_within_1_375_deg(
+        positive_1: Path) -> None:
     playback = load_bag(BagConfig(path=positive_1, stop=3))
     # The largest stride whose spacing stays within 1.375 deg (a 12 cm leg at 5 m).
     for step_deg, stride in ((15.0, 1), (1.4, 1), (1.0, 1), (0.5, 2), (0.35, 3), (0.25, 5),

@@ -80,7 +80,7 @@ def _with_body(scan: ScanData, beams: slice, range_m: float) -> ScanData:
 
 
 def test_scan_matching_leaves_the_robots_own_echoes_out() -> None:
-    # The room of the test above seen past a mast 0.4 m behind-left of the laser (beams
+    # The room of the test above seen past a mast 0.4 m behind-right of the laser (beams
     # 0-29, the first 15 deg): those echoes move with the scanner. Matched with them, the
     # travel comes out short (pulled towards no motion); left out, it comes back.
     truth = np.array([(0.05 * k, 0.0, math.radians(1.5) * k) for k in range(10)])
@@ -96,6 +96,23 @@ def test_scan_matching_leaves_the_robots_own_echoes_out() -> None:
     assert abs(masked[-1, 0] - truth[-1, 0]) < 0.005
     # Without a mast nothing is within a metre of the laser: no beam is left out.
     assert not self_echo_beams([room_scan(*p) for p in truth], px_per_m=20).any()
+
+
+def test_near_echoes_that_move_or_come_and_go_are_the_world() -> None:
+    truth = [(0.05 * k, 0.0, math.radians(1.5) * k) for k in range(20)]
+    scans = [room_scan(*p) for p in truth]
+    # A near wall the scanner drives towards: 0.6 m closing 2 cm a scan (beams 30-59).
+    near = [_with_body(s, slice(30, 60), 0.6 - 0.02 * k) for k, s in enumerate(scans)]
+    assert not self_echo_beams(near, px_per_m=20).any()
+    # A still echo 0.4 m away in 17 of 20 scans and no echo at all in the other 3 (85 %,
+    # below the 90 % a body needs).
+    flicker = [_with_body(s, slice(30, 60), 0.4 if k % 7 else math.inf)
+               for k, s in enumerate(scans)]
+    assert not self_echo_beams(flicker, px_per_m=20).any()
+    # In 19 of 20 (95 %) it is the robot's own.
+    mostly = [_with_body(s, slice(30, 60), 0.4 if k != 5 else math.inf)
+              for k, s in enumerate(scans)]
+    assert np.flatnonzero(self_echo_beams(mostly, px_per_m=20)).tolist() == list(range(30, 60))
 
 
 def test_travel_direction_of_a_sideways_laser() -> None:

@@ -239,8 +239,14 @@ def sample_components(
 ) -> np.ndarray:
     """Component label of each vector, components formed within each sample separately: two
     vectors of one sample are linked when they come from the same or neighbouring beams *and*
-    are within ``link_px`` of each other or, given the sensor ``origin``, their ranges from it
-    differ by at most ``link_px`` (see module doc). Labels are 0..C-1."""
+    lie within ``link_px`` of each other or, given the sensor ``origin``, within
+    ``max(link_px, link_rad x their mean range from it)`` (see module doc). Labels are 0..C-1,
+    numbered in order of each component's smallest vector.
+
+    With an origin, a window of more than 64 vectors, or any with one echo per beam and
+    sample (all the map builder makes), links only neighbours in (t, beam) order
+    (:func:`_sorted_runs`); a small window with two echoes of one beam in one sample links
+    every such pair."""
     n = len(xy)
     if n < 2:
         return np.zeros(n, dtype=np.intp)
