@@ -90,6 +90,32 @@ def test_a_beam_stride_clusters_only_the_kept_beams_and_names_the_windows_beams(
     assert len(stages(dense, POSE).points) == len(dense)
 
 
+@pytest.mark.parametrize("stages", [cba1_stages, cba2_stages])
+def test_a_beam_stride_bounds_the_kept_rows_by_max_points_and_the_window_by_k_times(
+    stages: Any,
+) -> None:
+    # fig23's window twice as dense (beams 2b and 2b + 1) holds 2n rows, n of them on the
+    # kept beams. With max_points = n: every beam is over budget; stride 2 clusters the n.
+    from services.classifiers.base import InputOverBudget
+
+    rows, _ = fig23_like()
+    dense = np.repeat(rows, 2, axis=0)
+    dense[0::2, 3] = 2 * rows[:, 3]
+    dense[1::2, 3] = 2 * rows[:, 3] + 1
+    n = len(rows)
+    config = Cba1Config if stages is cba1_stages else Cba2Config
+    with pytest.raises(InputOverBudget, match="budget"):
+        stages(dense, POSE, config(max_points=n))
+    assert len(stages(dense, POSE, config(max_points=n, beam_stride=2)).points) == n
+    # The kept rows themselves are held to max_points ...
+    with pytest.raises(InputOverBudget, match="budget"):
+        stages(dense, POSE, config(max_points=n - 1, beam_stride=2))
+    # ... and the node takes a window of up to max_points x k rows before joining it.
+    clf = (Cba1Classifier if stages is cba1_stages else Cba2Classifier)(
+        config(max_points=n, beam_stride=2))
+    assert clf.points_budget() == 2 * n
+
+
 @pytest.mark.parametrize("bad", [0, -1, 1.5, True])
 def test_a_beam_stride_must_be_a_whole_number_of_beams(bad: Any) -> None:
     for config in (Cba1Config, Cba2Config):

@@ -28,7 +28,8 @@ laser's five samples; settable, ``--set max_points=N`` or ``[params.cba1]``) is 
 publishes an empty report for that sample (decision: docs/decisions/message-budgets.md).
 
 Dense lasers (our addition, not the paper's): with ``beam_stride`` k > 1 both cluster only the
-rows of beams 0, k, 2k, ... of the window (after the budget, which counts every row). The
+rows of beams 0, k, 2k, ... of the window. The budget then bounds those kept rows by
+``max_points`` and the whole window by ``max_points`` x k (the node's check before joining). The
 paper's ring has 24 sonars 15 deg apart; a laser 0.35 deg apart puts 40 times as many echoes
 on an object, and the walk and the shared tail cost at least linearly in them. The kept beams
 are renumbered so the decoupling reads them as neighbours, and the reports name the window's
@@ -77,7 +78,8 @@ class Cba1Config:
     classify: ClassifyConfig = field(default_factory=ClassifyConfig)
     """Noise rule, decoupling, CBA-I_CLAS and PEMD, §2.3.2-3, §3.1."""
     max_points: int = MAX_POINTS
-    """Budget: the most finite window rows one sample may bring (module doc)."""
+    """Budget: the most finite window rows one sample may bring, of the kept beams with
+    ``beam_stride`` > 1 (module doc)."""
     beam_stride: int = 1
     """Our addition for dense lasers: cluster only every ``beam_stride``-th beam of the window
     (module doc). 1, the paper's sonar ring, keeps every beam."""
@@ -103,7 +105,8 @@ class Cba2Config:
     classify: ClassifyConfig = field(default_factory=ClassifyConfig)
     """Noise rule, decoupling, CBA-I_CLAS and PEMD, §2.3.2-3, §3.1."""
     max_points: int = MAX_POINTS
-    """Budget: the most finite window rows one sample may bring (module doc)."""
+    """Budget: the most finite window rows one sample may bring, of the kept beams with
+    ``beam_stride`` > 1 (module doc)."""
     beam_stride: int = 1
     """Our addition for dense lasers: cluster only every ``beam_stride``-th beam of the window
     (module doc). 1, the paper's sonar ring, keeps every beam."""
@@ -198,7 +201,8 @@ def cba1_stages(
 ) -> Stages:
     """The whole CBA-I chain on a window ``points`` (N, 4) with its intermediate results;
     :class:`InputOverBudget` beyond ``config.max_points`` rows or ``clus.max_clusters``."""
-    pts = _within_budget(finite_rows(points), config.max_points, "cba1")
+    pts = _within_window_budget(finite_rows(points), config.max_points, config.beam_stride,
+                                "cba1")
 
     def run(rows: np.ndarray) -> Stages:
         if len(rows) == 0:
@@ -206,7 +210,7 @@ def cba1_stages(
         res = cba1_clus(rows[:, :2], config.clus)
         return _shared_tail(rows, res.labels, res.v_th_px, pose, config.ccm, config.classify)
 
-    return _run_thinned(pts, config.beam_stride, run)
+    return _run_thinned(pts, config.beam_stride, config.max_points, "cba1", run)
 
 
 def cba1_analyse(
@@ -244,10 +248,19 @@ def _beams_restored(stages: Stages, stride: int) -> Stages:
     return replace(stages, points=points, reports=reports)
 
 
-def _run_thinned(pts: np.ndarray, stride: int, run: Callable[[np.ndarray], Stages]) -> Stages:
+def _run_thinned(pts: np.ndarray, stride: int, max_points: int, method: str,
+                 run: Callable[[np.ndarray], Stages]) -> Stages:
     if stride == 1:
         return run(pts)
-    return _beams_restored(run(_every_kth_beam(pts, stride)), stride)
+    kept = _within_budget(_every_kth_beam(pts, stride), max_points, method)
+    return _beams_restored(run(kept), stride)
+
+
+def _within_window_budget(pts: np.ndarray, max_points: int, stride: int, method: str
+                          ) -> np.ndarray:
+    """`pts` within the window's bound, ``max_points`` x ``beam_stride`` rows; the rows of the
+    kept beams are held to ``max_points`` itself (:func:`_run_thinned`)."""
+    return _within_budget(pts, max_points * stride, method)
 
 
 def cba2_stages(
@@ -255,7 +268,8 @@ def cba2_stages(
 ) -> Stages:
     """The whole CBA-II chain on a window ``points`` (N, 4) with its intermediate results;
     :class:`InputOverBudget` beyond ``config.max_points`` rows."""
-    pts = _within_budget(finite_rows(points), config.max_points, "cba2")
+    pts = _within_window_budget(finite_rows(points), config.max_points, config.beam_stride,
+                                "cba2")
 
     def run(rows: np.ndarray) -> Stages:
         if len(rows) == 0:
@@ -267,7 +281,7 @@ def cba2_stages(
         )
         return _shared_tail(rows, labels, v_ss, pose, config.ccm, config.classify)
 
-    return _run_thinned(pts, config.beam_stride, run)
+    return _run_thinned(pts, config.beam_stride, config.max_points, "cba2", run)
 
 
 def cba2_analyse(
@@ -301,7 +315,7 @@ class Cba1Classifier(Classifier):
         self.config = config if config is not None else Cba1Config()
 
     def points_budget(self) -> int | None:
-        return self.config.max_points
+        return self.config.max_points * self.config.beam_stride
 
     def classify(self, obs: Observation) -> list[Detection]:
         return [to_detection(r) for r in cba1_analyse(obs.points, obs.pose, self.config)]
@@ -317,7 +331,7 @@ class Cba2Classifier(Classifier):
         self.config = config if config is not None else Cba2Config()
 
     def points_budget(self) -> int | None:
-        return self.config.max_points
+        return self.config.max_points * self.config.beam_stride
 
     def classify(self, obs: Observation) -> list[Detection]:
         return [to_detection(r) for r in cba2_analyse(obs.points, obs.pose, self.config)]
