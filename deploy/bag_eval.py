@@ -40,7 +40,13 @@ from typing import Any
 
 import numpy as np
 
-from deploy.bag_fusion import classifier_settings, fusion_settings, make_classifier, make_fusion
+from deploy.bag_fusion import (
+    classifier_settings,
+    every_kth_beam,
+    fusion_settings,
+    make_classifier,
+    make_fusion,
+)
 from deploy.results import FUSED, default_order
 from services.background import BackgroundConfig, BackgroundModel
 from services.bag.reader import BagError, read_pose_arrays
@@ -236,12 +242,7 @@ def _cba_reading(doc: Mapping[str, Any]) -> str:
     if not {"cba1", "cba2"} & set(doc.get("methods", ())):
         return ""
     stride = doc.get("classifiers", {}).get("cba1", {}).get("beam_stride", 1)
-    if stride <= 1:
-        return ""
-    words = {2: "second", 3: "third", 4: "fourth", 5: "fifth"}
-    last = {1: "st", 2: "nd", 3: "rd"}
-    suffix = "th" if 10 <= stride % 100 <= 20 else last.get(stride % 10, "th")
-    return f"; cba1 and cba2 read every {words.get(stride, f'{stride}{suffix}')} beam"
+    return f"; cba1 and cba2 read {every_kth_beam(stride)}" if stride > 1 else ""
 
 
 def format_bag_table(doc: Mapping[str, Any], run: BagRun | None = None) -> str:

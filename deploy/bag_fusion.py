@@ -78,6 +78,16 @@ def beam_stride(playback: BagPlayback) -> int:
     return max(1, math.floor(CBA_MAX_BEAM_SPACING_DEG / spacing_deg))
 
 
+def every_kth_beam(stride: int) -> str:
+    """``every beam``, ``every second beam``, ..., ``every 21st beam``: a stride in words."""
+    if stride <= 1:
+        return "every beam"
+    words = {2: "second", 3: "third", 4: "fourth", 5: "fifth"}
+    last = {1: "st", 2: "nd", 3: "rd"}
+    suffix = "th" if 10 <= stride % 100 <= 20 else last.get(stride % 10, "th")
+    return f"every {words.get(stride, f'{stride}{suffix}')} beam"
+
+
 def classifier_settings(playback: BagPlayback) -> dict[str, dict[str, Any]]:
     """Per classifier its config fields (``--set`` names) on a bag run: both CBAs' beam
     stride (:func:`beam_stride`); every other method runs on its defaults."""

@@ -15,6 +15,7 @@ scores against labels, and ``--record`` keeps the run for ``render`` and for sco
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import replace
 from typing import TYPE_CHECKING
 
@@ -86,5 +87,18 @@ def prepare_bag(opts: RunOptions) -> tuple[None, list[str], Graph] | int:
         f"({facts['beams']} beams, every {playback.sample_period_s:.3f} s), "
         f"{playback.px_per_m:g} px/m, odometry: {playback.odometry}"
         + ("; the scanner is taken as stationary, world frame = its laser frame"
-           if playback.stationary else ""))
+           if playback.stationary else "")
+        + _cba_stride_note(playback, methods))
     return None, methods, g
+
+
+def _cba_stride_note(playback: BagPlayback, methods: Sequence[str]) -> str:
+    """The run header's word on both CBAs' beam stride, when one of them runs and it is > 1."""
+    from deploy.bag_fusion import beam_stride, every_kth_beam
+
+    stride = beam_stride(playback)
+    running = [m for m in methods if m in ("cba1", "cba2")]
+    if stride <= 1 or not running:
+        return ""
+    return (f"; {' and '.join(running)} cluster {every_kth_beam(stride)} "
+            "(docs/decisions/cba-laser-beam-stride.md)")

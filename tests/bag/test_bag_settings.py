@@ -8,8 +8,9 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pytest
 
-from deploy.bag_fusion import beam_stride, classifier_settings, make_classifier
+from deploy.bag_fusion import beam_stride, classifier_settings, every_kth_beam, make_classifier
 from deploy.bag_run import bag_graph
 from deploy.graph import load_graph
 from deploy.run_plan import RunOptions
@@ -52,3 +53,18 @@ def test_the_pipeline_gives_the_cba_nodes_the_same_settings(positive_1: Path) ->
     assert graph.params["cba1"]["beam_stride"] == 3
     assert graph.params["cba2"]["beam_stride"] == 3
     assert "beam_stride" not in graph.params.get("sta", {})
+
+
+def test_the_run_header_and_the_eval_table_say_how_the_cbas_read_the_laser(
+        positive_1: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from deploy.bag_run import prepare_bag
+
+    assert [every_kth_beam(k) for k in (1, 2, 3, 7, 21, 112)] == [
+        "every beam", "every second beam", "every third beam", "every 7th beam",
+        "every 21st beam", "every 112th beam"]
+    config = BagConfig(path=positive_1, stop=3)
+    assert not isinstance(prepare_bag(RunOptions(bag=config, methods=["cba2", "sta"],
+                                                 score=False)), int)
+    assert "; cba2 cluster every third beam" in capsys.readouterr().out
+    prepare_bag(RunOptions(bag=config, methods=["sta", "kf"], score=False))
+    assert "every third beam" not in capsys.readouterr().out
