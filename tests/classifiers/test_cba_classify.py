@@ -63,18 +63,25 @@ def test_fig23_like_scene_is_classified_as_table_ii(analyse, max_reports) -> Non
     assert all(0.5 <= r.confidence <= 1.0 for r in reports)
 
 
-@pytest.mark.parametrize("stages", [cba1_stages, cba2_stages])
-def test_a_beam_stride_clusters_only_the_kept_beams_and_names_the_windows_beams(
-    stages: Any,
-) -> None:
-    # A window twice as dense as fig23's: every beam b becomes beams 2b (the same echo) and
-    # 2b + 1 (an echo 0.3 px away). Stride 2 keeps exactly the first, so it must give
-    # fig23's own result, with every beam number doubled back to the dense window's.
+def _doubled_fig23() -> tuple[np.ndarray, np.ndarray]:
+    """fig23's window and one twice as dense: every beam b becomes beams 2b (the same echo)
+    and 2b + 1 (an echo 0.3 px away)."""
     rows, _ = fig23_like()
     dense = np.repeat(rows, 2, axis=0)
     dense[0::2, 3] = 2 * rows[:, 3]
     dense[1::2, 3] = 2 * rows[:, 3] + 1
     dense[1::2, 0] += 0.3
+    return rows, dense
+
+
+@pytest.mark.parametrize("stages", [cba1_stages, cba2_stages])
+def test_a_beam_stride_clusters_only_the_kept_beams_and_names_the_windows_beams(
+    stages: Any,
+) -> None:
+    # A window twice as dense as fig23's (_doubled_fig23). Stride 2 keeps exactly the first
+    # echo of each beam pair, so it must give fig23's own result, with every beam number
+    # doubled back to the dense window's.
+    rows, dense = _doubled_fig23()
     config = (Cba1Config if stages is cba1_stages else Cba2Config)
     sparse = stages(rows, POSE)
     strided = stages(dense, POSE, config(beam_stride=2))
@@ -98,10 +105,7 @@ def test_a_beam_stride_bounds_the_kept_rows_by_max_points_and_the_window_by_k_ti
     # kept beams. With max_points = n: every beam is over budget; stride 2 clusters the n.
     from services.classifiers.base import InputOverBudget
 
-    rows, _ = fig23_like()
-    dense = np.repeat(rows, 2, axis=0)
-    dense[0::2, 3] = 2 * rows[:, 3]
-    dense[1::2, 3] = 2 * rows[:, 3] + 1
+    rows, dense = _doubled_fig23()
     n = len(rows)
     config = Cba1Config if stages is cba1_stages else Cba2Config
     with pytest.raises(InputOverBudget, match="budget"):

@@ -201,8 +201,9 @@ def cba1_stages(
 ) -> Stages:
     """The whole CBA-I chain on a window ``points`` (N, 4) with its intermediate results;
     :class:`InputOverBudget` beyond ``config.max_points`` rows or ``clus.max_clusters``."""
-    pts = _within_window_budget(finite_rows(points), config.max_points, config.beam_stride,
-                                "cba1")
+    # The whole window: max_points x beam_stride rows; the kept beams' rows: max_points
+    # (_run_thinned).
+    pts = _within_budget(finite_rows(points), config.max_points * config.beam_stride, "cba1")
 
     def run(rows: np.ndarray) -> Stages:
         if len(rows) == 0:
@@ -256,20 +257,14 @@ def _run_thinned(pts: np.ndarray, stride: int, max_points: int, method: str,
     return _beams_restored(run(kept), stride)
 
 
-def _within_window_budget(pts: np.ndarray, max_points: int, stride: int, method: str
-                          ) -> np.ndarray:
-    """`pts` within the window's bound, ``max_points`` x ``beam_stride`` rows; the rows of the
-    kept beams are held to ``max_points`` itself (:func:`_run_thinned`)."""
-    return _within_budget(pts, max_points * stride, method)
-
-
 def cba2_stages(
     points: np.ndarray, pose: PoseEstimate | None, config: Cba2Config = Cba2Config()
 ) -> Stages:
     """The whole CBA-II chain on a window ``points`` (N, 4) with its intermediate results;
     :class:`InputOverBudget` beyond ``config.max_points`` rows."""
-    pts = _within_window_budget(finite_rows(points), config.max_points, config.beam_stride,
-                                "cba2")
+    # The whole window: max_points x beam_stride rows; the kept beams' rows: max_points
+    # (_run_thinned).
+    pts = _within_budget(finite_rows(points), config.max_points * config.beam_stride, "cba2")
 
     def run(rows: np.ndarray) -> Stages:
         if len(rows) == 0:
