@@ -29,11 +29,12 @@ the outputs of the last `window_s` seconds.
 
 from __future__ import annotations
 
+import contextlib
+import queue
 import threading
 import time
 from collections import OrderedDict, deque
 from collections.abc import Hashable
-from dataclasses import dataclass
 from typing import Any
 
 INBOX_SAMPLES = 4096
@@ -55,24 +56,15 @@ LATENCY_SEQS = 4096
 LATENCY_SAMPLES = 16384
 """Latency samples kept at most (the window's, at up to 3 kHz of outputs)."""
 
-WAKE_SLICE_S = 0.25
-"""Longest single wait inside :meth:`Inbox.get` (see there)."""
-
 DROP_REASONS = ("behind", "inbox_samples", "inbox_bytes", "never_drop_bytes", "shutdown")
 """Why a sample was dropped on purpose: fell behind (superseded and older than the lag),
 the inbox was full by count, by bytes, a never_drop inbox was full by bytes (the arriving
 sample refused), or the node stopped with it unread."""
 
 
-@dataclass
-class _Entry:
-    key: Hashable
-    """What the backlog is counted by (the sample's concrete key)."""
-    item: Any
-    nbytes: int
-    queued_at: float
-    """time.monotonic() when it entered the inbox."""
-
+_Entry = tuple[Hashable, Any, int, float]
+"""(key the backlog is counted by, item, nbytes, time.monotonic() when it entered): a plain
+tuple, as every sample makes one."""
 
 Dropped = list[tuple[Any, str]]
 """(item, reason) of every sample let go by one call."""
@@ -82,6 +74,12 @@ class Inbox:
     """A FIFO bounded in samples and bytes that drops the oldest (module docstring).
 
     Thread-safe: :meth:`put` from any thread, :meth:`get` from the node's loop.
+
+    The queue and its counts are guarded by one plain lock, held only for a few dict and
+    deque operations and never while waiting. A :meth:`get` that finds nothing waits on a
+    bell (a ``queue.SimpleQueue``: a C-level wait, and the one put that signal handlers may
+    call); :meth:`put` rings it only when the loop is waiting, so at most one stale ring is
+    ever pending and costs one spurious wake-up (docs/decisions/lean-inbox.md).
     """
 
     def __init__(self, max_samples: int = INBOX_SAMPLES, max_bytes: int = INBOX_BYTES,
@@ -99,10 +97,10 @@ class Inbox:
         self._queue: deque[_Entry] = deque()
         self._per_key: dict[Hashable, int] = {}
         self._bytes = 0
-        # A plain (non-reentrant) Lock, not Condition()'s default RLock: wake() from a
-        # signal handler that interrupted the loop while it holds the lock then fails its
-        # non-blocking acquire instead of re-entering a half-done get() (see wake()).
-        self._cond = threading.Condition(threading.Lock())
+        self._lock = threading.Lock()
+        self._bell: queue.SimpleQueue[None] = queue.SimpleQueue()
+        self._waiting = False
+        """The loop is (about to be) waiting on the bell: the next put rings it."""
         self._woken = False
         """Set by :meth:`wake` for good: a waiting :meth:`get` returns (the node stopped)."""
         self.peak = 0
@@ -114,7 +112,7 @@ class Inbox:
         """Queue `item` (counted under `key` for the backlog, `nbytes` for the byte bound);
         returns what was dropped to make room, possibly `item` itself."""
         dropped: Dropped = []
-        with self._cond:
+        with self._lock:
             if self.unbounded:
                 if self._bytes + nbytes > self.max_bytes:
                     return [(item, "never_drop_bytes")]
@@ -122,29 +120,28 @@ class Inbox:
                 if nbytes > self.max_bytes:
                     return [(item, "inbox_bytes")]
                 while len(self._queue) >= self.max_samples:
-                    dropped.append((self._pop().item, "inbox_samples"))
+                    dropped.append((self._pop()[1], "inbox_samples"))
                 while self._bytes + nbytes > self.max_bytes:
-                    dropped.append((self._pop().item, "inbox_bytes"))
-            self._queue.append(_Entry(key, item, nbytes, time.monotonic()))
+                    dropped.append((self._pop()[1], "inbox_bytes"))
+            self._queue.append((key, item, nbytes, time.monotonic()))
             self._per_key[key] = self._per_key.get(key, 0) + 1
             self._bytes += nbytes
-            self.peak = max(self.peak, len(self._queue))
-            self.peak_bytes = max(self.peak_bytes, self._bytes)
-            self._cond.notify()
+            if len(self._queue) > self.peak:
+                self.peak = len(self._queue)
+            if self._bytes > self.peak_bytes:
+                self.peak_bytes = self._bytes
+            ring, self._waiting = self._waiting, False
+        if ring:
+            self._bell.put(None)
         return dropped
 
     def wake(self) -> None:
         """Make a blocked :meth:`get` return now (a stop); safe from any thread or signal
-        handler: it sets a flag, then notifies only if it gets the (non-reentrant) lock
-        without waiting. A signal handler running in the loop's thread while that thread
-        holds the lock fails the acquire (never blocks, never re-enters); the loop sees the
-        flag within one :data:`WAKE_SLICE_S`."""
+        handler: it sets a flag and rings the bell, and takes no lock (``SimpleQueue.put``
+        is reentrant), so a handler that interrupted the loop inside :meth:`get` neither
+        blocks nor re-enters it."""
         self._woken = True
-        if self._cond.acquire(blocking=False):
-            try:
-                self._cond.notify_all()
-            finally:
-                self._cond.release()
+        self._bell.put(None)
 
     # -- consumer side
 
@@ -154,28 +151,29 @@ class Inbox:
         with what was dropped as ``behind`` on the way."""
         dropped: Dropped = []
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
-        with self._cond:
-            while True:
+        while True:
+            with self._lock:
+                self._waiting = False
                 while self._queue:
-                    entry = self._pop()
-                    if self.unbounded or self._per_key.get(entry.key, 0) == 0:
-                        return entry.item, dropped  # the newest of its key: always handed over
-                    if time.monotonic() - entry.queued_at <= self.max_lag_s:
-                        return entry.item, dropped
-                    dropped.append((entry.item, "behind"))
+                    key, item, _nbytes, queued_at = self._pop()
+                    if self.unbounded or key not in self._per_key:
+                        return item, dropped  # the newest of its key: always handed over
+                    if time.monotonic() - queued_at <= self.max_lag_s:
+                        return item, dropped
+                    dropped.append((item, "behind"))
                 if self._woken:
                     return None, dropped
-                remaining = WAKE_SLICE_S if deadline is None else deadline - time.monotonic()
-                if remaining <= 0:
+                remaining = None if deadline is None else deadline - time.monotonic()
+                if remaining is not None and remaining <= 0:
                     return None, dropped
-                # In slices: a wake() from a signal handler that found the lock held (so
-                # could not notify) is seen within one slice.
-                self._cond.wait(min(remaining, WAKE_SLICE_S))
+                self._waiting = True
+            with contextlib.suppress(queue.Empty):  # timed out: the loop above says so
+                self._bell.get(timeout=remaining)
 
     def take_all(self) -> list[Any]:
         """Empty the inbox; every item still in it, oldest first (a stop's count)."""
-        with self._cond:
-            items = [e.item for e in self._queue]
+        with self._lock:
+            items = [entry[1] for entry in self._queue]
             self._queue.clear()
             self._per_key.clear()
             self._bytes = 0
@@ -183,12 +181,13 @@ class Inbox:
 
     def _pop(self) -> _Entry:
         entry = self._queue.popleft()
-        left = self._per_key[entry.key] - 1
+        key = entry[0]
+        left = self._per_key[key] - 1
         if left:
-            self._per_key[entry.key] = left
+            self._per_key[key] = left
         else:
-            del self._per_key[entry.key]
-        self._bytes -= entry.nbytes
+            del self._per_key[key]
+        self._bytes -= entry[2]
         return entry
 
     # -- status
@@ -203,7 +202,7 @@ class Inbox:
 
     def summary(self) -> dict[str, Any]:
         """Status ``inbox``: depth and bytes now, their peaks, and the bounds."""
-        with self._cond:
+        with self._lock:
             return {
                 "depth": len(self._queue), "peak": self.peak,
                 "bytes": self._bytes, "peak_bytes": self.peak_bytes,
@@ -237,13 +236,13 @@ class LatencyWindow:
     def input(self, seq: int, received_ns: int) -> None:
         """`received_ns`: ``time.monotonic_ns()`` when the input arrived (as outputs')."""
         with self._lock:
-            if seq in self._received:
-                self._received[seq] = max(self._received[seq], received_ns)
-                self._received.move_to_end(seq)
-                return
-            self._received[seq] = received_ns
-            while len(self._received) > LATENCY_SEQS:
-                self._received.popitem(last=False)
+            known = self._received.get(seq)
+            if known is None:
+                self._received[seq] = received_ns
+                if len(self._received) > LATENCY_SEQS:  # the oldest seq taken in goes
+                    self._received.popitem(last=False)
+            elif received_ns > known:
+                self._received[seq] = received_ns
 
     def output(self, seq: int, published_ns: int) -> float | None:
         """Record the output `seq` published at `published_ns` (``time.monotonic_ns()``); its

@@ -62,7 +62,7 @@ from collections.abc import Callable, Collection, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType, TracebackType
-from typing import Any, Generic, TypeVar
+from typing import Any, Generic, NamedTuple, TypeVar
 
 import numpy as np
 import zenoh
@@ -78,7 +78,7 @@ from services.inbox import (
     Inbox,
     LatencyWindow,
 )
-from services.memory import return_freed_memory
+from services.memory import freeze_startup_objects, return_freed_memory
 from transport.auth import load_identity
 from transport.config import DEFAULT_LEASE_MS, DEFAULT_ROUTER_ENDPOINT, Mode, profile
 from transport.session import open_session
@@ -265,6 +265,9 @@ STAMP_SKEW_S = 300.0
 """A message whose ``stamp`` is this far (s) from its receive time is counted per key
 (``far_stamps``) and kept: the cores order by seq, never by stamp (a bag's stamps are old)."""
 
+KEY_ROBOT_MEMO = 1024
+"""Concrete keys whose robot id a node remembers (more are parsed each time)."""
+
 SOURCE_SERVICE = "simulator"
 """The service whose liveliness token announces a new run (:meth:`Node.watch_source`)."""
 
@@ -417,9 +420,9 @@ class KeyCounters:
                 for k, v in vars(self).items()}
 
 
-@dataclass(frozen=True)
-class Received(Generic[T]):
-    """One message from a subscription: decoded, or the payload bytes of a raw one."""
+class Received(NamedTuple, Generic[T]):
+    """One message from a subscription: decoded, or the payload bytes of a raw one (a named
+    tuple: one is made per sample, and a tuple is the cheapest immutable record)."""
 
     key: str
     """The key the sample was published on (a concrete key, not the subscription's)."""
@@ -430,7 +433,9 @@ class Received(Generic[T]):
     received_ns: int = 0
     """The same instant in ns since the Unix epoch (``time.time_ns()``)."""
     stamp_ns: int | None = None
-    """The sample's Zenoh timestamp in ns since the Unix epoch, None if it had none."""
+    """The sample's Zenoh timestamp in ns since the Unix epoch, None if it had none; read for
+    ``raw=True`` subscriptions only (the recorders store it; for a decoded one it is None,
+    which spares every sample of the spine a few calls into Zenoh)."""
 
 
 @dataclass(frozen=True)
@@ -461,9 +466,8 @@ class Outlet:
         # must see at least N (counting after raced that query on a Zenoh thread).
         self._node._count(self.key, "published")
         self._publisher.put(payload)
-        seq = getattr(msg, "seq", None)
-        if isinstance(seq, int) and seq >= 0:
-            self._node._latency.output(seq, time.monotonic_ns())  # a duration: monotonic
+        if msg.seq >= 0:  # every Message has a seq
+            self._node._latency.output(msg.seq, time.monotonic_ns())  # a duration: monotonic
 
     @property
     def matching(self) -> bool:
@@ -536,9 +540,12 @@ class Node:
                             unbounded=never_drop)
         self._latency = LatencyWindow()
         self._subs: dict[str, _Subscription] = {}
+        self._key_robots: dict[str, str | None] = {}
+        """The robot id of each concrete key seen (:func:`_key_robot`, once per key)."""
         self._admin: dict[str, AdminHandler] = {}
         self._declared: list[Any] = []
         self._extra: dict[str, Any] = {}
+        self._status_fields: list[Callable[[], Mapping[str, Any]]] = []
         self._last_error: str | None = None
         self._errors = 0
         self._ratelog = RateLimitedLog(logging.getLogger(f"dynobs.{service}"))
@@ -617,6 +624,7 @@ class Node:
         """Declare the liveliness token: call after every subscription and publisher exists,
         so that whoever sees ``alive/{service}`` can rely on them (the router learns
         declarations of one session in order)."""
+        freeze_startup_objects()  # started: the GC stops walking start-up objects
         token = self.session.liveliness().declare_token(keys.alive(self.service, self.robot))
         self._declared.append(token)
 
@@ -640,7 +648,8 @@ class Node:
             raise ValueError(f"subscribe {key}: a raw subscription decodes nothing, no msg_type")
         sub = _Subscription(key, msg_type, raw)
         self._counter(key)
-        sub.handle = self.session.declare_subscriber(key, lambda s, k=key: self._enqueue(k, s))
+        sub.handle = self.session.declare_subscriber(
+            key, lambda s, k=key, r=raw: self._enqueue(k, s, r))
         self._declared.append(sub.handle)
         self._subs[key] = sub
 
@@ -658,13 +667,17 @@ class Node:
             except Exception as err:  # the session may already be gone; best-effort
                 log.debug("undeclare failed: %s", err)
 
-    def _enqueue(self, key: str, sample: Any) -> None:
-        # Wall time for the stamps (``received_at``, far stamps); monotonic for latency.
-        now_ns, mono_ns = time.time_ns(), time.monotonic_ns()
-        sample_key = str(sample.key_expr)
+    def _enqueue(self, key: str, sample: Any, raw: bool) -> None:
+        # On a Zenoh thread, once per sample: as little as can be (docs/decisions/
+        # lean-inbox.md). Wall time for the stamps (``received_at``, far stamps); monotonic
+        # for latency.
         payload = sample.payload.to_bytes()
-        item = (key, sample_key, payload, now_ns, stamp_ns(sample), mono_ns)
-        self._dropped(self._inbox.put(sample_key, item, len(payload)))
+        sample_key = str(sample.key_expr)
+        item = (key, sample_key, payload, time.time_ns(), stamp_ns(sample) if raw else None,
+                time.monotonic_ns())
+        dropped = self._inbox.put(sample_key, item, len(payload))
+        if dropped:
+            self._dropped(dropped)
 
     def _count_drop(self, key: str, reason: str, n: int = 1) -> None:
         """Count `n` samples of subscription `key` as ``dropped`` for `reason`."""
@@ -715,18 +728,20 @@ class Node:
             except ProtocolError as exc:
                 self.reject(sub_key, exc.reason, f"rejected on {sample_key}: {exc}")
                 return None
-            robot = getattr(msg, "robot", None)
-            key_robot = _key_robot(sample_key)
-            if robot is not None and key_robot is not None and robot != key_robot:
+            # Every Message has robot, seq and stamp (protocol.messages.Message).
+            key_robot = self._key_robots.get(sample_key, False)
+            if key_robot is False:
+                key_robot = _key_robot(sample_key)
+                if len(self._key_robots) < KEY_ROBOT_MEMO:  # a flood of new keys: no growth
+                    self._key_robots[sample_key] = key_robot
+            if key_robot is not None and msg.robot != key_robot:
                 self.reject(sub_key, "robot",
-                            f"rejected on {sample_key}: robot {robot!r} is not {key_robot!r}")
+                            f"rejected on {sample_key}: robot {msg.robot!r} is not {key_robot!r}")
                 return None
-            sent = getattr(msg, "stamp", None)
-            if isinstance(sent, float) and abs(sent - received_ns / 1e9) > STAMP_SKEW_S:
+            if abs(msg.stamp - received_ns / 1e9) > STAMP_SKEW_S:
                 self._count(sub_key, "far_stamps")
-            seq = getattr(msg, "seq", None)
-            if isinstance(seq, int) and seq >= 0:
-                self._latency.input(seq, received_mono_ns)
+            if msg.seq >= 0:
+                self._latency.input(msg.seq, received_mono_ns)
         self._count(sub_key, "received")
         return Received(sample_key, msg, received_ns / 1e9, received_ns, stamp)
 
@@ -847,6 +862,14 @@ class Node:
         with self._lock:
             self._extra.update(fields)
 
+    def add_status(self, fields: Callable[[], Mapping[str, Any]]) -> None:
+        """Extra fields for the status reply, computed when it is asked for: for counters a
+        loop updates on every sample (a node's loop then builds nothing per sample for a
+        status asked about once a second). `fields` runs on a Zenoh thread while the loop
+        goes on, so it must only read: plain attributes, and dicts whose keys are fixed.
+        Its fields win over :meth:`set_status`'s."""
+        self._status_fields.append(fields)
+
     def record_error(self, message: str, key: str = "error") -> None:
         """Remember `message` as last_error and log it, at most once per second per `key`."""
         with self._lock:
@@ -861,6 +884,9 @@ class Node:
         ``window_s``, None without outputs of a received seq; services.inbox)."""
         inbox = self._inbox.summary()
         latency = self._latency.summary()
+        computed: dict[str, Any] = {}
+        for fields in self._status_fields:
+            computed.update(fields())
         with self._lock:
             dropped = dict.fromkeys(DROP_REASONS, 0)
             for c in self._counters.values():
@@ -880,6 +906,7 @@ class Node:
                 "dropped": dropped,
                 "latency_ms": latency,
                 **self._extra,
+                **computed,
             }
 
     def _counter(self, key: str) -> KeyCounters:
@@ -888,7 +915,9 @@ class Node:
 
     def _count(self, key: str, what: str) -> None:
         with self._lock:
-            c = self._counters.setdefault(key, KeyCounters())
+            c = self._counters.get(key)  # no KeyCounters() built per call for setdefault
+            if c is None:
+                c = self._counters[key] = KeyCounters()
             setattr(c, what, getattr(c, what) + 1)
 
 

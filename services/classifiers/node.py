@@ -241,7 +241,10 @@ class _Attachment:
                 # Default handler = a FIFO channel: the loop takes queries with try_recv().
                 self._queryables[what] = node.session.declare_queryable(
                     keys.admin(self.method, what, robot))
-            node.set_status(process=self._process, swaps=swaps, incomplete=0, resets=0)
+            node.set_status(process=self._process, swaps=swaps)
+            node.add_status(lambda: {"incomplete": self.joiner.dropped, "resets": self.resets,
+                                     "seq_inputs": self.joiner.counts(),
+                                     "compute_cpu_s": round(self.compute_cpu_s, 6)})
             node.watch_source(self.joiner.announce_restart)
             self.joiner.start_seq = node.stream_start_seq()  # the window before the first
             node.announce()
@@ -305,7 +308,9 @@ class _Attachment:
         """One decoded input; classifies and publishes when it completes a sample."""
         node = self.node
         limit = self.classifier.points_budget()
-        if limit is not None and isinstance(msg, PointWindow):
+        # Finite rows are at most all rows: only a window with more rows than the budget
+        # needs counting (the count is a few numpy passes over it, every sample).
+        if limit is not None and isinstance(msg, PointWindow) and len(msg.points) > limit:
             rows = count_points(msg.points)
             if rows > limit:
                 node.reject(keys.points(self.conf.robot), "over_budget",
@@ -321,7 +326,6 @@ class _Attachment:
                 self._over_budget[msg.seq] = msg
         done = self.joiner.add(part, msg.seq, msg)
         if done is None:
-            node.set_status(incomplete=self.joiner.dropped, seq_inputs=self.joiner.counts())
             return
         seq, parts = done
         if self.last_seq is not None and seq != self.last_seq + 1:
@@ -329,9 +333,6 @@ class _Attachment:
             self.resets += 1
             node.record_error(f"seq {seq} after {self.last_seq}: classifier reset", key="gap")
         self.last_seq = seq
-        node.set_status(incomplete=self.joiner.dropped, resets=self.resets,
-                        seq_inputs=self.joiner.counts(),
-                        compute_cpu_s=round(self.compute_cpu_s, 6))
         over = parts.get("points") is self._over_budget.get(seq, False)
         # Seqs whose window was refused but never completed are forgotten with them.
         self._over_budget = {s: m for s, m in self._over_budget.items() if s > seq}

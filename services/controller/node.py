@@ -198,6 +198,13 @@ def run(
 
         node.watch_source(on_restart)
         st.start_seq = node.stream_start_seq()  # the window before the first pose
+        node.add_status(lambda: {
+            "last_planned_seq": st.last_planned, "last_reason": st.last_reason,
+            "commands": st.counts["planned"], "watchdog_pose": st.counts["stale_pose"],
+            "watchdog_tracks": st.counts["stale_tracks"],
+            "planned_by_deadline": st.counts["by_deadline"],
+            "new_runs": st.counts["new_runs"], "late_poses": st.late_poses,
+            "compute_cpu_s": round(st.compute_cpu_s, 6)})
         node.announce()
         _loop(node, out, goal, controller_config, node_config, st)
     return 0
@@ -289,12 +296,6 @@ def _loop(
             st.counts["stale_pose"] += 1
             st.last_reason = "watchdog: stale pose"
             last_stop_at = now
-        node.set_status(last_planned_seq=st.last_planned, last_reason=st.last_reason,
-                        commands=st.counts["planned"], watchdog_pose=st.counts["stale_pose"],
-                        watchdog_tracks=st.counts["stale_tracks"],
-                        planned_by_deadline=st.counts["by_deadline"],
-                        new_runs=st.counts["new_runs"], late_poses=st.late_poses,
-                        compute_cpu_s=round(st.compute_cpu_s, 6))
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -40,16 +40,16 @@ def run(config: FeatureConfig, conf: NodeConfig) -> int:
         joiner: SeqJoiner[PointWindow | Scan] = SeqJoiner({"points", "scan"})
         node.watch_source(joiner.announce_restart)
         joiner.start_seq = node.stream_start_seq()  # the window before the first sample
-        node.announce()
         cpu_spent = 0.0  # this thread's CPU seconds extracting (status compute_cpu_s)
+        node.add_status(lambda: {"unpaired": joiner.dropped, "seq_inputs": joiner.counts(),
+                                 "compute_cpu_s": round(cpu_spent, 6)})
+        node.announce()
         while node.running:
             got = node.receive(timeout_s=0.5)
             if got is None:
                 continue
             msg = got.msg
             done = joiner.add("scan" if isinstance(msg, Scan) else "points", msg.seq, msg)
-            node.set_status(unpaired=joiner.dropped, seq_inputs=joiner.counts(),
-                            compute_cpu_s=round(cpu_spent, 6))
             if done is None:
                 continue
             seq, parts = done

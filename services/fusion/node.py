@@ -300,7 +300,6 @@ def run(fusion_config: FusionConfig, node_config: FusionNodeConfig, conf: NodeCo
         )
         try:
             start_seq = node.stream_start_seq()  # the window before the first fused seq
-            node.announce()
             _loop(node, fusion, lock, gather, live, registered, node_config, out, start_seq)
         finally:
             watcher.undeclare()
@@ -328,22 +327,23 @@ def _loop(
     cpu_spent = 0.0  # this thread's CPU seconds in fusion.update (status compute_cpu_s)
     expected: set[str] = set()
 
-    def publish_status() -> None:
-        node.set_status(
-            rule=fusion.config.vote_rule,
-            expected_classifiers=sorted(expected),
-            last_fused_seq=gather.last_fused,
-            pending=gather.pending,
-            fused_complete=counts["complete"],
-            fused_by_deadline=counts["deadline"],
-            fused_superseded=counts["superseded"],
-            late_reports=gather.late,
-            duplicate_reports=gather.duplicates,
-            overflow=gather.overflow,
-            mismatched=mismatched,
-            resets=resets,
-            compute_cpu_s=round(cpu_spent, 6),
-        )
+    def status_fields() -> dict[str, Any]:
+        """Computed when status is asked for (Node.add_status), not per loop."""
+        return {
+            "rule": fusion.config.vote_rule,
+            "expected_classifiers": sorted(expected),
+            "last_fused_seq": gather.last_fused,
+            "pending": gather.pending,
+            "fused_complete": counts["complete"],
+            "fused_by_deadline": counts["deadline"],
+            "fused_superseded": counts["superseded"],
+            "late_reports": gather.late,
+            "duplicate_reports": gather.duplicates,
+            "overflow": gather.overflow,
+            "mismatched": mismatched,
+            "resets": resets,
+            "compute_cpu_s": round(cpu_spent, 6),
+        }
 
     def new_run() -> None:
         nonlocal resets
@@ -354,7 +354,8 @@ def _loop(
         scene_of.clear()
         resets += 1
 
-    publish_status()
+    node.add_status(status_fields)
+    node.announce()  # after the status fields: whoever sees the token can read them
     while node.running:
         wait = gather.time_to_deadline(time.monotonic())
         # receive() with a zero timeout returns without reading, hence the floor.
@@ -412,7 +413,6 @@ def _loop(
                 cpu_spent += time.thread_time() - cpu_started
             out.put(tracks_message(fused, ready.reports, robot, ready.seq, time.time(), ms))
             counts[ready.why] += 1
-        publish_status()
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -55,8 +55,10 @@ def run(config: MapBuilderConfig, conf: NodeConfig) -> int:
         joiner: SeqJoiner[Odometry | Scan] = SeqJoiner({"odom", "scan"})
         node.watch_source(joiner.announce_restart)
         joiner.start_seq = node.stream_start_seq()  # the window before the first sample
-        node.announce()
         cpu_spent = 0.0  # this thread's CPU seconds in the map builder (status compute_cpu_s)
+        node.add_status(lambda: {"unpaired": joiner.dropped, "seq_inputs": joiner.counts(),
+                                 "compute_cpu_s": round(cpu_spent, 6)})
+        node.announce()
         while node.running:
             got = node.receive(timeout_s=0.5)
             if got is None:
@@ -67,8 +69,6 @@ def run(config: MapBuilderConfig, conf: NodeConfig) -> int:
                 builder.reset()
             part = "odom" if isinstance(msg, Odometry) else "scan"
             done = joiner.add(part, msg.seq, msg)
-            node.set_status(unpaired=joiner.dropped, seq_inputs=joiner.counts(),
-                            compute_cpu_s=round(cpu_spent, 6))
             if done is None:
                 continue
             seq, parts = done

@@ -91,18 +91,28 @@ def test_unbounded_inbox_refuses_the_arriving_sample_beyond_its_bytes() -> None:
 
 
 def test_wake_never_blocks_while_its_own_thread_holds_the_lock() -> None:
-    # What a signal handler does when it interrupts get() in the loop's thread: with a
-    # reentrant lock it would notify from inside get(); here the acquire fails, the flag
-    # is still set, and a later get() returns at once.
+    # What a signal handler does when it interrupts get() in the loop's thread while get()
+    # holds the inbox's lock: wake() must not take that lock (it would wait for itself).
     inbox = Inbox()
-    notified: list[bool] = []
-    inbox._cond.notify_all = lambda: notified.append(True)  # type: ignore[method-assign]
-    with inbox._cond:
-        inbox.wake()  # must neither block nor re-enter the lock its own thread holds
-    assert notified == []
-    assert inbox.get(30.0) == (None, [])
-    inbox.wake()  # from elsewhere (lock free) it notifies
-    assert notified == [True]
+    with inbox._lock:
+        waker = threading.Thread(target=inbox.wake)
+        waker.start()
+        waker.join(timeout=10.0)
+        assert not waker.is_alive()  # returned while the lock was held
+    assert inbox.get(30.0) == (None, [])  # and a later get() returns at once
+
+
+def test_a_put_rings_a_waiting_get_at_once() -> None:
+    inbox = Inbox()
+    threading.Timer(0.1, lambda: inbox.put("k", "late", 1)).start()
+    started = time.monotonic()
+    assert inbox.get(30.0) == ("late", [])
+    assert time.monotonic() - started < 20.0  # rung, not timed out
+    # The put rang once only (it found the loop waiting); no ring is left for nothing.
+    assert inbox._bell.qsize() == 0
+    inbox.put("k", "unheard", 1)  # nobody waits: no ring
+    assert inbox._bell.qsize() == 0
+    assert inbox.get(0.0) == ("unheard", [])
 
 
 def test_wake_ends_a_waiting_get_and_take_all_empties() -> None:

@@ -139,6 +139,24 @@ def test_node_counts_rejects_garbage_and_serves_status_and_config() -> None:
         assert replies[-1][echo_key] == {"params": {"x": "1"}}
 
 
+def test_status_fields_are_computed_when_status_is_asked_for() -> None:
+    # Node.add_status: a loop's counters are read at the query, not copied every sample.
+    port = 27404
+    conf = NodeConfig(connect=(endpoint(port),))
+    counters = {"samples": 0}
+    with router(port), client(port) as other, Node("probe", conf,
+                                                    handle_signals=False) as node:
+        node.set_status(samples=-1, mode="set")
+        node.add_status(lambda: {"samples": counters["samples"]})
+        node.announce()
+        key = keys.admin("probe")
+        assert wait_until(lambda: query_json(other, key, 0.5).get(key), 5.0)
+        first = query_json(other, key, 2.0)[key]
+        assert first["samples"] == 0 and first["mode"] == "set"  # add_status wins
+        counters["samples"] = 7
+        assert query_json(other, key, 2.0)[key]["samples"] == 7
+
+
 def test_stop_wakes_a_blocked_receive() -> None:
     port = 27403
     with router(port), Node("probe", NodeConfig(connect=(endpoint(port),)),
