@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
-import gc
 import logging
 
 log = logging.getLogger("dynobs.memory")
@@ -59,22 +58,3 @@ def return_freed_memory() -> bool:
         log.info("memory: mallopt refused the thresholds: malloc thresholds left as they are")
     _applied = ok
     return ok
-
-
-_frozen = False
-
-
-def freeze_startup_objects() -> None:
-    """Once per process, when a node has started (:meth:`services.runtime.Node.announce`):
-    collect, then move every object alive now into the garbage collector's permanent
-    generation (``gc.freeze()``), so that later collections no longer walk the modules,
-    classes and functions of the start-up, which live as long as the process. Objects made
-    afterwards are collected as before; a frozen object is still freed by its reference
-    count (only a reference cycle among frozen objects would stay). Decision:
-    docs/decisions/lean-inbox.md."""
-    global _frozen
-    if _frozen:
-        return
-    _frozen = True
-    gc.collect()
-    gc.freeze()

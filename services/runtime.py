@@ -78,7 +78,7 @@ from services.inbox import (
     Inbox,
     LatencyWindow,
 )
-from services.memory import freeze_startup_objects, return_freed_memory
+from services.memory import return_freed_memory
 from transport.auth import load_identity
 from transport.config import DEFAULT_LEASE_MS, DEFAULT_ROUTER_ENDPOINT, Mode, profile
 from transport.session import open_session
@@ -624,7 +624,6 @@ class Node:
         """Declare the liveliness token: call after every subscription and publisher exists,
         so that whoever sees ``alive/{service}`` can rely on them (the router learns
         declarations of one session in order)."""
-        freeze_startup_objects()  # started: the GC stops walking start-up objects
         token = self.session.liveliness().declare_token(keys.alive(self.service, self.robot))
         self._declared.append(token)
 

@@ -48,28 +48,3 @@ def test_freed_payload_buffers_go_back_to_the_system_with_the_thresholds_fixed()
     # glibc's default keeps the 64 MiB it handed out for 1 MiB buffers; fixed, it returns it
     assert _kept_kib("default") > 32 * 1024
     assert _kept_kib("fixed") < 8 * 1024
-
-
-FREEZE = """
-import gc, weakref
-from services.memory import freeze_startup_objects
-assert gc.get_freeze_count() == 0
-class Cycle: pass
-garbage = Cycle()
-garbage.me = garbage  # a reference cycle: collected first, never frozen
-gone = weakref.ref(garbage)
-del garbage
-freeze_startup_objects()
-assert gone() is None
-frozen = gc.get_freeze_count()
-assert frozen > 1000, frozen  # the interpreter's and the imports' objects
-freeze_startup_objects()  # once per process: the second call does nothing
-assert gc.get_freeze_count() == frozen
-print("ok")
-"""
-
-
-def test_start_up_objects_are_frozen_once_after_a_collection() -> None:
-    out = subprocess.run([sys.executable, "-c", FREEZE], cwd=REPO, capture_output=True,
-                         text=True, timeout=60, env={"PYTHONPATH": str(REPO)}, check=True)
-    assert out.stdout.split()[-1] == "ok"
