@@ -7,7 +7,7 @@ the same increments from one of these, chosen once per run (:func:`choose`):
 - ``topic``: a ``nav_msgs/Odometry`` topic (``--odom-topic``), its poses interpolated to each
   scan's header stamp;
 - ``tf``: the ``/tf`` transform ``odom -> base_link`` (frames configurable), likewise;
-- ``scan-matching``: the scanner's own motion registered scan to scan (:class:`ScanMatcher`,
+- ``scan-matching``: the scanner's own motion registered against a local map of recent keyframes (:class:`ScanMatcher`,
   an addition for recordings without odometry, e.g. ``negative_2``);
 - ``stationary``: no odometry at all; every increment is 0, so the world frame is the laser
   frame of the first scan (x forward, y left) and a position / ``px_per_m`` is metres in it.
@@ -115,7 +115,7 @@ def scan_points_m(scan: ScanData, px_per_m: float) -> np.ndarray:
 
 @dataclass(frozen=True)
 class ScanMatchConfig:
-    """Scan-to-keyframe registration with small_gicp's point-to-point ICP (metres).
+    """Scan-to-local-map registration with small_gicp's point-to-point ICP (metres).
 
     Not from the paper (it had wheel odometry); values for an indoor 2-D laser (decision:
     docs/decisions/bag-scan-matching.md)."""
@@ -129,6 +129,10 @@ class ScanMatchConfig:
     """A scan becomes the new keyframe once the scanner moved this far from the last one."""
     keyframe_rad: float = math.radians(10.0)
     """... or turned this much."""
+    map_keyframes: int = 20
+    """Each scan is registered against the union of this many latest keyframes, placed at
+    their matched poses (a local map, about 6 m of travel); 1: against the last keyframe
+    alone. Chosen on synthetic dev runs (docs/decisions/bag-scan-matching.md)."""
     min_points: int = 20
     """Fewer echoes than this: no match, the scanner is taken to keep its last velocity."""
     self_echo_range_m: float = 1.0
@@ -143,6 +147,8 @@ class ScanMatchConfig:
                      "self_echo_range_m", "self_echo_spread_m"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name}: must be > 0, got {getattr(self, name)!r}")
+        if self.map_keyframes < 1:
+            raise ValueError(f"map_keyframes: must be >= 1, got {self.map_keyframes!r}")
         if self.max_iterations < 1 or self.min_points < 3:
             raise ValueError("max_iterations: must be >= 1; min_points: must be >= 3")
         if not 0.0 < self.self_echo_fraction <= 1.0:
@@ -181,14 +187,20 @@ def _se2(x: float, y: float, yaw: float) -> np.ndarray:
     return np.array([[c, -s, 0.0, x], [s, c, 0.0, y], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
 
 
+def _transformed(cloud: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """(M, 3) points of `cloud` moved by the 4x4 transform `T`."""
+    return np.asarray(cloud @ T[:3, :3].T + T[:3, 3])
+
+
 def _xyyaw(T: np.ndarray) -> tuple[float, float, float]:
     return float(T[0, 3]), float(T[1, 3]), math.atan2(float(T[1, 0]), float(T[0, 0]))
 
 
 class ScanMatcher:
     """The scanner's pose at each scan from the scans alone (an addition for bags without
-    odometry): each scan is registered against the last keyframe, starting from the
-    constant-velocity guess; the keyframe moves on after ``keyframe_m``/``keyframe_rad``.
+    odometry): each scan is registered against a local map, the last ``map_keyframes``
+    keyframes at their matched poses, starting from the constant-velocity guess; a scan
+    becomes a keyframe after ``keyframe_m``/``keyframe_rad`` of motion from the last one.
     The beams that see the robot's own body (:func:`self_echo_beams`) are left out.
 
     ``small_gicp`` works in 3-D: the points get z = 0 and the result is read back as x, y,
@@ -216,17 +228,23 @@ class ScanMatcher:
             scans = [replace(s, ranges_px=np.where(body, np.inf, s.ranges_px)) for s in scans]
         world = np.eye(4)            # T_world_scan of the latest scan
         velocity = np.eye(4)         # T_prev_cur of the latest step
-        key_cloud = self._cloud(scans[0], px_per_m)
-        key_pose = np.eye(4)         # T_world_key
+        # Keyframes (T_world_key, cloud in its own frame), the latest last; a match is in
+        # the latest keyframe's frame, the earlier ones moved into it (the local map).
+        keys: list[tuple[np.ndarray, np.ndarray]] = [(np.eye(4), self._cloud(scans[0],
+                                                                              px_per_m))]
         for k in range(1, len(scans)):
             cloud = self._cloud(scans[k], px_per_m)
             guess = world @ velocity
-            if cloud.shape[0] < cfg.min_points or key_cloud.shape[0] < cfg.min_points:
+            key_pose, key_cloud = keys[-1]
+            to_key = np.linalg.inv(key_pose)
+            target = np.concatenate(
+                [_transformed(c, to_key @ pose) for pose, c in keys[:-1]] + [key_cloud])
+            if cloud.shape[0] < cfg.min_points or target.shape[0] < cfg.min_points:
                 self.failed += 1
                 current = guess
             else:
                 result = small_gicp.align(
-                    key_cloud, cloud, np.linalg.inv(key_pose) @ guess,
+                    target, cloud, to_key @ guess,
                     registration_type="ICP",
                     downsampling_resolution=cfg.downsampling_m,
                     max_correspondence_distance=cfg.max_correspondence_m,
@@ -237,9 +255,9 @@ class ScanMatcher:
             velocity = np.linalg.inv(world) @ current
             world = current
             out[k] = _xyyaw(world)
-            kx, ky, kyaw = _xyyaw(np.linalg.inv(key_pose) @ world)
+            kx, ky, kyaw = _xyyaw(to_key @ world)
             if math.hypot(kx, ky) > cfg.keyframe_m or abs(kyaw) > cfg.keyframe_rad:
-                key_pose, key_cloud = world, cloud
+                keys = [*keys, (world, cloud)][-cfg.map_keyframes:]
         return out
 
     @staticmethod

@@ -73,6 +73,39 @@ def test_scan_matching_recovers_the_motion() -> None:
     np.testing.assert_allclose(poses, np.array(truth), atol=0.02)
 
 
+def _relative(poses: np.ndarray) -> np.ndarray:
+    """(N, 3) poses in the frame of the first (as ScanMatcher.poses gives them)."""
+    x0, y0, yaw0 = poses[0]
+    c, s = math.cos(yaw0), math.sin(yaw0)
+    dx, dy = poses[:, 0] - x0, poses[:, 1] - y0
+    return np.column_stack([c * dx + s * dy, -s * dx + c * dy, poses[:, 2] - yaw0])
+
+
+def test_a_local_map_of_keyframes_drifts_less_than_the_last_keyframe_alone() -> None:
+    # 100 scans 3 cm apart along a gentle S in the room, ranges with 1 cm of noise: each
+    # keyframe's own error carries into every later match against it alone; against the
+    # last 20 keyframes (the default) it is averaged away.
+    rng = np.random.default_rng(7)
+    k = np.arange(100)
+    yaw = 0.5 * np.sin(k / 25.0)
+    truth = np.column_stack([np.cumsum(0.03 * np.cos(yaw)) - 1.5,
+                             np.cumsum(0.03 * np.sin(yaw)) - 0.5, yaw])
+    scans = []
+    for p in truth:
+        scan = room_scan(*p)
+        noisy = scan.ranges_px + rng.normal(0.0, 0.01 * 20, scan.ranges_px.shape)
+        scans.append(replace(scan, ranges_px=noisy))
+    want = _relative(truth)
+    alone = ScanMatcher(ScanMatchConfig(map_keyframes=1)).poses(scans, px_per_m=20)
+    local = ScanMatcher().poses(scans, px_per_m=20)
+    assert ScanMatchConfig().map_keyframes == 20
+    drift_alone = math.hypot(*(alone[-1, :2] - want[-1, :2]))
+    drift_local = math.hypot(*(local[-1, :2] - want[-1, :2]))
+    assert drift_local < 0.03 and drift_local < drift_alone / 3, (drift_local, drift_alone)
+    with pytest.raises(ValueError, match="map_keyframes"):
+        ScanMatchConfig(map_keyframes=0)
+
+
 def _with_body(scan: ScanData, beams: slice, range_m: float) -> ScanData:
     ranges = scan.ranges_px.copy()
     ranges[beams] = range_m * 20  # the robot's own mast: the same echo in every scan
@@ -87,13 +120,18 @@ def test_scan_matching_leaves_the_robots_own_echoes_out() -> None:
     scans = [_with_body(room_scan(*p), slice(0, 30), 0.4) for p in truth]
     body = self_echo_beams(scans, px_per_m=20)
     assert np.flatnonzero(body).tolist() == list(range(30))
-    matcher = ScanMatcher()
+    # Against the last keyframe alone (the matcher this was first measured with; the local
+    # map of the default pulls a little less, 0.96 cm here).
+    alone = ScanMatchConfig(map_keyframes=1)
+    matcher = ScanMatcher(alone)
     masked = matcher.poses(scans, px_per_m=20)
     assert matcher.self_echoes == 30
     np.testing.assert_allclose(masked, truth, atol=0.015)
-    unmasked = ScanMatcher(ScanMatchConfig(self_echo_range_m=0.1)).poses(scans, px_per_m=20)
+    unmasked = ScanMatcher(replace(alone, self_echo_range_m=0.1)).poses(scans, px_per_m=20)
     assert unmasked[-1, 0] - truth[-1, 0] < -0.01
     assert abs(masked[-1, 0] - truth[-1, 0]) < 0.005
+    default = ScanMatcher().poses(scans, px_per_m=20)  # the local map, masked
+    assert abs(default[-1, 0] - truth[-1, 0]) < 0.005
     # Without a mast nothing is within a metre of the laser: no beam is left out.
     assert not self_echo_beams([room_scan(*p) for p in truth], px_per_m=20).any()
 
