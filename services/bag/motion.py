@@ -7,8 +7,9 @@ the same increments from one of these, chosen once per run (:func:`choose`):
 - ``topic``: a ``nav_msgs/Odometry`` topic (``--odom-topic``), its poses interpolated to each
   scan's header stamp;
 - ``tf``: the ``/tf`` transform ``odom -> base_link`` (frames configurable), likewise;
-- ``scan-matching``: the scanner's own motion registered against a local map of recent keyframes (:class:`ScanMatcher`,
-  an addition for recordings without odometry, e.g. ``negative_2``);
+- ``scan-matching``: the scanner's own motion, each scan registered against a local map of
+  recent keyframes (:class:`ScanMatcher`, an addition for recordings without odometry, e.g.
+  ``negative_2``);
 - ``stationary``: no odometry at all; every increment is 0, so the world frame is the laser
   frame of the first scan (x forward, y left) and a position / ``px_per_m`` is metres in it.
 
