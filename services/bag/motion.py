@@ -193,6 +193,17 @@ def _transformed(cloud: np.ndarray, T: np.ndarray) -> np.ndarray:
     return np.asarray(cloud @ T[:3, :3].T + T[:3, 3])
 
 
+def _local_map(keys: Sequence[tuple[np.ndarray, np.ndarray]]
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The latest keyframe's pose T_world_key, its inverse, and the local map in its frame:
+    every keyframe's cloud (each in its own frame, at pose T_world_key_i) moved into it."""
+    key_pose, key_cloud = keys[-1]
+    to_key = np.linalg.inv(key_pose)
+    target = np.concatenate([_transformed(c, to_key @ pose) for pose, c in keys[:-1]]
+                            + [key_cloud])
+    return key_pose, to_key, target
+
+
 def _xyyaw(T: np.ndarray) -> tuple[float, float, float]:
     return float(T[0, 3]), float(T[1, 3]), math.atan2(float(T[1, 0]), float(T[0, 0]))
 
@@ -233,13 +244,10 @@ class ScanMatcher:
         # the latest keyframe's frame, the earlier ones moved into it (the local map).
         keys: list[tuple[np.ndarray, np.ndarray]] = [(np.eye(4), self._cloud(scans[0],
                                                                               px_per_m))]
+        key_pose, to_key, target = _local_map(keys)
         for k in range(1, len(scans)):
             cloud = self._cloud(scans[k], px_per_m)
             guess = world @ velocity
-            key_pose, key_cloud = keys[-1]
-            to_key = np.linalg.inv(key_pose)
-            target = np.concatenate(
-                [_transformed(c, to_key @ pose) for pose, c in keys[:-1]] + [key_cloud])
             if cloud.shape[0] < cfg.min_points or target.shape[0] < cfg.min_points:
                 self.failed += 1
                 current = guess
@@ -259,6 +267,7 @@ class ScanMatcher:
             kx, ky, kyaw = _xyyaw(to_key @ world)
             if math.hypot(kx, ky) > cfg.keyframe_m or abs(kyaw) > cfg.keyframe_rad:
                 keys = [*keys, (world, cloud)][-cfg.map_keyframes:]
+                key_pose, to_key, target = _local_map(keys)  # only a new keyframe changes it
         return out
 
     @staticmethod
