@@ -23,7 +23,7 @@ from typing import Any
 DEFAULT_SEED = 1001
 DEFAULT_COUNT = 30
 RULES = ("track", "evidence", "majority")
-DECAYS = (0.3, 0.5, 0.7)
+DECAYS = (0.0, 0.3, 0.5)
 
 
 def add_parser(sub: Any) -> None:

@@ -50,16 +50,18 @@ motion), STA's silence is 0 by construction, and the CBA methods' ``static`` is 
 selectable at runtime.
 
 **The track rule** (the default; an addition: track-level evidence). The votes say what each
-method thinks of one sample; the track also knows how it has moved. At each update a
-logistic model (:class:`TrackModel`) reads five :data:`TRACK_FEATURES` of the track
-(:func:`track_features`: the votes' decayed log-odds ``L`` as above, how many standard
-deviations its filtered speed is from 0, its mean speed over the last
-:data:`BASELINE_SAMPLES` updates, its age, and the speed a tracking method such as ``kf``
-reported with its own velocity); the track keeps ``M <- clip(track_decay * M + z,
-±evidence_cap)`` and is dynamic while ``M > 0``. A new track, with no motion yet, is labelled
-by its votes (``L``). The model is fitted with the table on the same dev scenes, from the
-tracker's own features (which no label changes), by ``dynobs fit fusion``; decision:
-docs/decisions/fusion-track-rule.md.
+method thinks of one sample; the track also knows how it has moved and how each method voted
+over its life. At each update a model (:class:`services.fusion.track_model.TrackModel`,
+boosted trees) reads the track's :data:`TRACK_FEATURES` (:func:`track_features`: the votes'
+decayed log-odds ``L`` as above, its speed and how many standard deviations that is from 0,
+its mean speed over the last :data:`BASELINE_SAMPLES` updates and since birth, its updates,
+the speed a tracking method such as ``kf`` reported, the robot's turn, the longest member
+segment, how much it coasted, and every shipped method's vote now, recently and over its
+life); the track keeps ``M <- clip(track_decay * M + z, ±evidence_cap)`` (``track_decay`` 0:
+the model reads the history itself) and is dynamic while ``M > 0``. A new track, with no
+motion yet, is labelled by its votes (``L``). The model is fitted with the table on dev
+scenes, from the tracker's own features (which no label changes), by ``dynobs fit fusion``;
+decisions: docs/decisions/fusion-track-rule.md, docs/decisions/fusion-track-forest.md.
 """
 
 from __future__ import annotations
@@ -77,6 +79,8 @@ import numpy as np
 from services import tracking
 from services.background import BackgroundConfig, BackgroundModel
 from services.free_space import FreeSpaceConfig, FreeSpaceGrid
+from services.fusion.track_model import TrackModel
+from services.fusion.track_model import fitted_track_model as _fitted_track_model
 from services.types import Detection, Label, PoseEstimate, ScanData
 
 EVIDENCE_FILE = Path(__file__).resolve().with_name("evidence.toml")
@@ -84,58 +88,32 @@ EVIDENCE_FILE = Path(__file__).resolve().with_name("evidence.toml")
 (``deploy/fit.py``, ``services/fusion/fit.py``) and read by :func:`fitted_evidence`."""
 
 
-TRACK_FEATURES = ("vote_evidence", "speed_significance", "baseline_speed", "age",
-                  "reported_speed")
-"""The track model's inputs (:func:`track_features`), in the order of its weights."""
+VOTE_METHODS = ("sta", "mba", "cba1", "cba2", "kf")
+"""The methods whose votes the track model reads one by one (the shipped ones, as
+``deploy.fit_data.FIT_METHODS``); a plugin's votes reach it through ``vote_evidence``."""
+TRACK_FEATURES = (
+    "vote_evidence", "speed_significance", "baseline_speed_px", "updates", "reported_speed_px",
+    "speed_px", "life_speed_px", "turn_rad", "extent_px", "coast_share", "voters",
+    *(f"vote_{m}" for m in VOTE_METHODS),
+    *(f"recent_vote_{m}" for m in VOTE_METHODS),
+    *(f"dynamic_share_{m}" for m in VOTE_METHODS),
+)
+"""The track model's inputs (:func:`track_features`), in order."""
 SPEED_CAP_PX = 6.0
 """Speeds (px/sample) and speed significances are capped here in the track model: objects
 move 3-6 px/sample (paper §2.1), so a faster estimate is noise, not more evidence."""
 BASELINE_SAMPLES = 5
-"""The track model's ``baseline_speed`` is the mean displacement over this many updates."""
+"""The track model's ``baseline_speed_px`` is the mean displacement over this many updates."""
+UPDATES_CAP = 40
+"""The track model's ``updates`` count stops here."""
+VOTE_MEMORY = 0.6
+"""Factor per update on ``recent_vote_<method>`` (memory of about 2.5 updates; chosen by hand,
+not fitted: docs/decisions/fusion-track-forest.md)."""
 
 
-@dataclass(frozen=True)
-class TrackModel:
-    """The ``track`` rule's logistic model (module docstring): ``bias + weights . features``
-    is a track's log-odds of being dynamic at one update."""
-
-    bias: float
-    weights: tuple[float, ...]
-    """One per :data:`TRACK_FEATURES` name, in that order."""
-
-    def __post_init__(self) -> None:
-        if len(self.weights) != len(TRACK_FEATURES):
-            raise ValueError(f"track model: {len(self.weights)} weights for "
-                             f"{len(TRACK_FEATURES)} features {list(TRACK_FEATURES)}")
-        if not all(math.isfinite(v) for v in (self.bias, *self.weights)):
-            raise ValueError("track model: bias and weights must be finite")
-
-    def log_odds(self, features: np.ndarray) -> float:
-        return float(self.bias + np.dot(self.weights, features))
-
-
-def load_track_model(path: Path) -> TrackModel:
-    """The ``[track]`` table of `path` (written with the evidence table by ``dynobs fit
-    fusion``); ValueError naming the file and the field if it is broken or missing."""
-    try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-        section = doc["track"]
-        weights = section["weights"]
-        if not isinstance(weights, dict) or sorted(weights) != sorted(TRACK_FEATURES):
-            raise TypeError(f"track.weights must name exactly {list(TRACK_FEATURES)}")
-        values = [section["bias"], *(weights[n] for n in TRACK_FEATURES)]
-        if not all(isinstance(v, int | float) for v in values):
-            raise TypeError("track.bias and track.weights must be numbers")
-        return TrackModel(float(values[0]), tuple(float(v) for v in values[1:]))
-    except (OSError, tomllib.TOMLDecodeError, KeyError, TypeError, ValueError) as exc:
-        detail = f"missing {exc}" if isinstance(exc, KeyError) else str(exc)
-        raise ValueError(f"{path}: not a fusion track model: {detail}") from None
-
-
-@functools.cache
 def fitted_track_model() -> TrackModel:
-    """The shipped track model (:data:`EVIDENCE_FILE`'s ``[track]``), read once per process."""
-    return load_track_model(EVIDENCE_FILE)
+    """The shipped track model for :data:`TRACK_FEATURES`, read once per process."""
+    return _fitted_track_model(TRACK_FEATURES)
 
 
 def load_evidence(path: Path) -> tuple[dict[str, tuple[float, float]], float]:
@@ -209,11 +187,13 @@ class FusionConfig:
     evidence_cap: float = 4.0
     """Evidence rule: bound on |accumulated log-odds|, so a long-held label can still flip."""
     track_model: TrackModel = field(default_factory=lambda: fitted_track_model())
-    """Track rule: the logistic model over :data:`TRACK_FEATURES` (default: fitted on dev
-    scenes with the evidence table, ``services/fusion/evidence.toml``)."""
-    track_decay: float = 0.5
+    """Track rule: the boosted trees over :data:`TRACK_FEATURES` (default: fitted on dev
+    scenes with the evidence table, ``services/fusion/track_model.json``)."""
+    track_decay: float = 0.0
     """Track rule: factor on a track's accumulated model log-odds per update (bounded by
-    ``evidence_cap``); chosen on dev scenes (docs/decisions/fusion-track-rule.md)."""
+    ``evidence_cap``). 0: each update's model log-odds alone, the model reading the track's
+    history through its features; chosen on dev scenes
+    (docs/decisions/fusion-track-forest.md)."""
     suppress_duplicates: bool = True
     """An addition: a dynamic track within ``association_gate_px`` of a stronger dynamic track
     (updated this sample rather than coasting, then the larger accumulated evidence; ties: the
@@ -310,6 +290,9 @@ class _Decision:
     reported_speed: float = 0.0
     """The largest speed (px/sample) a member reported with its own velocity estimate (a
     tracking method such as ``kf``), 0 when none did."""
+    extent_px: float = 0.0
+    """The longest member segment (distance between its endpoints), px; 0 when no member
+    reported endpoints."""
 
 
 @dataclass
@@ -332,6 +315,15 @@ class _Track:
     """The track rule's accumulated model log-odds (kept under every rule, as ``evidence``)."""
     centers: list[np.ndarray] = field(default_factory=list)
     """The last ``BASELINE_SAMPLES + 1`` candidate centres this track was updated with."""
+    first_center: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    """The candidate centre the track was born at."""
+    coasted: int = 0
+    """Samples the track has coasted through, in all."""
+    recent_votes: np.ndarray = field(default_factory=lambda: np.zeros(len(VOTE_METHODS)))
+    """Per :data:`VOTE_METHODS`, the decayed sum (:data:`VOTE_MEMORY`) of its votes, +1
+    dynamic, -1 static, 0 silent."""
+    dynamic_votes: np.ndarray = field(default_factory=lambda: np.zeros(len(VOTE_METHODS)))
+    """Per :data:`VOTE_METHODS`, how many of its updates that method voted dynamic."""
 
     @property
     def state(self) -> TrackState:
@@ -386,17 +378,28 @@ def log_odds(
     return float(total)
 
 
-def track_features(t: _Track, reported_speed: float) -> np.ndarray:
-    """The track model's inputs after an update of `t` (:data:`TRACK_FEATURES`, in order):
+def track_features(t: _Track, d: _Decision, turn_rad: float) -> np.ndarray:
+    """The track model's inputs after `t` was updated with `d` (:data:`TRACK_FEATURES`, in
+    order); `turn_rad` is this sample's estimated turn, rad/sample:
 
     - ``vote_evidence``: the track's decayed votes' log-odds (the evidence rule's ``L``);
     - ``speed_significance``: |v| / sqrt(var vx + var vy) of the track's Kalman state, how
       many standard deviations its speed is from standing still;
-    - ``baseline_speed``: mean displacement px/sample of its last ``BASELINE_SAMPLES``
+    - ``baseline_speed_px``: mean displacement px/sample of its last ``BASELINE_SAMPLES``
       updates (a steadier motion cue than the filter's velocity; 0 after one centre);
-    - ``age``: updates / 10, at most 1 (a young track's speed says little);
-    - ``reported_speed``: the largest speed a member method reported with its own velocity
-      estimate (``kf``'s tracks), px/sample.
+    - ``updates``: how often it was updated, at most :data:`UPDATES_CAP`;
+    - ``reported_speed_px``: the largest speed a member method reported with its own
+      velocity estimate (``kf``'s tracks), px/sample;
+    - ``speed_px``: |v| of its Kalman state, px/sample;
+    - ``life_speed_px``: its displacement since birth over its updates, px/sample;
+    - ``turn_rad``: |turn| of the robot this sample (rad/sample, the odometry's estimate);
+    - ``extent_px``: the longest member segment this update (a long wall and a walker's legs
+      move their centres differently as the robot passes);
+    - ``coast_share``: samples coasted over updates;
+    - ``voters``: how many methods voted on this update;
+    - ``vote_<m>``, ``recent_vote_<m>``, ``dynamic_share_<m>`` per :data:`VOTE_METHODS`: the
+      method's vote now (+1 dynamic, -1 static, 0 silent), its decayed sum
+      (:data:`VOTE_MEMORY`) and the share of updates it voted dynamic.
 
     Speeds and the significance are capped at :data:`SPEED_CAP_PX`.
     """
@@ -405,9 +408,27 @@ def track_features(t: _Track, reported_speed: float) -> np.ndarray:
     steps = len(t.centers) - 1
     baseline = (float(np.linalg.norm(t.centers[-1] - t.centers[0])) / steps if steps >= 1
                 else 0.0)
-    return np.array([t.evidence, min(speed / spread, SPEED_CAP_PX),
-                     min(baseline, SPEED_CAP_PX), min(t.hits, 10) / 10.0,
-                     min(reported_speed, SPEED_CAP_PX)])
+    life = float(np.linalg.norm(t.centers[-1] - t.first_center)) / max(t.hits - 1, 1)
+    now = _vote_vector(d.votes)
+    return np.concatenate([
+        [t.evidence, min(speed / spread, SPEED_CAP_PX), min(baseline, SPEED_CAP_PX),
+         min(t.hits, UPDATES_CAP), min(d.reported_speed, SPEED_CAP_PX),
+         min(speed, SPEED_CAP_PX), min(life, SPEED_CAP_PX), abs(turn_rad), d.extent_px,
+         t.coasted / t.hits, len(d.votes)],
+        now, t.recent_votes, t.dynamic_votes / t.hits,
+    ])
+
+
+def _vote_vector(votes: Mapping[str, Label]) -> np.ndarray:
+    """Per :data:`VOTE_METHODS`: +1 for a dynamic vote, -1 for a static one, 0 silent."""
+    return np.array([0.0 if (v := votes.get(m)) is None else 1.0 if v == "dynamic" else -1.0
+                     for m in VOTE_METHODS])
+
+
+def _extent_px(members: Mapping[str, Detection]) -> float:
+    """The longest member segment, px (0 when none reported endpoints)."""
+    return max((math.dist(*d.endpoints) for d in members.values() if d.endpoints is not None),
+               default=0.0)
 
 
 def _sigmoid(x: float) -> float:
@@ -505,7 +526,8 @@ class Fusion:
                                bias=cfg.evidence_bias)
             score = log_odds(votes, table, cfg.evidence_bias, cfg.default_evidence)
             speeds = [math.hypot(*d.velocity) for d in members.values() if d.velocity is not None]
-            decided.append(_Decision(center, votes, label, conf, score, max(speeds, default=0.0)))
+            decided.append(_Decision(center, votes, label, conf, score, max(speeds, default=0.0),
+                                     _extent_px(members)))
         if cfg.background.enabled and scan is not None:
             self._background.add(scan, pose)
             on_bg = self._background.on_background(np.array([d.center for d in decided]), pose)
@@ -523,9 +545,10 @@ class Fusion:
         pairs = self._assign([d.center for d in decided])
         for ti, track in enumerate(self._tracks):
             if ti in pairs:
-                self._correct(track, decided[pairs[ti]])
+                self._correct(track, decided[pairs[ti]], omega_rad)
             else:
                 track.misses += 1
+                track.coasted += 1
                 track.votes = {}
         self._tracks = [t for t in self._tracks if self._alive(t)]
         used = set(pairs.values())
@@ -600,18 +623,25 @@ class Fusion:
         label: Label = "dynamic" if score > 0 else "static"
         return label, _sigmoid(abs(score))
 
-    def _correct(self, t: _Track, d: _Decision) -> None:
+    def _correct(self, t: _Track, d: _Decision, turn_rad: float) -> None:
         cfg = self.config
         t.x, t.P = tracking.correct(t.x, t.P, d.center, cfg.measurement_noise_px)
         t.hits += 1
         t.misses = 0
         t.votes = d.votes
         t.centers = [*t.centers[-BASELINE_SAMPLES:], np.asarray(d.center, float)]
+        self._remember_votes(t, d)
         self._accumulate(t, d.score)
-        z = cfg.track_model.log_odds(track_features(t, d.reported_speed))
+        z = cfg.track_model.log_odds(track_features(t, d, turn_rad))
         t.model_evidence = float(np.clip(cfg.track_decay * t.model_evidence + z,
                                          -cfg.evidence_cap, cfg.evidence_cap))
         self._apply_label(t, *self._decision(t, d))
+
+    @staticmethod
+    def _remember_votes(t: _Track, d: _Decision) -> None:
+        now = _vote_vector(d.votes)
+        t.recent_votes = VOTE_MEMORY * t.recent_votes + now
+        t.dynamic_votes = t.dynamic_votes + (now > 0)
 
     def _hysteresis(self) -> int:
         # The evidence and track rules' decisions are already decayed sums over samples: one
@@ -644,7 +674,9 @@ class Fusion:
             confidence=d.confidence,
             votes=d.votes,
             centers=[np.asarray(d.center, float)],
+            first_center=np.asarray(d.center, float),
         )
+        self._remember_votes(t, d)
         self._accumulate(t, d.score)
         t.label, t.confidence = self._decision(t, d)
         self._next_id += 1

@@ -19,13 +19,16 @@ penalty (``l2``) keeps a rarely seen vote finite. Everything is rounded to ``DEC
 places, so the written table is the same on every run and machine the optimiser agrees to
 that precision on (decision: docs/decisions/fusion-evidence-table.md).
 
-The ``track`` rule's model (:class:`services.fusion.core.TrackModel`) is fitted after the
-table, by :func:`fit_track_model`: fusion (with the fitted table) runs over each scene's
+The ``track`` rule's model (:class:`services.fusion.track_model.TrackModel`) is fitted after
+the table, by :func:`fit_track_model`: fusion (with the fitted table) runs over each scene's
 samples in order; at every update of a track its :func:`services.fusion.core.track_features`
 are one row and the truth at the track's updated position (the same rule as a candidate's)
 its label. The tracker's association and the features do not depend on any label, so the
-model is not fitted on its own decisions. Logistic regression with a small L2 penalty
-(``TRACK_L2``), rounded to ``DECIMALS`` places (decision: docs/decisions/fusion-track-rule.md).
+model is not fitted on its own decisions. The model is gradient-boosted trees
+(scikit-learn's ``HistGradientBoostingClassifier``, :data:`FOREST`), on one thread so that
+the same rows give the same trees on every machine (decision:
+docs/decisions/fusion-track-forest.md). scikit-learn is needed here only; fusion walks the
+exported trees with numpy.
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 from scipy.optimize import minimize
@@ -41,22 +45,25 @@ from services.fusion.core import (
     TRACK_FEATURES,
     Fusion,
     FusionConfig,
-    TrackModel,
     _Decision,
     _Track,
     associate,
     track_features,
 )
+from services.fusion.track_model import TrackModel
 from services.types import Detection
 from sim.scoring import TruthFrame
 
-__all__ = ["DECIMALS", "TRACK_L2", "EvidenceFit", "FitSample", "TrackFit", "candidate_rows",
-           "fit_evidence", "fit_table", "fit_track_model", "track_rows", "vote_row"]
+__all__ = ["DECIMALS", "FOREST", "EvidenceFit", "FitSample", "TrackFit", "candidate_rows",
+           "export_forest", "fit_evidence", "fit_table", "fit_track_model", "track_rows",
+           "vote_row"]
 
 DECIMALS = 2
 """Places the fitted log-likelihood ratios are rounded to."""
-TRACK_L2 = 1e-3
-"""L2 penalty on the track model's weights (keeps them finite on separable dev scenes)."""
+FOREST = {"max_iter": 200, "learning_rate": 0.1, "max_leaf_nodes": 15,
+          "early_stopping": False, "random_state": 0}
+"""The track model's ``HistGradientBoostingClassifier`` settings (scikit-learn's defaults
+but for these; chosen by hand, not tuned: docs/decisions/fusion-track-forest.md)."""
 
 
 @dataclass(frozen=True)
@@ -177,7 +184,7 @@ class TrackFit:
     """Track updates (rows) fitted on."""
     dynamic: int
     log_loss: float
-    """Mean negative log-likelihood of the rounded model on the rows."""
+    """Mean negative log-likelihood of the model on the rows."""
 
 
 class _FeatureRecorder(Fusion):
@@ -187,9 +194,9 @@ class _FeatureRecorder(Fusion):
         super().__init__(config)
         self.rows: list[tuple[int, np.ndarray]] = []
 
-    def _correct(self, t: _Track, d: _Decision) -> None:
-        super()._correct(t, d)
-        self.rows.append((t.id, track_features(t, d.reported_speed)))
+    def _correct(self, t: _Track, d: _Decision, turn_rad: float) -> None:
+        super()._correct(t, d, turn_rad)
+        self.rows.append((t.id, track_features(t, d, turn_rad)))
 
 
 def track_rows(scenes: Sequence[Sequence[FitSample]], config: FusionConfig
@@ -214,21 +221,50 @@ def track_rows(scenes: Sequence[Sequence[FitSample]], config: FusionConfig
 
 
 def fit_track_model(scenes: Sequence[Sequence[FitSample]], evidence: EvidenceFit,
-                    config: FusionConfig | None = None, l2: float = TRACK_L2) -> TrackFit:
-    """The maximum-likelihood track model on `scenes` (each a scene's samples in order), with
-    fusion voting by the fitted `evidence` table (see the module docstring)."""
+                    config: FusionConfig | None = None) -> TrackFit:
+    """The track model fitted on `scenes` (each a scene's samples in order), with fusion
+    voting by the fitted `evidence` table (see the module docstring)."""
+    from sklearn.ensemble import HistGradientBoostingClassifier
+    from threadpoolctl import threadpool_limits
+
     base = config or FusionConfig()
-    zero = TrackModel(0.0, (0.0,) * len(TRACK_FEATURES))  # the labels do not matter here
+    zero = TrackModel.constant(TRACK_FEATURES, 0.0)  # the labels do not matter here
     cfg = replace(base, evidence=evidence.evidence, evidence_bias=evidence.bias,
                   track_model=zero)
     X, y = track_rows(scenes, cfg)
     if len(y) == 0 or y.min() == y.max():
         raise ValueError(f"fit: need track updates of both labels, got {len(y)} of which "
                          f"{int(y.sum())} dynamic")
-    result = minimize(_loss, np.zeros(1 + X.shape[1]), args=(X, y, l2), jac=True,
-                      method="L-BFGS-B", options={"maxiter": 10_000, "gtol": 1e-10,
-                                                  "ftol": 1e-14})
-    theta = np.round(result.x, DECIMALS) + 0.0
-    loss, _ = _loss(theta, X, y, 0.0)
-    model = TrackModel(float(theta[0]), tuple(float(v) for v in theta[1:]))
+    with threadpool_limits(limits=1):
+        clf = HistGradientBoostingClassifier(**FOREST).fit(X, y)
+    model = export_forest(clf, TRACK_FEATURES)
+    z = np.array([model.log_odds(row) for row in X])
+    loss = float(np.mean(np.logaddexp(0.0, z) - y * z))
     return TrackFit(model=model, updates=len(y), dynamic=int(y.sum()), log_loss=round(loss, 4))
+
+
+def export_forest(clf: Any, features: tuple[str, ...]) -> TrackModel:
+    """A fitted binary ``HistGradientBoostingClassifier`` as a :class:`TrackModel` (its trees
+    as arrays, leaves pointing to themselves). Reads the estimator's fitted predictors
+    (``_predictors``, ``_baseline_prediction``): scikit-learn has no public export of these
+    trees; ``tests/eval/test_fit.py`` checks the result against ``decision_function``."""
+    trees = [p[0].nodes for p in clf._predictors]
+    width = max(len(t) for t in trees)
+    shape = (len(trees), width)
+    feature = np.zeros(shape, np.int64)
+    threshold = np.zeros(shape)
+    left = np.tile(np.arange(width), (len(trees), 1))
+    right = left.copy()
+    value = np.zeros(shape)
+    for i, nodes in enumerate(trees):
+        n = len(nodes)
+        inner = nodes["is_leaf"] == 0
+        if (nodes["is_categorical"] != 0).any():
+            raise ValueError("export_forest: categorical splits are not supported")
+        feature[i, :n] = np.where(inner, nodes["feature_idx"], 0)
+        threshold[i, :n] = np.where(inner, nodes["num_threshold"], 0.0)
+        left[i, :n] = np.where(inner, nodes["left"], np.arange(n))
+        right[i, :n] = np.where(inner, nodes["right"], np.arange(n))
+        value[i, :n] = np.where(inner, 0.0, nodes["value"])
+    base = float(np.ravel(clf._baseline_prediction)[0])
+    return TrackModel(features, base, feature, threshold, left, right, value)

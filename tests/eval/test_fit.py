@@ -6,6 +6,7 @@ only, by a command; rerunning the command with the shipped arguments reproduces 
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -16,27 +17,31 @@ from deploy.fit import SHIPPED_ARGS
 from services.fusion.core import (
     EVIDENCE_FILE,
     TRACK_FEATURES,
+    Fusion,
     FusionConfig,
     fitted_evidence,
     fitted_track_model,
     load_evidence,
-    load_track_model,
 )
-from services.fusion.fit import FitSample, fit_evidence, fit_track_model
+from services.fusion.fit import FOREST, FitSample, export_forest, fit_evidence, fit_track_model
+from services.fusion.track_model import TRACK_MODEL_FILE, load_track_model
 from services.types import Detection, Label
 from sim.scoring import TruthFrame, TruthObject
 
 
 def test_the_shipped_table_is_what_the_shipped_command_writes(tmp_path: Path) -> None:
-    out = tmp_path / "evidence.toml"
-    assert main(["fit", *SHIPPED_ARGS, "--out", str(out)]) == 0
+    out, track_out = tmp_path / "evidence.toml", tmp_path / "track_model.json"
+    assert main(["fit", *SHIPPED_ARGS, "--out", str(out), "--track-out", str(track_out)]) == 0
     assert out.read_text(encoding="utf-8") == EVIDENCE_FILE.read_text(encoding="utf-8")
+    assert (track_out.read_text(encoding="utf-8")
+            == TRACK_MODEL_FILE.read_text(encoding="utf-8"))
     table, bias = load_evidence(out)
     assert (table, bias) == fitted_evidence()
     cfg = FusionConfig()
     assert dict(cfg.evidence) == table and cfg.evidence_bias == bias
-    assert load_track_model(out) == fitted_track_model() == cfg.track_model
-    assert "`dynobs fit " + " ".join(SHIPPED_ARGS) + "`" in out.read_text(encoding="utf-8")
+    assert load_track_model(track_out, TRACK_FEATURES) == fitted_track_model() == cfg.track_model
+    for path in (out, track_out):
+        assert "`dynobs fit " + " ".join(SHIPPED_ARGS) + "`" in path.read_text(encoding="utf-8")
 
 
 @pytest.mark.parametrize(
@@ -120,21 +125,44 @@ def test_the_track_fit_reads_motion_when_the_votes_say_nothing() -> None:
     scenes = [moving_scene(30, seed) for seed in range(4)]
     evidence = fit_evidence([s for scene in scenes for s in scene], ["noisy"])
     fit = fit_track_model(scenes, evidence)
-    w = dict(zip(TRACK_FEATURES, fit.model.weights, strict=True))
-    assert w["speed_significance"] + 3.0 * w["baseline_speed"] > 1.0  # motion is the cue
     assert fit.updates > 100 and 0 < fit.dynamic < fit.updates
-    assert fit == fit_track_model(scenes, evidence)  # deterministic, rounded
-    assert all(v == round(v, 2) for v in (fit.model.bias, *fit.model.weights))
+    assert fit == fit_track_model(scenes, evidence)  # deterministic
+    fusion = Fusion(FusionConfig(evidence=evidence.evidence, evidence_bias=evidence.bias,
+                                 track_model=fit.model))
+    for s in moving_scene(30, 99):  # a scene it was not fitted on
+        out = fusion.update(s.reports, s.omega_rad)
+    labels = {round(t.position[1]): t.label for t in out}
+    assert labels == {0: "dynamic", 100: "static"}  # the coin said nothing; motion did
+
+
+def test_the_exported_trees_predict_what_scikit_learn_predicts() -> None:
+    from sklearn.ensemble import HistGradientBoostingClassifier
+
+    rng = np.random.default_rng(1)
+    X = rng.normal(size=(600, len(TRACK_FEATURES)))
+    y = (X[:, 0] + X[:, 3] ** 2 - X[:, 7] > 0.5).astype(float)
+    clf = HistGradientBoostingClassifier(**FOREST).fit(X, y)
+    model = export_forest(clf, TRACK_FEATURES)
+    Z = rng.normal(size=(200, len(TRACK_FEATURES)))
+    got = np.array([model.log_odds(z) for z in Z])
+    np.testing.assert_allclose(got, clf.decision_function(Z), rtol=0, atol=1e-9)
+
+
+def test_the_track_model_file_round_trips(tmp_path: Path) -> None:
+    path = tmp_path / "track_model.json"
+    path.write_text(fitted_track_model().to_json(["a header"]), encoding="utf-8")
+    assert load_track_model(path, TRACK_FEATURES) == fitted_track_model()
 
 
 def test_a_broken_track_model_file_is_named(tmp_path: Path) -> None:
-    bad = tmp_path / "evidence.toml"
-    for text in ("[evidence]\nbias = 0\n", "[track]\nbias = 0\n[track.weights]\nage = 1\n",
-                 "[track]\nbias = 'x'\n[track.weights]\n" + "".join(
-                     f"{n} = 0\n" for n in TRACK_FEATURES)):
+    bad = tmp_path / "track_model.json"
+    good = json.loads(TRACK_MODEL_FILE.read_text(encoding="utf-8"))
+    for text in ("{", "[]", json.dumps({**good, "features": ["age"]}),
+                 json.dumps({**good, "base": "x"}), json.dumps({**good, "left": [[0]]}),
+                 json.dumps({k: v for k, v in good.items() if k != "value"})):
         bad.write_text(text, encoding="utf-8")
-        with pytest.raises(ValueError, match="not a fusion track model"):
-            load_track_model(bad)
+        with pytest.raises(ValueError, match="track_model.json: not a fusion track model"):
+            load_track_model(bad, TRACK_FEATURES)
 
 
 def test_fit_fusion_settings_prints_every_setting_on_dev_only(

@@ -14,6 +14,7 @@ from services.fusion.core import (
     Fusion,
     FusionConfig,
     TrackModel,
+    _Decision,
     associate,
     log_odds,
     vote,
@@ -227,8 +228,16 @@ def test_the_evidence_rule_never_falls_back_to_the_default_table() -> None:
     assert vote({"mba": "dynamic"}, "evidence", {}, evidence=table, bias=-4.0)[0] == "static"
 
 
-MOTION = TrackModel(bias=-2.0, weights=(0.2, 0.5, 1.0, 0.0, 0.0))
-"""A hand-made track model: motion (speed significance, baseline speed) outweighs the prior."""
+def stump(feature: str, threshold: float, below: float, above: float) -> TrackModel:
+    """A one-split track model: log-odds `below` when `feature` <= `threshold`, else `above`."""
+    i = TRACK_FEATURES.index(feature)
+    return TrackModel(TRACK_FEATURES, 0.0, feature=np.array([[i, 0, 0]]),
+                      threshold=np.array([[threshold, 0.0, 0.0]]), left=np.array([[1, 1, 2]]),
+                      right=np.array([[2, 1, 2]]), value=np.array([[0.0, below, above]]))
+
+
+MOTION = stump("baseline_speed_px", 1.5, -3.0, 3.0)
+"""A hand-made track model: a track that moved more than 1.5 px/sample is dynamic."""
 TRACK = FusionConfig(vote_rule="track", evidence=HAND_TABLE, evidence_bias=-0.5,
                      track_model=MOTION)
 
@@ -236,7 +245,7 @@ TRACK = FusionConfig(vote_rule="track", evidence=HAND_TABLE, evidence_bias=-0.5,
 def test_the_default_rule_is_the_track_rule_with_the_shipped_model() -> None:
     cfg = Fusion().config
     assert cfg.vote_rule == "track" and cfg.suppress_duplicates
-    assert len(cfg.track_model.weights) == len(TRACK_FEATURES)
+    assert cfg.track_model.features == TRACK_FEATURES and len(cfg.track_model.feature) > 1
 
 
 def test_the_track_rule_calls_a_steady_mover_dynamic_that_the_votes_call_static() -> None:
@@ -264,12 +273,20 @@ def test_the_track_model_reads_motion_through_its_features() -> None:
     from services.fusion.core import track_features
 
     (track,) = fusion._tracks
-    f = dict(zip(TRACK_FEATURES, track_features(track, 40.0), strict=True))
-    assert f["baseline_speed"] == pytest.approx(4.0)  # 4 px/sample over the last updates
-    assert f["reported_speed"] == SPEED_CAP_PX  # capped
-    assert f["age"] == pytest.approx(min(BASELINE_SAMPLES + 3, 10) / 10)
-    assert 0 < f["speed_significance"] <= SPEED_CAP_PX
+    d = _Decision(center=track.centers[-1], votes={"kf": "static", "mba": "dynamic"},
+                  label="static", confidence=1.0, score=0.0, reported_speed=40.0, extent_px=12.0)
+    f = dict(zip(TRACK_FEATURES, track_features(track, d, -0.1), strict=True))
+    updates = BASELINE_SAMPLES + 3
+    assert f["baseline_speed_px"] == pytest.approx(4.0)  # 4 px/sample over the last updates
+    assert f["life_speed_px"] == pytest.approx(4.0)
+    assert f["reported_speed_px"] == SPEED_CAP_PX  # capped
+    assert f["updates"] == updates and f["coast_share"] == 0.0
+    assert 0 < f["speed_significance"] <= SPEED_CAP_PX and f["speed_px"] > 0
     assert f["vote_evidence"] < 0  # kf said static every time
+    assert (f["turn_rad"], f["extent_px"], f["voters"]) == (0.1, 12.0, 2)
+    assert (f["vote_kf"], f["vote_mba"], f["vote_sta"]) == (-1.0, 1.0, 0.0)  # this update's
+    assert f["recent_vote_kf"] == pytest.approx(-sum(0.6 ** k for k in range(updates)))
+    assert f["dynamic_share_kf"] == 0.0 and f["recent_vote_mba"] == 0.0
 
 
 def test_a_second_dynamic_track_on_one_object_is_published_static() -> None:
@@ -289,10 +306,30 @@ def test_a_second_dynamic_track_on_one_object_is_published_static() -> None:
     assert run(True)[-1] == ["dynamic", "static"]
 
 
+def test_the_track_model_walks_its_trees_as_scikit_learn_does() -> None:
+    """Left when the feature is <= the threshold; base plus one leaf per tree."""
+    model = stump("speed_px", 2.0, -1.0, 4.0)
+    x = np.zeros(len(TRACK_FEATURES))
+    i = TRACK_FEATURES.index("speed_px")
+    for speed, want in ((1.0, -1.0), (2.0, -1.0), (2.5, 4.0)):
+        x[i] = speed
+        assert model.log_odds(x) == want
+    two = TrackModel(TRACK_FEATURES, 0.5, *(np.vstack([getattr(model, k)] * 2) for k in
+                                            ("feature", "threshold", "left", "right", "value")))
+    assert two.log_odds(x) == 0.5 + 2 * 4.0 and two.depth == 1
+    assert TrackModel.constant(TRACK_FEATURES, -2.0).log_odds(x) == -2.0
+
+
 def test_a_broken_track_model_is_refused() -> None:
-    with pytest.raises(ValueError, match="weights"):
-        TrackModel(0.0, (1.0,))
-    with pytest.raises(ValueError, match="finite"):
-        TrackModel(float("nan"), (0.0,) * len(TRACK_FEATURES))
+    one = np.zeros((1, 1))
+    with pytest.raises(ValueError, match="one shape"):
+        TrackModel(TRACK_FEATURES, 0.0, one, one, one, one, np.zeros((1, 2)))
+    with pytest.raises(ValueError, match="numbers"):
+        TrackModel(TRACK_FEATURES, float("nan"), one, one, one, one, one)
+    with pytest.raises(ValueError, match="out of range"):
+        TrackModel(TRACK_FEATURES, 0.0, one + len(TRACK_FEATURES), one, one, one, one)
+    with pytest.raises(ValueError, match="cycle"):  # a node whose child is its parent
+        TrackModel(TRACK_FEATURES, 0.0, np.zeros((1, 2)), np.zeros((1, 2)),
+                   np.array([[1, 0]]), np.array([[1, 1]]), np.zeros((1, 2)))
     with pytest.raises(ValueError, match="track_decay"):
         FusionConfig(track_decay=2.0)
