@@ -57,6 +57,14 @@ class TrackModel:
             raise ValueError("track model: base, thresholds and values must be numbers")
         self._trees = np.arange(shape[0])
         self.depth = self._max_depth()
+        # The walk's arrays, flat: node (t, n) is t * nodes + n, children likewise.
+        offset = (self._trees * nodes)[:, None]
+        self._feature = self.feature.ravel()
+        self._threshold = self.threshold.ravel()
+        self._left = (self.left + offset).ravel()
+        self._right = (self.right + offset).ravel()
+        self._value = self.value.ravel()
+        self._roots = self._trees * nodes
 
     @classmethod
     def constant(cls, features: tuple[str, ...], log_odds: float) -> TrackModel:
@@ -85,11 +93,11 @@ class TrackModel:
     def log_odds(self, features: np.ndarray) -> float:
         """The model's log-odds that one track (its :data:`features` row) is dynamic."""
         x = np.asarray(features, dtype=float)
-        node = np.zeros(len(self._trees), np.int64)
+        node = self._roots
         for _ in range(self.depth):
-            go_left = x[self.feature[self._trees, node]] <= self.threshold[self._trees, node]
-            node = np.where(go_left, self.left[self._trees, node], self.right[self._trees, node])
-        return float(self.base + self.value[self._trees, node].sum())
+            go_left = x.take(self._feature.take(node)) <= self._threshold.take(node)
+            node = np.where(go_left, self._left.take(node), self._right.take(node))
+        return float(self.base + self._value.take(node).sum())
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, TrackModel):
