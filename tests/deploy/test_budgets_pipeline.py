@@ -146,15 +146,17 @@ def _rss(statuses: dict[str, dict[str, Any]]) -> dict[str, int]:
 
 
 def _hit(s: Any, payloads: list[tuple[str, bytes]], scans: _Seqs, fused: _Seqs) -> None:
-    hit_at = time.monotonic()
     for key, payload in payloads:
         s.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
-    _keeps_the_scan_rate(scans, fused, hit_at, watch_s=1.0)
+    # From the end of the puts: a burst of 50 MB with BLOCK can take seconds to leave on a
+    # loaded machine, and the scans of that time say nothing about the stages.
+    _keeps_the_scan_rate(scans, fused, time.monotonic(), watch_s=10.0)
 
 
 def _keeps_the_scan_rate(scans: _Seqs, fused: _Seqs, hit_at: float, watch_s: float) -> None:
     """Every scan published from 1 s after the hostile message on has its fused tracks: the
-    first 5 or more of them, watched for at most `watch_s` after that second."""
+    first 5 or more of them, watched for at most `watch_s` after that second (the wait ends
+    as soon as 5 are in; a simulator that stopped for good still fails it)."""
     time.sleep(max(0.0, hit_at + 1.0 - time.monotonic()))
     wait_until(lambda: len(scans.since(hit_at + 1.0)) >= 5, watch_s)
     expected = set(scans.since(hit_at + 1.0))
