@@ -23,9 +23,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
-SHIPPED_ARGS = ("fusion", "--suite", "dev", "--count", "36", "--families", "12")
+SHIPPED_ARGS = ("fusion", "--suite", "dev", "--count", "60", "--families", "12")
 """The arguments of ``dynobs fit`` that wrote the shipped ``evidence.toml`` and
-``track_model.json``: the table on 36 dev scenes, the track model on those and 12 dev scenes
+``track_model.json``: the table on 60 dev scenes, the track model on those and 12 dev scenes
 of each failure-class family (decision: docs/decisions/fusion-track-forest.md)."""
 
 

@@ -33,21 +33,36 @@ def _recording_fusion() -> Any:
     return RecordingFusion()
 
 
-def collect(scenarios: Sequence[Any], methods: Sequence[str]) -> list[list[Any]]:
-    """Every sample of `scenarios` as :class:`services.fusion.fit.FitSample`, open loop: one
-    list per scene, in order."""
-    from tqdm import tqdm
-
+def _collect_one(scenario: Any, methods: Sequence[str]) -> list[Any]:
+    """Every sample of one scenario as :class:`services.fusion.fit.FitSample`, open loop."""
     from deploy.inprocess import run_scenario
     from services.classifiers import registry
     from services.fusion.fit import FitSample
 
-    scenes = []
-    for scenario in tqdm(scenarios, desc="fit", unit="scenario", file=sys.stderr,
-                         disable=None):
-        fusion = _recording_fusion()
-        result = run_scenario(scenario, [registry.create(m) for m in methods], fusion=fusion)
-        scenes.append([FitSample(reports=reports, omega_rad=omega, frame=frame)
-                       for (reports, omega), frame in zip(fusion.fed, result.frames,
-                                                          strict=True)])
-    return scenes
+    fusion = _recording_fusion()
+    result = run_scenario(scenario, [registry.create(m) for m in methods], fusion=fusion)
+    return [FitSample(reports=reports, omega_rad=omega, frame=frame)
+            for (reports, omega), frame in zip(fusion.fed, result.frames, strict=True)]
+
+
+def collect(scenarios: Sequence[Any], methods: Sequence[str],
+            workers: int | None = None) -> list[list[Any]]:
+    """Every sample of `scenarios` as :class:`services.fusion.fit.FitSample`, open loop: one
+    list per scene, in order. Scenes are independent, so they run in `workers` processes
+    (default: one per core, at most 2; spawned, not forked, since the caller may hold Zenoh
+    sessions and their threads); the result does not depend on how many."""
+    import multiprocessing
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+    from functools import partial
+
+    from tqdm import tqdm
+
+    count = workers if workers is not None else min(2, os.cpu_count() or 1)
+    one = partial(_collect_one, methods=list(methods))
+    progress = partial(tqdm, total=len(scenarios), desc="fit", unit="scenario",
+                       file=sys.stderr, disable=None)
+    if count <= 1 or len(scenarios) <= 1:
+        return list(progress(map(one, scenarios)))
+    with ProcessPoolExecutor(count, mp_context=multiprocessing.get_context("spawn")) as pool:
+        return list(progress(pool.map(one, scenarios)))

@@ -94,6 +94,7 @@ VOTE_METHODS = ("sta", "mba", "cba1", "cba2", "kf")
 TRACK_FEATURES = (
     "vote_evidence", "speed_significance", "baseline_speed_px", "updates", "reported_speed_px",
     "speed_px", "life_speed_px", "turn_rad", "extent_px", "coast_share", "voters",
+    "ends_step_px", "ends_shear_px",
     *(f"vote_{m}" for m in VOTE_METHODS),
     *(f"recent_vote_{m}" for m in VOTE_METHODS),
     *(f"dynamic_share_{m}" for m in VOTE_METHODS),
@@ -293,6 +294,8 @@ class _Decision:
     extent_px: float = 0.0
     """The longest member segment (distance between its endpoints), px; 0 when no member
     reported endpoints."""
+    ends: np.ndarray | None = None
+    """That segment's endpoints, (2, 2) px, world frame; None when no member reported them."""
 
 
 @dataclass
@@ -315,6 +318,10 @@ class _Track:
     """The track rule's accumulated model log-odds (kept under every rule, as ``evidence``)."""
     centers: list[np.ndarray] = field(default_factory=list)
     """The last ``BASELINE_SAMPLES + 1`` candidate centres this track was updated with."""
+    ends: np.ndarray | None = None
+    """The endpoints of its longest member at its last update (``_Decision.ends``)."""
+    ends_step: tuple[float, float] = (0.0, 0.0)
+    """How its longest member's two ends moved at this update (:func:`ends_step`), px."""
     first_center: np.ndarray = field(default_factory=lambda: np.zeros(2))
     """The candidate centre the track was born at."""
     coasted: int = 0
@@ -397,11 +404,16 @@ def track_features(t: _Track, d: _Decision, turn_rad: float) -> np.ndarray:
       move their centres differently as the robot passes);
     - ``coast_share``: samples coasted over updates;
     - ``voters``: how many methods voted on this update;
+    - ``ends_step_px``, ``ends_shear_px``: how the longest member's two ends moved since the
+      last update (:func:`ends_step`: both alike for a rigid mover, such as an object moving
+      along its own long edge whose centre hardly moves; one alone where an occlusion or
+      the range moved it);
     - ``vote_<m>``, ``recent_vote_<m>``, ``dynamic_share_<m>`` per :data:`VOTE_METHODS`: the
       method's vote now (+1 dynamic, -1 static, 0 silent), its decayed sum
       (:data:`VOTE_MEMORY`) and the share of updates it voted dynamic.
 
-    Speeds and the significance are capped at :data:`SPEED_CAP_PX`.
+    Speeds, the significance and ``ends_step_px`` are capped at :data:`SPEED_CAP_PX`,
+    ``ends_shear_px`` at four times that.
     """
     speed = math.hypot(float(t.x[2]), float(t.x[3]))
     spread = math.sqrt(max(float(t.P[2, 2] + t.P[3, 3]), 1e-12))
@@ -414,7 +426,8 @@ def track_features(t: _Track, d: _Decision, turn_rad: float) -> np.ndarray:
         [t.evidence, min(speed / spread, SPEED_CAP_PX), min(baseline, SPEED_CAP_PX),
          min(t.hits, UPDATES_CAP), min(d.reported_speed, SPEED_CAP_PX),
          min(speed, SPEED_CAP_PX), min(life, SPEED_CAP_PX), abs(turn_rad), d.extent_px,
-         t.coasted / t.hits, len(d.votes)],
+         t.coasted / t.hits, len(d.votes), min(t.ends_step[0], SPEED_CAP_PX),
+         min(t.ends_step[1], 4 * SPEED_CAP_PX)],
         now, t.recent_votes, t.dynamic_votes / t.hits,
     ])
 
@@ -425,10 +438,27 @@ def _vote_vector(votes: Mapping[str, Label]) -> np.ndarray:
                      for m in VOTE_METHODS])
 
 
-def _extent_px(members: Mapping[str, Detection]) -> float:
-    """The longest member segment, px (0 when none reported endpoints)."""
-    return max((math.dist(*d.endpoints) for d in members.values() if d.endpoints is not None),
-               default=0.0)
+def _longest(members: Mapping[str, Detection]) -> tuple[float, np.ndarray | None]:
+    """The longest member segment's length px and endpoints ((0, None) when none has them)."""
+    best, ends = 0.0, None
+    for d in members.values():
+        if d.endpoints is not None and (ends is None or math.dist(*d.endpoints) > best):
+            best, ends = math.dist(*d.endpoints), np.asarray(d.endpoints, float)
+    return best, ends
+
+
+def ends_step(before: np.ndarray | None, after: np.ndarray | None) -> tuple[float, float]:
+    """How a segment's two ends moved from `before` to `after` ((2, 2) px each), ends paired
+    to move least: (the smaller end displacement, |difference of the two displacements|). A
+    rigid mover moves both ends alike (large, small); an end that an occlusion or the sensor's
+    range moved moves alone (small, large); a still segment gives (0, 0). (0, 0) when either
+    is None."""
+    if before is None or after is None:
+        return 0.0, 0.0
+    straight, swapped = after - before, after[::-1] - before
+    step = min((straight, swapped), key=lambda s: float(np.abs(s).sum()))
+    a, b = float(np.hypot(*step[0])), float(np.hypot(*step[1]))
+    return min(a, b), float(np.hypot(*(step[0] - step[1])))
 
 
 def _sigmoid(x: float) -> float:
@@ -526,8 +556,9 @@ class Fusion:
                                bias=cfg.evidence_bias)
             score = log_odds(votes, table, cfg.evidence_bias, cfg.default_evidence)
             speeds = [math.hypot(*d.velocity) for d in members.values() if d.velocity is not None]
+            extent, ends = _longest(members)
             decided.append(_Decision(center, votes, label, conf, score, max(speeds, default=0.0),
-                                     _extent_px(members)))
+                                     extent, ends))
         if cfg.background.enabled and scan is not None:
             self._background.add(scan, pose)
             on_bg = self._background.on_background(np.array([d.center for d in decided]), pose)
@@ -631,6 +662,7 @@ class Fusion:
         t.votes = d.votes
         t.centers = [*t.centers[-BASELINE_SAMPLES:], np.asarray(d.center, float)]
         self._remember_votes(t, d)
+        t.ends_step, t.ends = ends_step(t.ends, d.ends), d.ends
         self._accumulate(t, d.score)
         z = cfg.track_model.log_odds(track_features(t, d, turn_rad))
         t.model_evidence = float(np.clip(cfg.track_decay * t.model_evidence + z,
@@ -675,6 +707,7 @@ class Fusion:
             votes=d.votes,
             centers=[np.asarray(d.center, float)],
             first_center=np.asarray(d.center, float),
+            ends=d.ends,
         )
         self._remember_votes(t, d)
         self._accumulate(t, d.score)

@@ -178,3 +178,14 @@ def test_fit_fusion_settings_prints_every_setting_on_dev_only(
         assert 0.0 <= f1 <= 1.0, row
     assert main(["fit", "fusion-settings", "--suite", "random", "--seed", "2"]) == 2
     assert "not dev data" in capsys.readouterr().err
+
+
+def test_collecting_in_two_processes_gives_what_one_gives() -> None:
+    from deploy.fit_data import FIT_METHODS, collect
+    from sim.suites import get_suite
+
+    scenarios = get_suite("dev", 2, 1000)
+    one = collect(scenarios, FIT_METHODS, workers=1)
+    two = collect(scenarios, FIT_METHODS, workers=2)
+    assert len(one) == 2 and all(one)  # two scenes, each with samples
+    assert one == two

@@ -287,6 +287,7 @@ def test_the_track_model_reads_motion_through_its_features() -> None:
     assert (f["vote_kf"], f["vote_mba"], f["vote_sta"]) == (-1.0, 1.0, 0.0)  # this update's
     assert f["recent_vote_kf"] == pytest.approx(-sum(0.6 ** k for k in range(updates)))
     assert f["dynamic_share_kf"] == 0.0 and f["recent_vote_mba"] == 0.0
+    assert (f["ends_step_px"], f["ends_shear_px"]) == (0.0, 0.0)  # no member had endpoints
 
 
 def test_a_second_dynamic_track_on_one_object_is_published_static() -> None:
@@ -304,6 +305,20 @@ def test_a_second_dynamic_track_on_one_object_is_published_static() -> None:
 
     assert run(False)[-1] == ["dynamic", "dynamic"]
     assert run(True)[-1] == ["dynamic", "static"]
+
+
+def test_ends_step_tells_a_rigid_mover_from_an_end_that_moved_alone() -> None:
+    from services.fusion.core import ends_step
+
+    wall = np.array([[0.0, 0.0], [40.0, 0.0]])
+    assert ends_step(wall, wall) == (0.0, 0.0)
+    assert ends_step(None, wall) == (0.0, 0.0)
+    step, shear = ends_step(wall, wall + [3.0, 0.0])  # slides along its own long edge
+    assert step == pytest.approx(3.0) and shear == pytest.approx(0.0)
+    step, shear = ends_step(wall, np.array([[0.0, 0.0], [45.0, 0.0]]))  # one end revealed
+    assert step == 0.0 and shear == pytest.approx(5.0)
+    step, shear = ends_step(wall, (wall + [3.0, 0.0])[::-1])  # the ends listed the other way
+    assert step == pytest.approx(3.0) and shear == pytest.approx(0.0)
 
 
 def test_the_track_model_walks_its_trees_as_scikit_learn_does() -> None:
