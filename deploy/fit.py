@@ -93,6 +93,10 @@ def run_fusion(args: argparse.Namespace) -> int:
     from sim.families import FAMILIES
     from sim.suites import DEV_SEED, get_suite, is_dev
 
+    if args.families < 0:
+        print(f"dynobs fit fusion: --families: must be >= 0, got {args.families}",
+              file=sys.stderr)
+        return 2
     try:
         if not is_dev(args.suite, args.count, args.seed):
             raise ValueError(f"{args.suite!r} (seed {args.seed}) is not dev data: fit only on "
@@ -100,8 +104,6 @@ def run_fusion(args: argparse.Namespace) -> int:
         scenarios = get_suite(args.suite, args.count, args.seed)
         if not scenarios:
             raise ValueError("no scenes to fit on")
-        if args.families < 0:
-            raise ValueError(f"--families: must be >= 0, got {args.families}")
         seed = DEV_SEED if args.seed is None else args.seed
         family_scenarios = [sc for f in FAMILIES
                             for sc in get_suite(f, args.families, seed)] if args.families else []

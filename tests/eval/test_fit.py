@@ -189,3 +189,11 @@ def test_collecting_in_two_processes_gives_what_one_gives() -> None:
     two = collect(scenarios, FIT_METHODS, workers=2)
     assert len(one) == 2 and all(one)  # two scenes, each with samples
     assert one == two
+
+
+def test_a_negative_family_count_is_refused(tmp_path: Path,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "evidence.toml"
+    assert main(["fit", "fusion", "--families", "-1", "--out", str(out)]) == 2
+    assert "--families" in capsys.readouterr().err
+    assert not out.exists()
