@@ -574,13 +574,16 @@ class Fusion:
 
         self._predict()
         pairs = self._assign([d.center for d in decided])
+        updated: list[tuple[_Track, _Decision, np.ndarray]] = []
         for ti, track in enumerate(self._tracks):
             if ti in pairs:
-                self._correct(track, decided[pairs[ti]], omega_rad)
+                d = decided[pairs[ti]]
+                updated.append((track, d, self._correct(track, d, omega_rad)))
             else:
                 track.misses += 1
                 track.coasted += 1
                 track.votes = {}
+        self._label_updated(updated)
         self._tracks = [t for t in self._tracks if self._alive(t)]
         used = set(pairs.values())
         for ci, cand in enumerate(decided):
@@ -654,7 +657,9 @@ class Fusion:
         label: Label = "dynamic" if score > 0 else "static"
         return label, _sigmoid(abs(score))
 
-    def _correct(self, t: _Track, d: _Decision, turn_rad: float) -> None:
+    def _correct(self, t: _Track, d: _Decision, turn_rad: float) -> np.ndarray:
+        """Update `t` with `d`; returns its :func:`track_features` for the track model, which
+        :meth:`_label_updated` then reads for every track updated this sample at once."""
         cfg = self.config
         t.x, t.P = tracking.correct(t.x, t.P, d.center, cfg.measurement_noise_px)
         t.hits += 1
@@ -664,10 +669,19 @@ class Fusion:
         self._remember_votes(t, d)
         t.ends_step, t.ends = ends_step(t.ends, d.ends), d.ends
         self._accumulate(t, d.score)
-        z = cfg.track_model.log_odds(track_features(t, d, turn_rad))
-        t.model_evidence = float(np.clip(cfg.track_decay * t.model_evidence + z,
-                                         -cfg.evidence_cap, cfg.evidence_cap))
-        self._apply_label(t, *self._decision(t, d))
+        return track_features(t, d, turn_rad)
+
+    def _label_updated(self, updated: Sequence[tuple[_Track, _Decision, np.ndarray]]) -> None:
+        """The track model on every updated track's features in one walk, then each one's
+        label (a track's label does not depend on another's, so the order is free)."""
+        if not updated:
+            return
+        cfg = self.config
+        z = cfg.track_model.log_odds_rows(np.array([f for _, _, f in updated]))
+        for (t, d, _), zt in zip(updated, z.tolist(), strict=True):
+            t.model_evidence = float(np.clip(cfg.track_decay * t.model_evidence + zt,
+                                             -cfg.evidence_cap, cfg.evidence_cap))
+            self._apply_label(t, *self._decision(t, d))
 
     @staticmethod
     def _remember_votes(t: _Track, d: _Decision) -> None:

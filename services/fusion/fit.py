@@ -48,7 +48,6 @@ from services.fusion.core import (
     _Decision,
     _Track,
     associate,
-    track_features,
 )
 from services.fusion.track_model import TrackModel
 from services.types import Detection
@@ -194,9 +193,10 @@ class _FeatureRecorder(Fusion):
         super().__init__(config)
         self.rows: list[tuple[int, np.ndarray]] = []
 
-    def _correct(self, t: _Track, d: _Decision, turn_rad: float) -> None:
-        super()._correct(t, d, turn_rad)
-        self.rows.append((t.id, track_features(t, d, turn_rad)))
+    def _correct(self, t: _Track, d: _Decision, turn_rad: float) -> np.ndarray:
+        features = super()._correct(t, d, turn_rad)
+        self.rows.append((t.id, features))
+        return features
 
 
 def track_rows(scenes: Sequence[Sequence[FitSample]], config: FusionConfig

@@ -99,6 +99,21 @@ class TrackModel:
             node = np.where(go_left, self._left.take(node), self._right.take(node))
         return float(self.base + self._value.take(node).sum())
 
+    def log_odds_rows(self, rows: np.ndarray) -> np.ndarray:
+        """The log-odds of every row of `rows` ((tracks, features)), all walked at once; each
+        row's sum over the trees is the one :meth:`log_odds` gives it."""
+        x = np.asarray(rows, dtype=float)
+        n, width = x.shape
+        trees = len(self._roots)
+        flat = x.ravel()
+        node = np.tile(self._roots, n)
+        row_start = np.repeat(np.arange(n) * width, trees)
+        for _ in range(self.depth):
+            go_left = (flat.take(row_start + self._feature.take(node))
+                       <= self._threshold.take(node))
+            node = np.where(go_left, self._left.take(node), self._right.take(node))
+        return self.base + self._value.take(node).reshape(n, trees).sum(axis=1)
+
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, TrackModel):
             return NotImplemented

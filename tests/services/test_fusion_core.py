@@ -335,6 +335,18 @@ def test_the_track_model_walks_its_trees_as_scikit_learn_does() -> None:
     assert TrackModel.constant(TRACK_FEATURES, -2.0).log_odds(x) == -2.0
 
 
+def test_walking_many_tracks_at_once_gives_each_its_own_log_odds() -> None:
+    """``log_odds_rows`` (fusion's walk of a sample's updated tracks) sums each row exactly
+    as ``log_odds`` does, so labels do not depend on how many tracks a sample updates."""
+    model = Fusion().config.track_model
+    rng = np.random.default_rng(3)
+    rows = rng.normal(size=(300, len(TRACK_FEATURES))) * 3.0
+    rows[:, TRACK_FEATURES.index("updates")] = rng.integers(1, 40, len(rows))
+    one_by_one = np.array([model.log_odds(r) for r in rows])
+    assert np.array_equal(model.log_odds_rows(rows), one_by_one)
+    assert np.array_equal(model.log_odds_rows(rows[:1]), one_by_one[:1])
+
+
 def test_a_broken_track_model_is_refused() -> None:
     one = np.zeros((1, 1))
     with pytest.raises(ValueError, match="one shape"):
