@@ -4,7 +4,7 @@ Both tests run the real pipeline (``dynobs run --realtime``: router, simulator, 
 features, every classifier, fusion, each its own process) on a parked robot amid static boxes
 and two looping walkers, and poll ``admin/*/status`` from a client once a second:
 
-- a 360-beam laser at 50 Hz: the stages that cannot keep up (CBA at 360 beams) show it in
+- a 360-beam laser at 100 Hz: the stages that cannot keep up (CBA at 360 beams) show it in
   status (queue depth, drops, latency) and on the run's status line, and their latency stays
   bounded instead of growing with the run;
 - 10x the default scan rate (100 Hz, the paper's 24-sonar ring) for 10 s: latency stays
@@ -267,9 +267,9 @@ def assert_every_scan_accounted_for(run: Run, samples: int) -> None:
     assert checked >= 4  # odometry x2, features, sta, mba
 
 
-def test_a_360_beam_laser_at_50_hz_shows_its_overload_in_status(tmp_path: Path) -> None:
-    samples = 600  # 12 s at 50 Hz
-    run = run_polled(scene(tmp_path, "laser50", samples, 0.02, LASER), 28201)
+def test_a_360_beam_laser_at_100_hz_shows_its_overload_in_status(tmp_path: Path) -> None:
+    samples = 1200  # 12 s at 100 Hz
+    run = run_polled(scene(tmp_path, "laser100", samples, 0.01, LASER), 28201)
     assert run.returncode == 0, run.log
     assert f"{samples} samples published" in run.log, run.log
     end = next(p for p in reversed(run.polls) if all(m in p.status for m in CLASSIFIERS))
@@ -294,7 +294,8 @@ def test_a_360_beam_laser_at_50_hz_shows_its_overload_in_status(tmp_path: Path) 
             assert st["latency_ms"] is not None and st["latency_ms"]["p50"] > 0, (method, st)
             dropped_keys = sum(c["dropped"] for c in st["keys"].values())
             assert dropped_keys == sum(st["dropped"].values()), st
-    # CBA's cost grows with the beams (bench laser360): at 50 Hz it cannot keep up here.
+    # CBA's cost grows with the beams (bench laser360): at 100 Hz it cannot keep up here
+    # (at 50 Hz it kept up in 6 of 7 runs on an idle machine, 3 of 3 of them the base tree).
     assert {"cba1", "cba2"} & set(behind), {m: last[m]["keys"] for m in CLASSIFIERS}
     # The run's status line and its end table say so too.
     assert re.search(r"(?m)^\[.*\| cba[12] \d+ (q\d+ )?drop \d+ \d+/\d+ms", run.log), run.log
