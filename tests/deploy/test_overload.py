@@ -295,7 +295,8 @@ def test_a_360_beam_laser_at_100_hz_shows_its_overload_in_status(tmp_path: Path)
             dropped_keys = sum(c["dropped"] for c in st["keys"].values())
             assert dropped_keys == sum(st["dropped"].values()), st
     # CBA's cost grows with the beams (bench laser360): at 100 Hz it cannot keep up here
-    # (at 50 Hz it kept up in 6 of 7 runs on an idle machine, 3 of 3 of them the base tree).
+    # (at 50 Hz it kept up in 6 of 7 runs on an idle machine: all 3 runs of the base tree
+    # and 3 of 4 of this one).
     assert {"cba1", "cba2"} & set(behind), {m: last[m]["keys"] for m in CLASSIFIERS}
     # The run's status line and its end table say so too.
     assert re.search(r"(?m)^\[.*\| cba[12] \d+ (q\d+ )?drop \d+ \d+/\d+ms", run.log), run.log
