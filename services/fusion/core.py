@@ -291,11 +291,9 @@ class _Decision:
     reported_speed: float = 0.0
     """The largest speed (px/sample) a member reported with its own velocity estimate (a
     tracking method such as ``kf``), 0 when none did."""
-    extent_px: float = 0.0
-    """The longest member segment (distance between its endpoints), px; 0 when no member
-    reported endpoints."""
     ends: np.ndarray | None = None
-    """That segment's endpoints, (2, 2) px, world frame; None when no member reported them."""
+    """The endpoints of the longest member segment, (2, 2) px, world frame; None when no
+    member reported endpoints."""
 
 
 @dataclass
@@ -425,7 +423,7 @@ def track_features(t: _Track, d: _Decision, turn_rad: float) -> np.ndarray:
     return np.concatenate([
         [t.evidence, min(speed / spread, SPEED_CAP_PX), min(baseline, SPEED_CAP_PX),
          min(t.hits, UPDATES_CAP), min(d.reported_speed, SPEED_CAP_PX),
-         min(speed, SPEED_CAP_PX), min(life, SPEED_CAP_PX), abs(turn_rad), d.extent_px,
+         min(speed, SPEED_CAP_PX), min(life, SPEED_CAP_PX), abs(turn_rad), _length_px(d.ends),
          t.coasted / t.hits, len(d.votes), min(t.ends_step[0], SPEED_CAP_PX),
          min(t.ends_step[1], 4 * SPEED_CAP_PX)],
         now, t.recent_votes, t.dynamic_votes / t.hits,
@@ -438,13 +436,17 @@ def _vote_vector(votes: Mapping[str, Label]) -> np.ndarray:
                      for m in VOTE_METHODS])
 
 
-def _longest(members: Mapping[str, Detection]) -> tuple[float, np.ndarray | None]:
-    """The longest member segment's length px and endpoints ((0, None) when none has them)."""
-    best, ends = 0.0, None
-    for d in members.values():
-        if d.endpoints is not None and (ends is None or math.dist(*d.endpoints) > best):
-            best, ends = math.dist(*d.endpoints), np.asarray(d.endpoints, float)
-    return best, ends
+def _longest(members: Mapping[str, Detection]) -> np.ndarray | None:
+    """The longest member segment's endpoints, (2, 2) px (None when none has them)."""
+    segments = [d.endpoints for d in members.values() if d.endpoints is not None]
+    if not segments:
+        return None
+    return np.asarray(max(segments, key=lambda e: math.dist(*e)), float)
+
+
+def _length_px(ends: np.ndarray | None) -> float:
+    """A segment's length, px (0 for None)."""
+    return 0.0 if ends is None else math.dist(*ends)
 
 
 def ends_step(before: np.ndarray | None, after: np.ndarray | None) -> tuple[float, float]:
@@ -556,9 +558,8 @@ class Fusion:
                                bias=cfg.evidence_bias)
             score = log_odds(votes, table, cfg.evidence_bias, cfg.default_evidence)
             speeds = [math.hypot(*d.velocity) for d in members.values() if d.velocity is not None]
-            extent, ends = _longest(members)
             decided.append(_Decision(center, votes, label, conf, score, max(speeds, default=0.0),
-                                     extent, ends))
+                                     _longest(members)))
         if cfg.background.enabled and scan is not None:
             self._background.add(scan, pose)
             on_bg = self._background.on_background(np.array([d.center for d in decided]), pose)

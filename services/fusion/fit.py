@@ -238,7 +238,7 @@ def fit_track_model(scenes: Sequence[Sequence[FitSample]], evidence: EvidenceFit
     with threadpool_limits(limits=1):
         clf = HistGradientBoostingClassifier(**FOREST).fit(X, y)
     model = export_forest(clf, TRACK_FEATURES)
-    z = np.array([model.log_odds(row) for row in X])
+    z = model.log_odds_rows(X)
     loss = float(np.mean(np.logaddexp(0.0, z) - y * z))
     return TrackFit(model=model, updates=len(y), dynamic=int(y.sum()), log_loss=round(loss, 4))
 

@@ -92,12 +92,7 @@ class TrackModel:
 
     def log_odds(self, features: np.ndarray) -> float:
         """The model's log-odds that one track (its :data:`features` row) is dynamic."""
-        x = np.asarray(features, dtype=float)
-        node = self._roots
-        for _ in range(self.depth):
-            go_left = x.take(self._feature.take(node)) <= self._threshold.take(node)
-            node = np.where(go_left, self._left.take(node), self._right.take(node))
-        return float(self.base + self._value.take(node).sum())
+        return float(self.log_odds_rows(np.asarray(features, dtype=float)[None, :])[0])
 
     def log_odds_rows(self, rows: np.ndarray) -> np.ndarray:
         """The log-odds of every row of `rows` ((tracks, features)), all walked at once; each

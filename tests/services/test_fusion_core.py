@@ -274,7 +274,8 @@ def test_the_track_model_reads_motion_through_its_features() -> None:
 
     (track,) = fusion._tracks
     d = _Decision(center=track.centers[-1], votes={"kf": "static", "mba": "dynamic"},
-                  label="static", confidence=1.0, score=0.0, reported_speed=40.0, extent_px=12.0)
+                  label="static", confidence=1.0, score=0.0, reported_speed=40.0,
+                  ends=np.array([[0.0, 0.0], [12.0, 0.0]]))
     f = dict(zip(TRACK_FEATURES, track_features(track, d, -0.1), strict=True))
     updates = BASELINE_SAMPLES + 3
     assert f["baseline_speed_px"] == pytest.approx(4.0)  # 4 px/sample over the last updates
