@@ -16,6 +16,7 @@ from typing import Any
 
 import msgpack
 import pytest
+import zenoh
 from mcap.reader import make_reader
 
 from deploy import cli
@@ -24,6 +25,7 @@ from deploy.replay import reroot, schedule
 from protocol import decode, keys
 from tests.deploy.conftest import FIG3B_SAMPLES, RecordedRun
 from tests.transport.helpers import client, endpoint, output, process, router, wait_until
+from transport.session import query_json
 
 RECORD_PORT = 27430
 REPLAY_PORT = 27431
@@ -35,6 +37,14 @@ EVERY_BYTE = bytes(range(256))
 def _token_up(session: Any, service: str, robot: str = keys.DEFAULT_ROBOT) -> bool:
     return any(r.ok is not None
                for r in session.liveliness().get(keys.alive(service, robot), timeout=0.5))
+
+
+def _taken(session: Any, robot: str = "r1") -> int:
+    """How many messages the recorder of `robot` has taken from its inbox (its status's
+    ``received`` over every key)."""
+    status = query_json(session, keys.admin("record", "status", robot), 2.0)
+    reply = status.get(keys.admin("record", robot=robot), {})
+    return sum(c.get("received", 0) for c in reply.get("keys", {}).values())
 
 
 def test_mcap_log_round_trips_bytes_times_and_channels(tmp_path: Path) -> None:
@@ -137,10 +147,11 @@ def test_record_process_keeps_every_message_when_terminated(tmp_path: Path) -> N
         ["-m", "deploy", "record", str(path), "--connect", endpoint(RECORD_PORT), "--robot", "r1"]
     ) as proc:
         assert wait_until(lambda: _token_up(session, "record"), 30.0, 0.1), output(proc, 1)
+        block = zenoh.CongestionControl.BLOCK  # the default (DROP) loses some on a busy machine
         for key, payload in sent:
-            session.put(key, payload)
+            session.put(key, payload, congestion_control=block)
             # Control-plane traffic is not part of the recording.
-            session.put(keys.admin("simulator", "status"), b"{}")
+            session.put(keys.admin("simulator", "status"), b"{}", congestion_control=block)
         # Let the last puts cross the socket; then the recorder has them queued or written.
         time.sleep(0.5)
         os.killpg(proc.pid, signal.SIGTERM)
@@ -181,9 +192,12 @@ def test_a_killed_recorders_file_gives_back_its_complete_chunks(tmp_path: Path) 
         ["-m", "deploy", "record", str(path), "--connect", endpoint(KILL_PORT), "--robot", "r1"]
     ) as proc:
         assert wait_until(lambda: _token_up(session, "record"), 30.0, 0.1), output(proc, 1)
-        for key, payload in sent:
-            session.put(key, payload)
-        time.sleep(0.5)
+        for key, payload in sent:  # BLOCK: zenoh's default (DROP) loses some on a busy machine
+            session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+        # Killed once the recorder has taken every message from its inbox (its status says so),
+        # not after a fixed wait: on CI's 2 cores 0.5 s once saw only 186 of 400 written.
+        assert wait_until(lambda: _taken(session) >= n, 30.0, 0.1), _taken(session)
+        time.sleep(0.3)  # the last one taken is written (a few µs) well within this
         os.killpg(proc.pid, signal.SIGKILL)
         output(proc, 10.0)
     got = list(read_recording(path))
