@@ -54,6 +54,19 @@ def _extension(name: str) -> ModuleType:
         return importlib.import_module(name)
 
 
+ROUTINES = {"linear_sum_assignment": "scipy.optimize._lsap", "kd_tree": "scipy.spatial._ckdtree"}
+"""Each routine here and the compiled module it comes from."""
+
+
+def warm_up(*routines: str) -> None:
+    """Load the compiled modules of `routines` (names of :data:`ROUTINES`) now rather than on
+    first use. A service calls it before it announces itself, so that its first sample costs
+    what every other one does: loading ``_ckdtree`` took about 150 ms and ``_lsap`` about
+    20 ms on this project's machine, paid by sample 0 or 1 of every run until then."""
+    for routine in routines:
+        _extension(ROUTINES[routine])
+
+
 def linear_sum_assignment(cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``scipy.optimize.linear_sum_assignment(cost)``: rows and columns of the assignment
     of least total cost."""

@@ -80,6 +80,11 @@ class Classifier(ABC):
         node rejects a larger window before it is joined (reason ``over_budget``)."""
         return None
 
+    def warm_up(self) -> None:  # noqa: B027 - most classifiers have nothing to load
+        """Load now what the first :meth:`classify` would otherwise load on first use (a
+        compiled routine, :func:`services.scipy_parts.warm_up`). The classifier node calls it
+        before it announces the classifier, also after a swap; it changes no state."""
+
     def reset(self) -> None:  # noqa: B027 - stateless classifiers need not override it
         """Forget all history (a new run, or after a gap in the samples)."""
 

@@ -247,6 +247,7 @@ class _Attachment:
                                      "compute_cpu_s": round(self.compute_cpu_s, 6)})
             node.watch_source(self.joiner.announce_restart)
             self.joiner.start_seq = node.stream_start_seq()  # the window before the first
+            self.classifier.warm_up()  # its first sample then costs what the others do
             node.announce()
         except BaseException:
             self.close()

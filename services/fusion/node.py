@@ -50,6 +50,7 @@ from typing import Any, Generic, TypeVar, cast
 import zenoh
 
 from protocol import ObjectReport, Pose, Scan, Track, Tracks, keys
+from services import scipy_parts
 from services.classifiers import registry
 from services.convert import pose_to_estimate, reported_to_detection, scan_to_data
 from services.fusion.core import VOTE_RULES, FusedTrack, Fusion, FusionConfig, VoteRule
@@ -355,6 +356,7 @@ def _loop(
         resets += 1
 
     node.add_status(status_fields)
+    scipy_parts.warm_up("linear_sum_assignment")  # the first sample's association, loaded now
     node.announce()  # after the status fields: whoever sees the token can read them
     while node.running:
         wait = gather.time_to_deadline(time.monotonic())

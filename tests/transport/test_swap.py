@@ -196,9 +196,8 @@ def test_swap_in_place_follows_the_method_refuses_bad_requests_and_stops(
             time.sleep(0.5)
             mba, cba1 = feed.seqs("mba"), feed.seqs("cba1")
             # Between samples: mba up to next_seq - 1, cba1 after it; cba1 may skip the
-            # sample in flight whose points were published before it subscribed to them, and
-            # the samples that pass while its first classify loads its compiled scipy parts
-            # (on first use since services/scipy_parts.py): measured 3 to 6 seqs after.
+            # samples in flight whose points were published before it subscribed to them
+            # (its compiled scipy parts are loaded before it announces, Classifier.warm_up).
             assert max(mba) == next_seq - 1, (mba[-3:], next_seq)
             assert next_seq <= min(cba1) <= next_seq + 5, (cba1[:3], next_seq)
             assert not feed.seqs("mba", after=swapped_at + 0.2)

@@ -45,6 +45,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from services import scipy_parts
 from services.classifiers.base import Classifier, Input, InputOverBudget, finite_rows
 from services.types import Detection, Observation, PoseEstimate
 
@@ -309,6 +310,9 @@ class Cba1Classifier(Classifier):
     def __init__(self, config: Cba1Config | None = None) -> None:
         self.config = config if config is not None else Cba1Config()
 
+    def warm_up(self) -> None:
+        scipy_parts.warm_up("kd_tree")
+
     def points_budget(self) -> int | None:
         return self.config.max_points * self.config.beam_stride
 
@@ -324,6 +328,9 @@ class Cba2Classifier(Classifier):
 
     def __init__(self, config: Cba2Config | None = None) -> None:
         self.config = config if config is not None else Cba2Config()
+
+    def warm_up(self) -> None:
+        scipy_parts.warm_up("kd_tree")
 
     def points_budget(self) -> int | None:
         return self.config.max_points * self.config.beam_stride

@@ -22,7 +22,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from services import tracking
+from services import scipy_parts, tracking
 from services.classifiers.base import Classifier, Input
 from services.types import Detection, Label, Observation
 
@@ -85,6 +85,9 @@ class KfClassifier(Classifier):
     def __init__(self, config: KfConfig | None = None) -> None:
         self.config = config or KfConfig()
         self.reset()
+
+    def warm_up(self) -> None:
+        scipy_parts.warm_up("linear_sum_assignment")
 
     def reset(self) -> None:
         self._tracks: list[_Track] = []

@@ -48,6 +48,7 @@ from typing import ClassVar, Literal
 
 import numpy as np
 
+from services import scipy_parts
 from services.classifiers.base import Classifier, Input
 from services.odometry.core import is_full_ring
 from services.types import Detection, Label, Observation
@@ -306,6 +307,9 @@ class MbaClassifier(Classifier):
             self._ring_key = key
             self._ring = is_full_ring(bearings_rad)
         return self._ring
+
+    def warm_up(self) -> None:
+        scipy_parts.warm_up("linear_sum_assignment")
 
     def reset(self) -> None:
         self.tracker.reset()
