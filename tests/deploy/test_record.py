@@ -39,12 +39,13 @@ def _token_up(session: Any, service: str, robot: str = keys.DEFAULT_ROBOT) -> bo
                for r in session.liveliness().get(keys.alive(service, robot), timeout=0.5))
 
 
-def _taken(session: Any, robot: str = "r1") -> int:
+def _taken(session: Any, robot: str = "r1", queued: bool = False) -> int:
     """How many messages the recorder of `robot` has taken from its inbox (its status's
-    ``received`` over every key)."""
+    ``received`` over every key), with `queued` also those waiting in it."""
     status = query_json(session, keys.admin("record", "status", robot), 2.0)
     reply = status.get(keys.admin("record", robot=robot), {})
-    return sum(c.get("received", 0) for c in reply.get("keys", {}).values())
+    taken = sum(c.get("received", 0) for c in reply.get("keys", {}).values())
+    return taken + (reply.get("inbox_depth", 0) if queued else 0)
 
 
 def test_mcap_log_round_trips_bytes_times_and_channels(tmp_path: Path) -> None:
@@ -152,8 +153,8 @@ def test_record_process_keeps_every_message_when_terminated(tmp_path: Path) -> N
             session.put(key, payload, congestion_control=block)
             # Control-plane traffic is not part of the recording.
             session.put(keys.admin("simulator", "status"), b"{}", congestion_control=block)
-        # Let the last puts cross the socket; then the recorder has them queued or written.
-        time.sleep(0.5)
+        # Stopped once every message (and every control-plane one) is queued or written.
+        assert wait_until(lambda: _taken(session, queued=True) >= 2 * n, 30.0), _taken(session)
         os.killpg(proc.pid, signal.SIGTERM)
         log = output(proc, 20.0)
     assert proc.returncode == 0, log
