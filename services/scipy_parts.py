@@ -7,7 +7,8 @@ C routine; ``scipy.spatial`` brings its distance and transform modules on the wa
 launcher too, which builds every classifier once to check it loads. Here the extension
 module file itself is loaded (``scipy/optimize/_lsap*.so``, ``scipy/spatial/_ckdtree*.so``):
 the same compiled code scipy's own names point at, so the same results; and only when a
-routine is first called, so a process that never assigns or searches never pays. If scipy's
+routine is first called, or asked for by :func:`warm_up` (a service, before it announces
+itself), so a process that never assigns or searches never pays. If scipy's
 layout differs (another version), the ordinary import is used instead.
 (decision: docs/decisions/lean-processes.md)
 """

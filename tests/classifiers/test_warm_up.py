@@ -35,7 +35,7 @@ def _mapped(pid: int, routine: str) -> bool:
                for line in maps.splitlines() if line.endswith(".so"))
 
 
-def test_warm_up_loads_what_each_method_needs_and_changes_nothing_else() -> None:
+def test_warm_up_loads_exactly_what_each_method_needs() -> None:
     code = (
         "import sys\n"
         "from services.classifiers import registry\n"
