@@ -244,8 +244,9 @@ def test_fusion_node_stops_waiting_for_a_killed_classifier_and_drops_late_report
             msg = _tracks_of(got, seq)
             assert msg.methods == ("mba", "sta")
             assert _label_at(msg, P) == "dynamic"  # sta and mba agree
-        st = _status(probe)
-        assert st["fused_by_deadline"] == 3 and st["rule"] == "unanimous"
+        # Status counts a seq just after its Tracks go out: give it a moment.
+        assert wait_until(lambda: _status(probe)["fused_by_deadline"] == 3, 5.0)
+        assert _status(probe)["rule"] == "unanimous"
 
         mba.send(1)  # older than the last fused seq
         assert wait_until(lambda: _status(probe)["late_reports"] == 1, 5.0)
@@ -257,8 +258,8 @@ def test_fusion_node_stops_waiting_for_a_killed_classifier_and_drops_late_report
             sta.send(seq)
             mba.send(seq)
             assert _tracks_of(got, seq).methods == ("mba", "sta")
-        st = _status(probe)
-        assert st["fused_by_deadline"] == 3 and st["fused_complete"] == 3
+        assert wait_until(lambda: _status(probe)["fused_complete"] == 3, 5.0)
+        assert _status(probe)["fused_by_deadline"] == 3
 
         # A classifier that goes away is gone from `methods` at once; tracks keep flowing.
         mba.token.undeclare()
