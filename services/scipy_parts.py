@@ -71,10 +71,10 @@ def warm_up(*routines: str) -> None:
 def linear_sum_assignment(cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``scipy.optimize.linear_sum_assignment(cost)``: rows and columns of the assignment
     of least total cost."""
-    rows, cols = _extension("scipy.optimize._lsap").linear_sum_assignment(cost)
+    rows, cols = _extension(ROUTINES["linear_sum_assignment"]).linear_sum_assignment(cost)
     return rows, cols
 
 
 def kd_tree(points: np.ndarray) -> Any:
     """``scipy.spatial.cKDTree(points)``."""
-    return _extension("scipy.spatial._ckdtree").cKDTree(points)
+    return _extension(ROUTINES["kd_tree"]).cKDTree(points)

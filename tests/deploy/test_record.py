@@ -24,8 +24,15 @@ from deploy.record import McapLog, RecordedMessage, RecordingError, read_recordi
 from deploy.replay import reroot, schedule
 from protocol import decode, keys
 from tests.deploy.conftest import FIG3B_SAMPLES, RecordedRun
-from tests.transport.helpers import client, endpoint, output, process, router, wait_until
-from transport.session import query_json
+from tests.transport.helpers import (
+    client,
+    endpoint,
+    output,
+    process,
+    router,
+    service_status,
+    wait_until,
+)
 
 RECORD_PORT = 27430
 REPLAY_PORT = 27431
@@ -42,8 +49,7 @@ def _token_up(session: Any, service: str, robot: str = keys.DEFAULT_ROBOT) -> bo
 def _taken(session: Any, robot: str = "r1", queued: bool = False) -> int:
     """How many messages the recorder of `robot` has taken from its inbox (its status's
     ``received`` over every key), with `queued` also those waiting in it."""
-    status = query_json(session, keys.admin("record", "status", robot), 2.0)
-    reply = status.get(keys.admin("record", robot=robot), {})
+    reply = service_status(session, "record", robot)
     taken = sum(c.get("received", 0) for c in reply.get("keys", {}).values())
     return taken + (reply.get("inbox_depth", 0) if queued else 0)
 

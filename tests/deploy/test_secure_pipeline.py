@@ -29,7 +29,7 @@ from protocol import keys
 from sim.scenario import load_scenario
 from tests.deploy.conftest import PlainPipeline
 from tests.deploy.test_run import short_scenario
-from tests.transport.helpers import REPO, endpoint, output, process, wait_until
+from tests.transport.helpers import REPO, endpoint, output, process, service_status, wait_until
 from transport.auth import load_identity
 from transport.session import alive_services, client_session, query_json
 
@@ -61,10 +61,6 @@ class Watch:
     def methods_now(self) -> tuple[str, ...] | None:
         with self.lock:
             return self.methods[-1] if self.methods else None
-
-
-def _status(session: Any, service: str) -> dict[str, Any]:
-    return query_json(session, keys.admin(service, "status"), 2.0).get(keys.admin(service), {})
 
 
 def _injected(seq: int) -> bytes:
@@ -109,15 +105,15 @@ def test_a_secured_live_pipeline_refuses_what_its_identities_may_not_do(tmp_path
                 pub.put(_injected(seq))
             fake = mba.liveliness().declare_token(keys.alive("kf"))
             time.sleep(1.0)
-            received = _status(operator, "simulator")["keys"][keys.cmd_vel()]["received"]
-            published = _status(operator, "controller")["keys"][keys.cmd_vel()]["published"]
+            received = service_status(operator, "simulator")["keys"][keys.cmd_vel()]["received"]
+            published = service_status(operator, "controller")["keys"][keys.cmd_vel()]["published"]
             assert 0 < received <= published
             assert "injected" not in watch.reasons and watch.reasons
 
             # The faked kf is seen by nobody: fusion does not wait for it, and kf can be
             # attached (not refused as "already running").
             assert "kf" not in alive_services(operator)
-            assert _status(operator, "fusion")["expected_classifiers"] == ["cba2", "mba"]
+            assert service_status(operator, "fusion")["expected_classifiers"] == ["cba2", "mba"]
             with process(["-m", "deploy", "launch", "--add", "classifier:kf", *op]) as added:
                 assert wait_until(lambda: watch.methods_now() == ("cba2", "kf", "mba"), 60.0), (
                     watch.methods_now(), output(added, 1.0) if added.poll() else "")

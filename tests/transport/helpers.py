@@ -18,7 +18,9 @@ from typing import Any
 
 import zenoh
 
+from protocol import keys
 from transport.config import profile, to_zenoh
+from transport.session import query_json
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -88,3 +90,10 @@ def output(proc: subprocess.Popen[str], timeout_s: float) -> str:
         os.killpg(proc.pid, signal.SIGKILL)
         out, _ = proc.communicate()
     return out or ""
+
+
+def service_status(session: Any, service: str, robot: str = keys.DEFAULT_ROBOT) -> dict[str, Any]:
+    """`service`'s ``admin/{service}/status`` reply (JSON), ``{}`` if it did not answer."""
+    key = keys.admin(service, robot=robot)
+    reply = query_json(session, key, 2.0).get(key, {})
+    return reply if isinstance(reply, dict) else {}

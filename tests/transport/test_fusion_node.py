@@ -21,7 +21,15 @@ from protocol.messages import Label
 from services.convert import reported_to_detection
 from services.fusion.core import Fusion, FusionConfig
 from services.fusion.node import FusionNodeConfig, SeqGather, tracks_message
-from tests.transport.helpers import client, endpoint, output, process, router, wait_until
+from tests.transport.helpers import (
+    client,
+    endpoint,
+    output,
+    process,
+    router,
+    service_status,
+    wait_until,
+)
 from transport.session import query_json
 
 P = (100.0, 100.0)
@@ -134,7 +142,7 @@ def fusion_node(port: int, *args: str) -> Iterator[tuple[Any, queue.Queue[Tracks
 
 
 def _status(probe: Any) -> dict[str, Any]:
-    return query_json(probe, keys.admin("fusion"), 2.0)[keys.admin("fusion")]  # type: ignore[no-any-return]
+    return service_status(probe, "fusion")
 
 
 def _tracks_of(got: queue.Queue[Tracks], seq: int) -> Tracks:

@@ -24,8 +24,15 @@ from protocol import (
     keys,
 )
 from services.runtime import SEQ_WINDOW, Node, NodeConfig, SeqJoiner
-from tests.transport.helpers import client, endpoint, output, process, router, wait_until
-from transport.session import query_json
+from tests.transport.helpers import (
+    client,
+    endpoint,
+    output,
+    process,
+    router,
+    service_status,
+    wait_until,
+)
 
 FAR = 10**9
 
@@ -138,10 +145,6 @@ def _alive(s: Any, name: str) -> bool:
         str(r.ok.key_expr) for r in s.liveliness().get(keys.alive("*"), timeout=0.5) if r.ok]
 
 
-def _status(s: Any, service: str) -> dict[str, Any]:
-    return query_json(s, keys.admin(service, "status"), 2.0)[keys.admin(service)]  # type: ignore[no-any-return]
-
-
 def _poses(got: queue.Queue[bytes], n: int) -> list[int]:
     return [decode(got.get(timeout=10.0), expected=Pose).seq for _ in range(n)]
 
@@ -174,7 +177,7 @@ def test_odometry_survives_a_seq_far_ahead_and_restarts_only_when_announced() ->
         pair(0)  # seq 0 alone: before, the pose went back to the start
         pair(6)
         assert _poses(poses, 1) == [6]
-        st = _status(s, "odometry")["seq_inputs"]
+        st = service_status(s, "odometry")["seq_inputs"]
         assert st["ahead"] == {"odom": 1, "scan": 1}
         assert st["late"] == {"odom": 1, "scan": 1} and st["restarts"] == 0
 
@@ -185,7 +188,7 @@ def test_odometry_survives_a_seq_far_ahead_and_restarts_only_when_announced() ->
         pair(0)
         pair(1)
         assert _poses(poses, 2) == [0, 1]
-        assert wait_until(lambda: _status(s, "odometry")["seq_inputs"]["restarts"] == 1, 5.0)
+        assert wait_until(lambda: service_status(s, "odometry")["seq_inputs"]["restarts"] == 1, 5.0)
         token.undeclare()
 
 
@@ -209,7 +212,8 @@ def test_fusion_takes_only_this_robots_reports_from_live_methods_within_the_wind
         token = s.liveliness().declare_token(keys.alive("sta"))
         sta = s.declare_publisher(keys.perception("sta"))
         fake = s.declare_publisher(keys.perception("madeup"))  # never alive on the graph
-        assert wait_until(lambda: _status(s, "fusion")["expected_classifiers"] == ["sta"], 5.0)
+        assert wait_until(
+            lambda: service_status(s, "fusion")["expected_classifiers"] == ["sta"], 5.0)
         assert wait_until(lambda: sta.matching_status.matching
                           and fake.matching_status.matching, 5.0)
 
@@ -230,8 +234,8 @@ def test_fusion_takes_only_this_robots_reports_from_live_methods_within_the_wind
             sta.put(_report("sta", seq))
             assert fused(seq).methods == ("sta",)
         # The status may be read a moment before fusion notes seq 5 as fused.
-        assert wait_until(lambda: _status(s, "fusion")["last_fused_seq"] == 5, 5.0)
-        st = _status(s, "fusion")
+        assert wait_until(lambda: service_status(s, "fusion")["last_fused_seq"] == 5, 5.0)
+        st = service_status(s, "fusion")
         by = st["keys"][keys.perception("*")]["rejected_by"]
         assert by == {"unknown_method": 3, "robot": 3, "ahead": 2}
         assert "madeup" not in st["expected_classifiers"]
@@ -263,7 +267,7 @@ def test_a_stage_joining_a_running_stream_learns_its_seq_from_the_source() -> No
             pair(0)
             pair(1)
             assert _poses(poses, 2) == [0, 1]
-            st = _status(s, "odometry")["seq_inputs"]
+            st = service_status(s, "odometry")["seq_inputs"]
             assert st["ahead"] == {"odom": 1, "scan": 1}, st
         assert wait_until(lambda: not _alive(s, "odometry"), 10.0)  # the first one is gone
         # The source is at seq 5000 when a new odometry joins.
@@ -279,5 +283,5 @@ def test_a_stage_joining_a_running_stream_learns_its_seq_from_the_source() -> No
             pair(5000)
             pair(5001)
             assert _poses(poses, 2) == [5000, 5001]
-            st = _status(s, "odometry")["seq_inputs"]
+            st = service_status(s, "odometry")["seq_inputs"]
             assert st["ahead"] == {"odom": 1, "scan": 1} and st["restarts"] == 0, st
