@@ -149,6 +149,8 @@ def run(args: argparse.Namespace) -> int:
 
         samples = args.pipeline_samples or scene_samples()
         before = fig27_run(four, samples=samples).compute_ms
+        say("the cores on fig27 in one process again, paced at the graph's 10 Hz")
+        paced = fig27_run(four, samples=samples, pace_s=0.1).compute_ms
         say(f"pipeline over Zenoh ({', '.join(four)}, fusion, controller) and the bare graph")
         report["pipeline"] = pipeline_section(four, port=args.port, progress=say,
                                               samples=samples, compute_ms=before)
@@ -161,6 +163,8 @@ def run(args: argparse.Namespace) -> int:
         for name, p in rt["per_process"].items():
             if name in before:
                 p["in_process_spread_ms"] = round(abs(before[name] - after[name]), 3)
+            p["in_process_paced_compute_ms"] = (round(paced[name], 3) if name in paced
+                                                else None)
     from bench.real_scans import real_scans_section  # issue #11: 768-beam real scans
 
     report["real_scans"] = real_scans_section(methods, port=args.port + 3, progress=say,
@@ -204,12 +208,13 @@ def _print(report: dict[str, Any]) -> None:
         print(f"realtime e2e p50/p99 {g['e2e_p50_ms']}/{g['e2e_p99_ms']} ms, bare graph "
               f"{b['e2e_p50_ms']}/{b['e2e_p99_ms']} ms; RSS {g['rss_total_mb']} MB, bare "
               f"{b['rss_total_mb']} MB")
-        print("{:<11} {:>8} {:>8} {:>8} {:>8} {:>9} {:>6} {:>7} {:>7}".format(
-            "process", "cpu ms", "compute", "in-proc", "overhead", "bare cpu", "ratio",
-            "rss MB", "bare"))
+        print("{:<11} {:>8} {:>8} {:>8} {:>8} {:>8} {:>9} {:>6} {:>7} {:>7}".format(
+            "process", "cpu ms", "compute", "in-proc", "paced", "overhead", "bare cpu",
+            "ratio", "rss MB", "bare"))
         for name, p in rt["per_process"].items():
             print(f"{name:<11} {p['cpu_ms']:>8} {_cell(p['compute_ms'])} "
                   f"{_cell(p['in_process_compute_ms'])} "
+                  f"{_cell(p.get('in_process_paced_compute_ms'))} "
                   f"{_cell(p['overhead_ms'])} {_cell(p['bare_cpu_ms'], 9)} "
                   f"{_cell(p['overhead_vs_bare'], 6)} {_cell(p['rss_mb'], 7)} "
                   f"{_cell(p['bare_rss_mb'], 7)}")

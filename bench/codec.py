@@ -61,9 +61,15 @@ class Fig27Run:
     ``controller``): the mean CPU time its core takes per sample, in ms."""
 
 
-def fig27_run(methods: Sequence[str], samples: int = 60, scenario: Path = SCENE) -> Fig27Run:
+def fig27_run(methods: Sequence[str], samples: int = 60, scenario: Path = SCENE,
+              pace_s: float = 0.0) -> Fig27Run:
     """The graph's cores on fig27 in one process for `samples` samples, as the nodes run
-    them: every message they publish, and each service's compute per sample."""
+    them: every message they publish, and each service's compute per sample.
+
+    `pace_s` > 0 sleeps that long before each sample (untimed), as the nodes of a run at
+    1 / `pace_s` Hz idle between samples: the same work then costs more CPU time, because the
+    caches have gone cold and the core has been idle (docs/decisions/cold-cores-at-10-hz.md).
+    It changes no result."""
     scene = dataclasses.replace(load_scenario(scenario), samples=samples)
     sim = Simulation(scene)
     mapper = MapBuilder(MapBuilderConfig(start_pose=scenario_start_pose(scene)))
@@ -85,6 +91,8 @@ def fig27_run(methods: Sequence[str], samples: int = 60, scenario: Path = SCENE)
 
     command = None
     while not sim.done:
+        if pace_s > 0:
+            time.sleep(pace_s)
         sample = timed("simulator", sim.step, command)
         seq, stamp = int(sample.seq), time.time()
         put(sample_to_scan(sample, ROBOT, stamp))

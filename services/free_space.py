@@ -18,6 +18,16 @@ holds for a moving scanner as long as its poses are right; ``structure_radius_px
 few centimetres of pose error (a wall seen again a little off its place is near its own
 occupied cells).
 
+Only the scans of a recent window count (``window_keyframes``, an addition measured on
+negative_2 after it was chosen; docs/decisions/bag-free-space-gate.md): a pose is consistent
+with the poses of the last few metres, not with those of a lap ago, when scan matching or
+wheels drifted in between. A wall seen again after a drift lies in cells that the old, drifted
+rays crossed, and away from their echoes, so the old scans would let it through as a mover.
+The window is the scan matcher's own local map (:class:`services.bag.motion.ScanMatchConfig`):
+a scan opens a new keyframe once the pose moved ``keyframe_px`` or turned ``keyframe_rad``
+from the last keyframe, and the scans since the ``window_keyframes``-th latest keyframe count.
+0 keeps every scan.
+
 Per scan each echo's ray marks every cell it crosses up to ``end_margin_px`` before the echo
 (the cells at the echo, and those a grazing ray passes just in front of a surface, are not
 claimed free), and the echo's cell one hit; a beam without an echo marks nothing (a dark or
@@ -31,6 +41,7 @@ Pure numpy. Decision: docs/decisions/bag-free-space-gate.md.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -59,24 +70,34 @@ class FreeSpaceConfig:
     """A cell is occupied once echoes ended in it in this many scans ..."""
     occupied_fraction: float = 0.2
     """... and in this share of the scans that observed it."""
+    window_keyframes: int = 20
+    """Only the scans since the this-many-th latest keyframe count (0: every scan): the scan
+    matcher's local map (``ScanMatchConfig.map_keyframes``), about 6 m of travel."""
+    keyframe_px: float = 6.0
+    """A scan opens a keyframe once the pose moved this far from the last one (the scan
+    matcher's ``keyframe_m`` 0.3 m at px_per_m 20) ..."""
+    keyframe_rad: float = math.radians(10.0)
+    """... or turned this much (its ``keyframe_rad``)."""
 
     def __post_init__(self) -> None:
-        for name in ("cell_px", "end_margin_px", "structure_radius_px"):
+        for name in ("cell_px", "end_margin_px", "structure_radius_px", "keyframe_px",
+                     "keyframe_rad"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name}: must be a finite number >= 0, got {value!r}")
         if not self.cell_px > 0:
             raise ValueError(f"cell_px: must be > 0, got {self.cell_px!r}")
-        if self.min_free_scans < 0 or self.min_hits < 1:
-            raise ValueError("min_free_scans: must be >= 0; min_hits: must be >= 1")
+        if self.min_free_scans < 0 or self.min_hits < 1 or self.window_keyframes < 0:
+            raise ValueError("min_free_scans and window_keyframes: must be >= 0; min_hits: "
+                             "must be >= 1")
         if not 0.0 < self.occupied_fraction <= 1.0:
             raise ValueError(f"occupied_fraction: must be in (0, 1], got "
                              f"{self.occupied_fraction!r}")
 
 
 class FreeSpaceGrid:
-    """Per-cell counts of the scans whose rays crossed (``free``) or ended in (``hits``) each
-    world cell; see the module docstring."""
+    """Per-cell counts of the window's scans whose rays crossed (``free``) or ended in
+    (``hits``) each world cell; see the module docstring."""
 
     def __init__(self, config: FreeSpaceConfig | None = None) -> None:
         self.config = config or FreeSpaceConfig()
@@ -87,6 +108,12 @@ class FreeSpaceGrid:
         self._hits: np.ndarray = np.zeros((0, 0), dtype=np.int32)
         self._origin: np.ndarray = np.zeros(2, dtype=np.int64)   # cell index of array [0, 0]
         self.scans = 0
+        self._window: deque[tuple[int, np.ndarray, np.ndarray]] = deque()
+        """Per counted scan: its number, and the world cells (K, 2) its rays crossed and
+        ended in, each once (what :meth:`_keyframe` takes back out)."""
+        self._keyframes: deque[int] = deque()
+        """The scan numbers that opened the latest ``window_keyframes`` keyframes."""
+        self._key_pose: PoseEstimate | None = None
 
     def _cells(self, xy_px: np.ndarray) -> np.ndarray:
         return np.floor(np.asarray(xy_px, dtype=np.float64) / self.config.cell_px).astype(np.int64)
@@ -113,11 +140,15 @@ class FreeSpaceGrid:
         self._free, self._hits, self._origin = free, hits, lo
 
     def add(self, scan: ScanData, pose: PoseEstimate) -> None:
-        """Count `scan`'s rays from `pose` (world frame)."""
+        """Count `scan`'s rays from `pose` (world frame), and forget the scans that left the
+        window."""
         cfg = self.config
         r = np.asarray(scan.ranges_px, dtype=np.float64)
         echo = np.flatnonzero(np.isfinite(r) & (r > 0))
+        number = self.scans
         self.scans += 1
+        if cfg.window_keyframes:
+            self._keyframe(number, pose)
         if echo.size == 0:
             return
         a = np.asarray(scan.bearings_rad, dtype=np.float64)[echo] + pose.theta_rad
@@ -134,11 +165,36 @@ class FreeSpaceGrid:
         along = np.column_stack([pose.x + t * ca[ray], pose.y + t * sa[ray]])
         free_cells, hit_cells = self._cells(along), self._cells(ends)
         self._grow(np.concatenate([free_cells, hit_cells]))
+        counted = []
         for counts, cells in ((self._free, free_cells), (self._hits, hit_cells)):
             rel = cells - self._origin
             once = np.zeros(counts.size, dtype=bool)      # each cell once per scan
             once[rel[:, 0] * counts.shape[1] + rel[:, 1]] = True
             counts.reshape(-1)[once] += 1
+            if cfg.window_keyframes:
+                flat = np.flatnonzero(once)
+                counted.append(np.column_stack(np.divmod(flat, counts.shape[1]))
+                               + self._origin)
+        if cfg.window_keyframes:
+            self._window.append((number, counted[0], counted[1]))
+
+    def _keyframe(self, number: int, pose: PoseEstimate) -> None:
+        """Scan `number` at `pose` opens a keyframe when the pose moved or turned enough
+        since the last one; the scans before the oldest kept keyframe are forgotten."""
+        cfg, last = self.config, self._key_pose
+        if (last is not None and math.hypot(pose.x - last.x, pose.y - last.y) <= cfg.keyframe_px
+                and abs(math.remainder(pose.theta_rad - last.theta_rad, math.tau))
+                <= cfg.keyframe_rad):
+            return
+        self._key_pose = pose
+        self._keyframes.append(number)
+        if len(self._keyframes) > cfg.window_keyframes:
+            self._keyframes.popleft()
+        while self._window and self._window[0][0] < self._keyframes[0]:
+            _, free_cells, hit_cells = self._window.popleft()
+            for counts, cells in ((self._free, free_cells), (self._hits, hit_cells)):
+                rel = cells - self._origin
+                counts[rel[:, 0], rel[:, 1]] -= 1         # each cell once: no repeats
 
     def _lookup(self, counts: np.ndarray, cells: np.ndarray) -> np.ndarray:
         if counts.size == 0:

@@ -56,3 +56,47 @@ def test_background_follows_a_moving_scanner_and_marks_its_body() -> None:
     wall = [200.0, 0.0]
     assert model.on_background(np.array([body, wall]), pose).tolist() == [True, False]
     assert still.moved and not still.on_background(np.array([body]), pose).any()
+
+
+def _drive_away(grid: FreeSpaceGrid, keyframes: int) -> None:
+    """`keyframes` scans that see nothing, each 7 px further down -y (a keyframe each)."""
+    blind = ScanData(np.full(BEARINGS.shape, np.inf), BEARINGS, 0.0, 400.0, 0.0)
+    for k in range(keyframes):
+        grid.add(blind, PoseEstimate(0.0, -7.0 * (k + 1), 0.0))
+
+
+def test_scans_older_than_the_window_are_forgotten() -> None:
+    windowed = FreeSpaceGrid(FreeSpaceConfig(enabled=True))  # the default: 20 keyframes
+    every = FreeSpaceGrid(FreeSpaceConfig(enabled=True, window_keyframes=0))
+    for grid in (windowed, every):
+        for _ in range(5):                    # parked: one keyframe
+            grid.add(wall_scan(0.0, fov_deg=40.0), PoseEstimate(0.0, 0.0, 0.0))
+    crossed = np.array([[60.0, 5.0]])
+    assert windowed.entered_free_space(crossed).tolist() == [True]
+    _drive_away(windowed, 19)                 # 20 keyframes: the parked scans still count
+    assert windowed.entered_free_space(crossed).tolist() == [True]
+    _drive_away(windowed, 1)
+    _drive_away(every, 20)
+    assert windowed.entered_free_space(crossed).tolist() == [False]
+    assert every.entered_free_space(crossed).tolist() == [True]
+    # Forgetting takes back exactly what was counted: the grid is empty again.
+    assert not windowed._free.any() and not windowed._hits.any()
+
+
+def test_a_wall_seen_again_after_a_drift_is_no_mover() -> None:
+    """The scanner drives off and comes back with its pose 5 px off: the wall it saw at
+    x = 100 now lies at x = 95 in its world frame, in cells the old rays crossed and more
+    than ``structure_radius_px`` from their echoes. Only the window keeps it static."""
+    windowed = FreeSpaceGrid(FreeSpaceConfig(enabled=True))
+    every = FreeSpaceGrid(FreeSpaceConfig(enabled=True, window_keyframes=0))
+    on_the_wall = np.array([[95.0, 10.0]])
+    for grid in (windowed, every):
+        for k in range(10):
+            grid.add(wall_scan(2.0 * k, fov_deg=40.0), PoseEstimate(2.0 * k, 0.0, 0.0))
+        _drive_away(grid, 25)
+    assert every.entered_free_space(on_the_wall).tolist() == [True]       # a false alarm
+    assert windowed.entered_free_space(on_the_wall).tolist() == [False]
+    back = wall_scan(18.0, wall_x=95.0, fov_deg=40.0)
+    for grid in (windowed, every):
+        grid.add(back, PoseEstimate(18.0, 0.0, 0.0))
+    assert windowed.entered_free_space(on_the_wall).tolist() == [False]
