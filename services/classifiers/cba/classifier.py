@@ -301,39 +301,42 @@ def to_detection(report: ClusterReport) -> Detection:
     )
 
 
-class Cba1Classifier(Classifier):
-    """CBA-I (§2.3): one-pass self-organising clustering of the last five samples."""
+class _ClusteringClassifier(Classifier):
+    """What CBA-I and CBA-II share: both cluster the map builder's window of the last five
+    samples (§2.3, §2.4) with scipy's kd-tree, and both read at most ``max_points`` of its
+    points per ``beam_stride``."""
 
-    name: ClassVar[str] = "cba1"
     inputs: ClassVar[frozenset[Input]] = frozenset({"points", "pose"})
-
-    def __init__(self, config: Cba1Config | None = None) -> None:
-        self.config = config if config is not None else Cba1Config()
+    config: Cba1Config | Cba2Config
 
     def warm_up(self) -> None:
         scipy_parts.warm_up("kd_tree")
 
     def points_budget(self) -> int | None:
         return self.config.max_points * self.config.beam_stride
+
+
+class Cba1Classifier(_ClusteringClassifier):
+    """CBA-I (§2.3): one-pass self-organising clustering of the last five samples."""
+
+    name: ClassVar[str] = "cba1"
+    config: Cba1Config
+
+    def __init__(self, config: Cba1Config | None = None) -> None:
+        self.config = config if config is not None else Cba1Config()
 
     def classify(self, obs: Observation) -> list[Detection]:
         return [to_detection(r) for r in cba1_analyse(obs.points, obs.pose, self.config)]
 
 
-class Cba2Classifier(Classifier):
+class Cba2Classifier(_ClusteringClassifier):
     """CBA-II (§2.4): Gustafson-Kessel clustering of the last five samples."""
 
     name: ClassVar[str] = "cba2"
-    inputs: ClassVar[frozenset[Input]] = frozenset({"points", "pose"})
+    config: Cba2Config
 
     def __init__(self, config: Cba2Config | None = None) -> None:
         self.config = config if config is not None else Cba2Config()
-
-    def warm_up(self) -> None:
-        scipy_parts.warm_up("kd_tree")
-
-    def points_budget(self) -> int | None:
-        return self.config.max_points * self.config.beam_stride
 
     def classify(self, obs: Observation) -> list[Detection]:
         return [to_detection(r) for r in cba2_analyse(obs.points, obs.pose, self.config)]
