@@ -40,14 +40,15 @@ def fusion_settings(playback: BagPlayback, rule: str | None = None) -> dict[str,
     and, for a moving scanner, the free-space gate (docs/decisions/bag-free-space-gate.md:
     on positive_1's parked scanner it cost recall and removed no false alarm). A parked
     scanner's fusion takes the evidence table fitted on positive_1
-    (:data:`PARKED_EVIDENCE_FILE`) and duplicate suppression (docs/decisions/bag-evidence-table.md,
-    chosen on positive_1); a moving one keeps the dev table and no suppression, as measured
-    on negative_2 (docs/decisions/bag-fusion.md)."""
+    (:data:`PARKED_EVIDENCE_FILE`); a moving one keeps the dev table. Both suppress duplicate
+    dynamic tracks: chosen on positive_1 for a parked scanner
+    (docs/decisions/bag-evidence-table.md) and on simulated dev recordings of a moving laser
+    for a moving one (docs/decisions/bag-moving-laser-dev.md)."""
     settings: dict[str, Any] = {
         "vote_rule": rule or DEFAULT_RULE, "background.enabled": True,
         "background.follow_scanner": not playback.stationary,
         "free_space.enabled": not playback.stationary,
-        "suppress_duplicates": playback.stationary}
+        "suppress_duplicates": True}
     if playback.stationary:
         from services.fusion.core import load_evidence
 

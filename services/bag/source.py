@@ -127,6 +127,19 @@ def _face_travel(scans: list[BagScan], poses: np.ndarray
     return turned, out, beta
 
 
+def scan_matched(scans: list[BagScan], px_per_m: float, config: ScanMatchConfig
+                 ) -> tuple[list[BagScan], np.ndarray, str, float]:
+    """The motion of a recording without odometry from its scans (:class:`.motion.ScanMatcher`):
+    the scans and poses turned to face the travel (:func:`_face_travel`), how the run header
+    describes it, and the travel's direction in the laser frame (rad)."""
+    matcher = ScanMatcher(config)
+    poses = matcher.poses([s.scan for s in scans], px_per_m)
+    scans, poses, mount = _face_travel(scans, poses)
+    described = (f"scan-matching (travel at {math.degrees(mount):.0f} deg in the laser "
+                 f"frame; {matcher.self_echoes} self-echo beams left out)")
+    return scans, poses, described, mount
+
+
 def load_bag(config: BagConfig) -> BagPlayback:
     """Read `config`'s scans and motion; BagError (file, topic, reason) for unusable input."""
     path = Path(config.path)
@@ -159,11 +172,7 @@ def load_bag(config: BagConfig) -> BagPlayback:
         poses = interpolate_poses(tf_table, stamps)
         described = f"tf {config.tf_parent}->{config.tf_child}"
     elif odom == "scan-matching":
-        matcher = ScanMatcher(config.scan_matching)
-        poses = matcher.poses([s.scan for s in scans], config.px_per_m)
-        scans, poses, mount = _face_travel(scans, poses)
-        described = (f"scan-matching (travel at {math.degrees(mount):.0f} deg in the laser "
-                     f"frame; {matcher.self_echoes} self-echo beams left out)")
+        scans, poses, described, _ = scan_matched(scans, config.px_per_m, config.scan_matching)
     else:
         described = "stationary (no odometry in the bag)" if config.odom == "auto" \
             else "stationary"

@@ -69,4 +69,4 @@ def test_parked_bag_runs_fuse_with_the_parked_table_and_moving_ones_with_the_dev
     assert parked["evidence_bias"] == bias and parked["suppress_duplicates"] is True
     moving = fusion_settings(load_bag(BagConfig(path=negative_2, scan_topic="/right_scan",
                                                 odom="scan-matching", stop=5)))
-    assert "evidence" not in moving and moving["suppress_duplicates"] is False
+    assert "evidence" not in moving and moving["suppress_duplicates"] is True
