@@ -18,7 +18,8 @@ This module makes dev data for it, an addition of dynobs:
   dynamic output goes from the map builder's world through the scan's pose to the scanner,
   and through the simulator's true pose to the simulator's world.
 
-``python -m deploy.laser_dev --seed 1000 --count 20`` prints each method's figures.
+``python -m deploy.laser_dev --seed 1000 --count 20`` prints each method's figures;
+``--set FIELD=VALUE`` changes fusion's config (``--set suppress_duplicates=false``).
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ import numpy as np
 from services.bag.reader import BagScan
 from services.bag.scan import DEFAULT_PX_PER_M
 from services.bag.source import BagPlayback, scan_matched
+from services.params import add_set_argument
 from sim.scenario import ObstacleSpec, Scenario, SensorSpec
 from sim.simulation import SimSample
 
@@ -153,19 +155,27 @@ def reported_in_sim(run: Any, method: str, samples: Sequence[SimSample], mount_r
 
 
 def evaluate(seed: int, count: int, odometry: Odometry = "scan-matching",
-             methods: Sequence[str] = METHODS) -> dict[str, Any]:
+             methods: Sequence[str] = METHODS, fusion_set: Sequence[str] = ()
+             ) -> dict[str, Any]:
     """Every scene of the dev random suite (`seed`, `count`) as a moving-laser recording:
-    per method the pooled one-to-one score and the dynamic outputs that are false per scan;
-    ValueError for a seed that is not dev."""
+    per method the pooled one-to-one score and the dynamic outputs that are false per scan.
+    `fusion_set` (``FIELD=VALUE``, as the fusion node's ``--set``) changes fusion's config
+    after the bag run's settings. ValueError for a seed that is not dev or a bad setting."""
     from deploy.bag_eval import run_inprocess
-    from deploy.bag_fusion import make_classifier, make_fusion
+    from deploy.bag_fusion import fusion_settings, make_classifier
     from services.convert import truth_frame
+    from services.fusion.core import Fusion, FusionConfig
+    from services.params import override
     from sim.scoring import pool, score_run
     from sim.suites import get_suite, is_dev
 
     if not is_dev("random", count, seed):
         raise ValueError(f"seed {seed} is not dev data (>= 1000): choose only on dev "
                          "(docs/evaluation.md)")
+
+    def make_fusion(played: BagPlayback) -> Fusion:
+        return Fusion(override(override(FusionConfig(), fusion_settings(played)), fusion_set))
+
     scores: dict[str, list[Any]] = {m: [] for m in methods}
     scans = 0
     for scene in get_suite("random", count, seed):
@@ -179,7 +189,7 @@ def evaluate(seed: int, count: int, odometry: Odometry = "scan-matching",
             scores[m].append(score_run(frames, reported_in_sim(run, m, samples, mount,
                                                                played.px_per_m)))
     out: dict[str, Any] = {"seed": seed, "scenes": count, "scans": scans, "odometry": odometry,
-                           "methods": {}}
+                           "fusion_set": list(fusion_set), "methods": {}}
     for m in methods:
         o = pool(scores[m]).overall
         out["methods"][m] = {"tp": o.tp, "fp": o.fp, "fn": o.fn, "precision": o.precision,
@@ -191,8 +201,9 @@ def evaluate(seed: int, count: int, odometry: Odometry = "scan-matching",
 
 def format_table(doc: dict[str, Any]) -> str:
     """The figures of :func:`evaluate` as a Markdown table."""
+    sets = "".join(f", --set {a}" for a in doc.get("fusion_set", ()))
     lines = [f"moving laser, dev random seed {doc['seed']}, {doc['scenes']} scenes, "
-             f"{doc['scans']} scans, odometry {doc['odometry']}",
+             f"{doc['scans']} scans, odometry {doc['odometry']}{sets}",
              "| method | TP | FP | FN | precision | recall | F1 | false / scan | time to detect |",
              "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for m, r in doc["methods"].items():
@@ -212,9 +223,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--odometry", choices=("scan-matching", "truth"),
                         default="scan-matching")
     parser.add_argument("--json", type=Path, default=None, help="also write the figures here")
+    add_set_argument(parser, "fusion's config, after the bag run's settings")
     args = parser.parse_args(argv)
     try:
-        doc = evaluate(args.seed, args.count, args.odometry)
+        doc = evaluate(args.seed, args.count, args.odometry, fusion_set=args.set)
     except ValueError as exc:
         print(f"laser_dev: {exc}", file=sys.stderr)
         return 2

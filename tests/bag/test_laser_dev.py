@@ -65,3 +65,16 @@ def test_only_dev_seeds_and_a_clear_error_for_others(capsys: pytest.CaptureFixtu
     assert laser_dev.main(["--seed", "3", "--count", "1"]) == 2
     err = capsys.readouterr().err
     assert "seed 3 is not dev data" in err and "Traceback" not in err
+
+
+def test_set_changes_fusion_and_a_bad_field_is_named(capsys: pytest.CaptureFixture[str]
+                                                     ) -> None:
+    """Without duplicate suppression fused claims the walkers twice over (dev seed 1000's
+    first scene): more false positives, the same true ones."""
+    on = laser_dev.evaluate(1000, 1, "truth", methods=("kf", "fused"))["methods"]["fused"]
+    off = laser_dev.evaluate(1000, 1, "truth", methods=("kf", "fused"),
+                             fusion_set=["suppress_duplicates=false"])["methods"]["fused"]
+    assert off["tp"] == on["tp"] and off["fp"] > on["fp"]
+    assert laser_dev.main(["--count", "1", "--set", "no_such_field=1"]) == 2
+    err = capsys.readouterr().err
+    assert "no_such_field" in err and "Traceback" not in err
