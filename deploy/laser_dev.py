@@ -13,7 +13,8 @@ This module makes dev data for it, an addition of dynobs:
   (``scan-matching``, what ``--scan-matching`` does for negative_2, through the same
   :func:`services.bag.source.scan_matched`) or the simulator's true poses (``truth``);
 - run through the classifiers and fusion of a moving scanner's ``dynobs eval --bag``
-  (:func:`deploy.bag_eval.run_inprocess`, :func:`deploy.bag_fusion.make_fusion`);
+  (:func:`deploy.bag_eval.run_inprocess`, fusion configured by
+  :func:`deploy.bag_fusion.fusion_settings`);
 - scored by the simulator's one-to-one rule (:func:`sim.scoring.score_run`, design §7): each
   dynamic output goes from the map builder's world through the scan's pose to the scanner,
   and through the simulator's true pose to the simulator's world.
@@ -39,6 +40,7 @@ from services.bag.reader import BagScan
 from services.bag.scan import DEFAULT_PX_PER_M
 from services.bag.source import BagPlayback, scan_matched
 from services.params import add_set_argument
+from services.types import PoseEstimate, ScanData
 from sim.scenario import ObstacleSpec, Scenario, SensorSpec
 from sim.simulation import SimSample
 
@@ -87,11 +89,9 @@ def room_scene(scene: Scenario) -> Scenario:
                                sample_period_s=PERIOD_S, obstacles=(*scene.obstacles, *walls))
 
 
-def _laser_scan(sample: SimSample) -> Any:
+def _laser_scan(sample: SimSample) -> ScanData:
     """The simulator's scan as a bag's scan: ranges from the robot's centre (the simulator's
     rays start on the rim, along their own bearing, so the rim's radius adds to an echo)."""
-    from services.types import ScanData
-
     rim = sample.sensor_radius_px
     ranges = np.where(np.isfinite(sample.ranges_px), sample.ranges_px + rim, np.inf)
     return ScanData(ranges, sample.bearings_rad, 0.0, sample.max_range_px + rim, 0.0)
@@ -124,7 +124,7 @@ def playback(scene: Scenario, odometry: Odometry = "scan-matching"
     return played, samples, mount
 
 
-def to_sim_px(xy_px: np.ndarray, pose: Any, sample: SimSample, mount_rad: float,
+def to_sim_px(xy_px: np.ndarray, pose: PoseEstimate, sample: SimSample, mount_rad: float,
               px_per_m: float) -> np.ndarray:
     """(K, 2) points of the map builder's world at one scan, in the simulator's world: through
     the scan's `pose` to the scanner (turned back by `mount_rad`, the travel's direction that

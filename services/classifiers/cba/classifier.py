@@ -303,8 +303,8 @@ def to_detection(report: ClusterReport) -> Detection:
 
 class _ClusteringClassifier(Classifier):
     """What CBA-I and CBA-II share: both cluster the map builder's window of the last five
-    samples (§2.3, §2.4) with scipy's kd-tree, and both read at most ``max_points`` of its
-    points per ``beam_stride``."""
+    samples (§2.3, §2.4) with scipy's kd-tree, and both refuse a window of more than
+    ``max_points`` × ``beam_stride`` points (:meth:`points_budget`)."""
 
     inputs: ClassVar[frozenset[Input]] = frozenset({"points", "pose"})
     config: Cba1Config | Cba2Config
