@@ -71,8 +71,9 @@ class FreeSpaceConfig:
     occupied_fraction: float = 0.2
     """... and in this share of the scans that observed it."""
     window_keyframes: int = 20
-    """Only the scans since the this-many-th latest keyframe count (0: every scan): the scan
-    matcher's local map (``ScanMatchConfig.map_keyframes``), about 6 m of travel."""
+    """Only the scans since the oldest of the latest this many keyframes count (0: every
+    scan): the scan matcher's local map (``ScanMatchConfig.map_keyframes``), about 6 m of
+    travel."""
     keyframe_px: float = 6.0
     """A scan opens a keyframe once the pose moved this far from the last one (the scan
     matcher's ``keyframe_m`` 0.3 m at px_per_m 20) ..."""
