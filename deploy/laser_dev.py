@@ -172,6 +172,8 @@ def evaluate(seed: int, count: int, odometry: Odometry = "scan-matching",
     if not is_dev("random", count, seed):
         raise ValueError(f"seed {seed} is not dev data (>= 1000): choose only on dev "
                          "(docs/evaluation.md)")
+    if count < 1:
+        raise ValueError(f"--count: at least one scene, got {count}")
 
     def make_fusion(played: BagPlayback) -> Fusion:
         return Fusion(override(override(FusionConfig(), fusion_settings(played)), fusion_set))

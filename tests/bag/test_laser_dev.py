@@ -65,6 +65,8 @@ def test_only_dev_seeds_and_a_clear_error_for_others(capsys: pytest.CaptureFixtu
     assert laser_dev.main(["--seed", "3", "--count", "1"]) == 2
     err = capsys.readouterr().err
     assert "seed 3 is not dev data" in err and "Traceback" not in err
+    assert laser_dev.main(["--count", "0"]) == 2
+    assert "at least one scene" in capsys.readouterr().err
 
 
 def test_set_changes_fusion_and_a_bad_field_is_named(capsys: pytest.CaptureFixture[str]
