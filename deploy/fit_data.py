@@ -23,11 +23,12 @@ def _recording_fusion() -> Any:
     class RecordingFusion(Fusion):
         def __init__(self) -> None:
             super().__init__()
-            self.fed: list[tuple[dict[str, tuple[Any, ...]], float]] = []
+            self.fed: list[Any] = []
 
         def update(self, reports: Mapping[str, Sequence[Any]], omega_rad: float = 0.0,
                    **kwargs: Any) -> Any:
-            self.fed.append(({m: tuple(d) for m, d in reports.items()}, omega_rad))
+            self.fed.append(({m: tuple(d) for m, d in reports.items()}, omega_rad,
+                             kwargs.get("scan"), kwargs.get("pose")))
             return super().update(reports, omega_rad, **kwargs)
 
     return RecordingFusion()
@@ -41,8 +42,9 @@ def _collect_one(scenario: Any, methods: Sequence[str]) -> list[Any]:
 
     fusion = _recording_fusion()
     result = run_scenario(scenario, [registry.create(m) for m in methods], fusion=fusion)
-    return [FitSample(reports=reports, omega_rad=omega, frame=frame)
-            for (reports, omega), frame in zip(fusion.fed, result.frames, strict=True)]
+    return [FitSample(reports=reports, omega_rad=omega, frame=frame, scan=scan, pose=pose)
+            for (reports, omega, scan, pose), frame in zip(fusion.fed, result.frames,
+                                                           strict=True)]
 
 
 def collect(scenarios: Sequence[Any], methods: Sequence[str],

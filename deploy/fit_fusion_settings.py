@@ -59,7 +59,8 @@ def fused_score(scenes: Sequence[Sequence[Any]], overrides: dict[str, Any]) -> A
     for samples in scenes:
         fusion = Fusion(FusionConfig(**overrides))
         reports = [[ReportedPoint(t.position, t.label)
-                    for t in fusion.update(s.reports, s.omega_rad)] for s in samples]
+                    for t in fusion.update(s.reports, s.omega_rad, scan=s.scan, pose=s.pose)]
+                   for s in samples]
         scores.append(score_run([s.frame for s in samples], reports))
     return pool(scores)
 

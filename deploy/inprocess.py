@@ -110,7 +110,8 @@ def _classify_and_fuse(
     if fusion is None:
         return []
     started = time.perf_counter()
-    tracks = fusion.update(this_sample, values["pose"].omega_rad)
+    tracks = fusion.update(this_sample, values["pose"].omega_rad, scan=values["scan"],
+                           pose=values["pose"])
     compute_ms[FUSED].append((time.perf_counter() - started) * 1000.0)
     detections[FUSED].append(tuple(track_to_detection(t) for t in tracks))
     return tracks

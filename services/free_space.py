@@ -33,7 +33,12 @@ Per scan each echo's ray marks every cell it crosses up to ``end_margin_px`` bef
 claimed free), and the echo's cell one hit; a beam without an echo marks nothing (a dark or
 far surface gives no echo, which says nothing about what is in between). Each cell counts at
 most once per scan. Units: px and the robot's world frame (design §3), as the map builder's
-pose; the ray starts at the pose (a bag's laser is the robot's origin, ``sensor_radius`` 0).
+pose; the ray starts at the pose (a bag's laser is the robot's origin, ``sensor_radius`` 0;
+the simulator's sonar ring sits on the rim, so its echo lies ``sensor_radius`` further along
+the beam's bearing).
+
+Besides the gate, fusion's track rule reads the same grid's evidence as two features of a
+track (:meth:`FreeSpaceGrid.evidence`; an addition, docs/decisions/fusion-free-space-features.md).
 
 Pure numpy. Decision: docs/decisions/bag-free-space-gate.md.
 """
@@ -154,7 +159,9 @@ class FreeSpaceGrid:
             return
         a = np.asarray(scan.bearings_rad, dtype=np.float64)[echo] + pose.theta_rad
         ca, sa = np.cos(a), np.sin(a)
-        rng = r[echo]
+        # A sonar's echo is measured from the rim along its own bearing (sim/sensor.py), so
+        # from the centre it lies sensor_radius further (a bag's laser has radius 0).
+        rng = r[echo] + scan.sensor_radius_px
         ends = np.column_stack([pose.x + rng * ca, pose.y + rng * sa])
         step = 0.5 * cfg.cell_px
         reach = np.maximum(rng - cfg.end_margin_px, 0.0)
@@ -206,24 +213,33 @@ class FreeSpaceGrid:
         out[inside] = counts[rel[inside, 0], rel[inside, 1]]
         return out
 
-    def entered_free_space(self, xy_px: np.ndarray) -> np.ndarray:
-        """(K,) bool: whether each world position (K, 2) lies where earlier rays saw free space
-        and no structure is near (the module docstring's two conditions)."""
+    def evidence(self, xy_px: np.ndarray) -> np.ndarray:
+        """(K, 2) for world positions (K, 2): how many scans' rays crossed each one's cell,
+        and 1.0 where a cell within ``structure_radius_px`` is occupied (structure), else 0.0.
+        The gate reads both (:meth:`entered_free_space`); the track model reads them as
+        features (:func:`services.fusion.core.track_features`)."""
         cfg = self.config
         pts = np.asarray(xy_px, dtype=np.float64).reshape(-1, 2)
-        out = np.zeros(pts.shape[0], dtype=bool)
+        out = np.zeros((pts.shape[0], 2))
         if pts.shape[0] == 0:
             return out
         centre = self._cells(pts)
-        out = self._lookup(self._free, centre) >= cfg.min_free_scans
+        out[:, 0] = self._lookup(self._free, centre)
         reach = int(math.ceil(cfg.structure_radius_px / cfg.cell_px))
         offsets = np.array([(i, j) for i in range(-reach, reach + 1)
                             for j in range(-reach, reach + 1)
                             if math.hypot(i, j) * cfg.cell_px <= cfg.structure_radius_px + 1e-9])
-        for k in np.flatnonzero(out):
+        for k in range(pts.shape[0]):
             near = centre[k] + offsets
             hits = self._lookup(self._hits, near)
             seen = hits + self._lookup(self._free, near)
             occupied = (hits >= cfg.min_hits) & (hits >= cfg.occupied_fraction * seen)
-            out[k] = not bool(occupied.any())
+            out[k, 1] = float(occupied.any())
+        return out
+
+    def entered_free_space(self, xy_px: np.ndarray) -> np.ndarray:
+        """(K,) bool: whether each world position (K, 2) lies where earlier rays saw free space
+        and no structure is near (the module docstring's two conditions)."""
+        ev = self.evidence(xy_px)
+        out: np.ndarray = (ev[:, 0] >= self.config.min_free_scans) & (ev[:, 1] == 0.0)
         return out

@@ -56,9 +56,10 @@ boosted trees) reads the track's :data:`TRACK_FEATURES` (:func:`track_features`:
 decayed log-odds ``L`` as above, its speed and how many standard deviations that is from 0,
 its mean speed over the last :data:`BASELINE_SAMPLES` updates and since birth, its updates,
 the speed a tracking method such as ``kf`` reported, the robot's turn, the longest member
-segment, how much it coasted, and every shipped method's vote now, recently and over its
-life); the track keeps ``M <- clip(track_decay * M + z, ±evidence_cap)`` (``track_decay`` 0:
-the model reads the history itself) and is dynamic while ``M > 0``. A new track, with no
+segment, how much it coasted, the free-space evidence at its centre, and every shipped
+method's vote now, recently and over its life); the track keeps
+``M <- clip(track_decay * M + z, ±evidence_cap)`` (``track_decay`` 0: the model reads the
+history itself) and is dynamic while ``M > 0``. A new track, with no
 motion yet, is labelled by its votes (``L``). The model is fitted with the table on dev
 scenes, from the tracker's own features (which no label changes), by ``dynobs fit fusion``;
 decisions: docs/decisions/fusion-track-rule.md, docs/decisions/fusion-track-forest.md.
@@ -94,7 +95,7 @@ VOTE_METHODS = ("sta", "mba", "cba1", "cba2", "kf")
 TRACK_FEATURES = (
     "vote_evidence", "speed_significance", "baseline_speed_px", "updates", "reported_speed_px",
     "speed_px", "life_speed_px", "turn_rad", "extent_px", "coast_share", "voters",
-    "ends_step_px", "ends_shear_px",
+    "ends_step_px", "ends_shear_px", "free_scans", "structure_near",
     *(f"vote_{m}" for m in VOTE_METHODS),
     *(f"recent_vote_{m}" for m in VOTE_METHODS),
     *(f"dynamic_share_{m}" for m in VOTE_METHODS),
@@ -103,6 +104,9 @@ TRACK_FEATURES = (
 SPEED_CAP_PX = 6.0
 """Speeds (px/sample) and speed significances are capped here in the track model: objects
 move 3-6 px/sample (paper §2.1), so a faster estimate is noise, not more evidence."""
+FREE_SCANS_CAP = 5.0
+"""The track model's ``free_scans`` stops here: a few scans that saw the cell free are the
+evidence; more add nothing (set by hand, not tuned)."""
 BASELINE_SAMPLES = 5
 """The track model's ``baseline_speed_px`` is the mean displacement over this many updates."""
 UPDATES_CAP = 40
@@ -294,6 +298,11 @@ class _Decision:
     ends: np.ndarray | None = None
     """The endpoints of the longest member segment, (2, 2) px, world frame; None when no
     member reported endpoints."""
+    free_scans: float = 0.0
+    """How many earlier scans' rays crossed the centre's cell (:meth:`FreeSpaceGrid.evidence`;
+    0 without a scan)."""
+    structure_near: float = 0.0
+    """1.0 when structure (an occupied cell) lies within the grid's ``structure_radius_px``."""
 
 
 @dataclass
@@ -406,6 +415,10 @@ def track_features(t: _Track, d: _Decision, turn_rad: float) -> np.ndarray:
       last update (:func:`ends_step`: both alike for a rigid mover, such as an object moving
       along its own long edge whose centre hardly moves; one alone where an occlusion or
       the range moved it);
+    - ``free_scans``, ``structure_near``: the free-space grid's evidence at this update's
+      centre (:meth:`services.free_space.FreeSpaceGrid.evidence`, earlier scans only): how
+      many scans' rays crossed its cell, at most :data:`FREE_SCANS_CAP` (a mover steps into
+      space seen free), and whether structure is near (both 0 without scans);
     - ``vote_<m>``, ``recent_vote_<m>``, ``dynamic_share_<m>`` per :data:`VOTE_METHODS`: the
       method's vote now (+1 dynamic, -1 static, 0 silent), its decayed sum
       (:data:`VOTE_MEMORY`) and the share of updates it voted dynamic.
@@ -425,7 +438,8 @@ def track_features(t: _Track, d: _Decision, turn_rad: float) -> np.ndarray:
          min(t.hits, UPDATES_CAP), min(d.reported_speed, SPEED_CAP_PX),
          min(speed, SPEED_CAP_PX), min(life, SPEED_CAP_PX), abs(turn_rad), _length_px(d.ends),
          t.coasted / t.hits, len(d.votes), min(t.ends_step[0], SPEED_CAP_PX),
-         min(t.ends_step[1], 4 * SPEED_CAP_PX)],
+         min(t.ends_step[1], 4 * SPEED_CAP_PX), min(d.free_scans, FREE_SCANS_CAP),
+         d.structure_near],
         now, t.recent_votes, t.dynamic_votes / t.hits,
     ])
 
@@ -566,10 +580,14 @@ class Fusion:
             for d, static in zip(decided, on_bg, strict=True):
                 if static:
                     d.label, d.confidence, d.score = "static", 1.0, -cfg.evidence_cap
-        if cfg.free_space.enabled and scan is not None and pose is not None:
-            entered = self._free_space.entered_free_space(np.array([d.center for d in decided]))
-            for d, moved_in in zip(decided, entered, strict=True):
-                if not moved_in:
+        if scan is not None and pose is not None:
+            # The free-space grid of earlier rays: the track model's two features, and where
+            # the gate is on, a candidate that did not enter free space is voted static.
+            gate = cfg.free_space
+            evidence = self._free_space.evidence(np.array([d.center for d in decided]))
+            for d, (free_scans, structure) in zip(decided, evidence.tolist(), strict=True):
+                d.free_scans, d.structure_near = free_scans, structure
+                if gate.enabled and (free_scans < gate.min_free_scans or structure):
                     d.label, d.confidence, d.score = "static", 1.0, -cfg.evidence_cap
             self._free_space.add(scan, pose)  # after the decision: only earlier rays count
 

@@ -29,9 +29,10 @@ Choices of this adapter (the paper has no fusion; design §1 and §5 fix only th
   window) starts one only after the source announced it (its ``alive/simulator`` token was
   declared again since the last fused seq) and once at least ``restart_after_seq`` samples
   were fused; the tracks are reset. Otherwise a seq-0 report is late and dropped.
-- With the background model or the free-space gate on (``FusionConfig.background.enabled``,
-  ``FusionConfig.free_space.enabled``: bag runs) the node also reads ``sim/scan`` and hands
-  each seq's scan and pose to :meth:`Fusion.update`.
+- The node also reads ``sim/scan`` and hands each seq's scan and pose to
+  :meth:`Fusion.update`: the track rule's free-space features read them, and so do the
+  background model and the free-space gate where they are on (bag runs). A seq whose scan
+  has not come is fused without them.
 - The vote rule can be read and changed at runtime on ``admin/fusion/rule``: a query with
   the payload (or parameter ``rule``) ``majority|evidence|weighted|any|unanimous`` sets it from the
   next fused seq on; the reply is ``{"ok": bool, "rule": current, ...}``. No payload only
@@ -274,12 +275,6 @@ class _RuleControl:
         return {"ok": True, "rule": wanted, "previous": previous}
 
 
-def _reads_scans(config: FusionConfig) -> bool:
-    """Whether fusion needs each seq's scan and pose (the background model, the free-space
-    gate)."""
-    return config.background.enabled or config.free_space.enabled
-
-
 def run(fusion_config: FusionConfig, node_config: FusionNodeConfig, conf: NodeConfig) -> int:
     fusion = Fusion(fusion_config)
     lock = threading.Lock()
@@ -292,8 +287,7 @@ def run(fusion_config: FusionConfig, node_config: FusionNodeConfig, conf: NodeCo
         reports_key = keys.perception("*", robot)
         node.subscribe(reports_key, ObjectReport)
         node.subscribe(keys.pose(robot), Pose)
-        if _reads_scans(fusion_config):  # the background model and free-space gate do
-            node.subscribe(keys.scan(robot), Scan)
+        node.subscribe(keys.scan(robot), Scan)  # the free-space features and gates read it
         out = node.publisher(keys.tracks(robot))
         node.add_admin("rule", rule)
         watcher = node.session.liveliness().declare_subscriber(
@@ -379,7 +373,7 @@ def _loop(
                 node.reject(got.key, "ahead", f"seq {msg.seq} on {got.key} is over "
                             f"{SEQ_WINDOW} beyond {ref}: ignored")
                 msg = None
-            if isinstance(msg, Pose | Scan) and _reads_scans(fusion.config):
+            if isinstance(msg, Pose | Scan):
                 scene_of.setdefault(msg.seq, {})[type(msg).__name__] = msg
                 while len(scene_of) > node_config.pose_memory:
                     del scene_of[min(scene_of)]

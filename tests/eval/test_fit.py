@@ -182,6 +182,7 @@ def test_fit_fusion_settings_prints_every_setting_on_dev_only(
 
 def test_collecting_in_two_processes_gives_what_one_gives() -> None:
     from deploy.fit_data import FIT_METHODS, collect
+    from services.fusion.fit import same_scans
     from sim.suites import get_suite
 
     scenarios = get_suite("dev", 2, 1000)
@@ -189,6 +190,8 @@ def test_collecting_in_two_processes_gives_what_one_gives() -> None:
     two = collect(scenarios, FIT_METHODS, workers=2)
     assert len(one) == 2 and all(one)  # two scenes, each with samples
     assert one == two
+    assert all(s.scan is not None and same_scans(s, t)
+               for a, b in zip(one, two, strict=True) for s, t in zip(a, b, strict=True))
 
 
 def test_a_negative_family_count_is_refused(tmp_path: Path,

@@ -361,3 +361,32 @@ def test_a_broken_track_model_is_refused() -> None:
                    np.array([[1, 0]]), np.array([[1, 1]]), np.zeros((1, 2)))
     with pytest.raises(ValueError, match="track_decay"):
         FusionConfig(track_decay=2.0)
+
+
+def test_the_track_model_reads_where_earlier_rays_saw_free_space() -> None:
+    """A candidate in front of a wall, where every earlier scan's rays passed, has
+    ``free_scans`` counted (capped) and no structure near; one on the wall has structure near;
+    without scans both are 0 (decisions/fusion-free-space-features.md)."""
+    from services.fusion.core import FREE_SCANS_CAP, TRACK_FEATURES
+    from services.fusion.fit import _FeatureRecorder
+    from services.types import PoseEstimate, ScanData
+
+    bearings = np.radians(np.linspace(-40, 40, 161))
+    wall = ScanData(100.0 / np.cos(bearings), bearings, 0.0, 400.0, 0.0)
+    pose = PoseEstimate(0.0, 0.0, 0.0)
+    free_at, near_at = TRACK_FEATURES.index("free_scans"), TRACK_FEATURES.index("structure_near")
+
+    def last_features(scan: ScanData | None, center: tuple[float, float]) -> np.ndarray:
+        fusion = _FeatureRecorder(TRACK)
+        for _ in range(8):
+            fusion.rows.clear()
+            fusion.update({"kf": [Detection(center=center, label="dynamic", confidence=1.0)]},
+                          scan=scan, pose=pose)
+        return fusion.rows[-1][1]
+
+    in_front = last_features(wall, (60.0, 5.0))
+    assert in_front[free_at] == FREE_SCANS_CAP and in_front[near_at] == 0.0
+    on_wall = last_features(wall, (100.0, 5.0))
+    assert on_wall[free_at] == 0.0 and on_wall[near_at] == 1.0
+    blind = last_features(None, (60.0, 5.0))
+    assert blind[free_at] == 0.0 and blind[near_at] == 0.0
