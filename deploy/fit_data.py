@@ -17,7 +17,8 @@ FIT_METHODS = ("sta", "mba", "cba1", "cba2", "kf")
 
 
 def _recording_fusion() -> Any:
-    """A real Fusion that also keeps what it was fed each sample: (reports, omega_rad)."""
+    """A real Fusion that also keeps what it was fed each sample: (reports, omega_rad, scan,
+    pose)."""
     from services.fusion.core import Fusion
 
     class RecordingFusion(Fusion):
