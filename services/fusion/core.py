@@ -62,7 +62,8 @@ method's vote now, recently and over its life); the track keeps
 history itself) and is dynamic while ``M > 0``. A new track, with no
 motion yet, is labelled by its votes (``L``). The model is fitted with the table on dev
 scenes, from the tracker's own features (which no label changes), by ``dynobs fit fusion``;
-decisions: docs/decisions/fusion-track-rule.md, docs/decisions/fusion-track-forest.md.
+decisions: docs/decisions/fusion-track-rule.md, docs/decisions/fusion-track-forest.md,
+docs/decisions/fusion-free-space-features.md.
 """
 
 from __future__ import annotations
