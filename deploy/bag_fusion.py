@@ -5,7 +5,7 @@ run --bag`` (the nodes' ``[params]``), so both classify and fuse alike (issue #1
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -58,12 +58,14 @@ def fusion_settings(playback: BagPlayback, rule: str | None = None) -> dict[str,
     return settings
 
 
-def make_fusion(playback: BagPlayback, rule: str | None = None) -> Any:
-    """Fusion configured by :func:`fusion_settings`, through the node's own ``--set`` path."""
+def make_fusion(playback: BagPlayback, rule: str | None = None,
+                sets: Sequence[str] = ()) -> Any:
+    """Fusion configured by :func:`fusion_settings`, through the node's own ``--set`` path;
+    `sets` (``FIELD=VALUE``) apply after them, as later ``--set`` do."""
     from services.fusion.core import Fusion, FusionConfig
     from services.params import override
 
-    return Fusion(override(FusionConfig(), fusion_settings(playback, rule)))
+    return Fusion(override(override(FusionConfig(), fusion_settings(playback, rule)), sets))
 
 
 def beam_stride(playback: BagPlayback) -> int:

@@ -24,7 +24,8 @@ def _recording_fusion() -> Any:
     class RecordingFusion(Fusion):
         def __init__(self) -> None:
             super().__init__()
-            self.fed: list[Any] = []
+            self.fed: list[tuple[dict[str, tuple[Any, ...]], float, Any, Any]] = []
+            """Per sample: (reports, omega_rad, scan, pose)."""
 
         def update(self, reports: Mapping[str, Sequence[Any]], omega_rad: float = 0.0,
                    **kwargs: Any) -> Any:

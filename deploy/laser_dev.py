@@ -13,8 +13,7 @@ This module makes dev data for it, an addition of dynobs:
   (``scan-matching``, what ``--scan-matching`` does for negative_2, through the same
   :func:`services.bag.source.scan_matched`) or the simulator's true poses (``truth``);
 - run through the classifiers and fusion of a moving scanner's ``dynobs eval --bag``
-  (:func:`deploy.bag_eval.run_inprocess`, fusion configured by
-  :func:`deploy.bag_fusion.fusion_settings`);
+  (:func:`deploy.bag_eval.run_inprocess`, :func:`deploy.bag_fusion.make_fusion`);
 - scored by the simulator's one-to-one rule (:func:`sim.scoring.score_run`, design §7): each
   dynamic output goes from the map builder's world through the scan's pose to the scanner,
   and through the simulator's true pose to the simulator's world.
@@ -162,10 +161,8 @@ def evaluate(seed: int, count: int, odometry: Odometry = "scan-matching",
     `fusion_set` (``FIELD=VALUE``, as the fusion node's ``--set``) changes fusion's config
     after the bag run's settings. ValueError for a seed that is not dev or a bad setting."""
     from deploy.bag_eval import run_inprocess
-    from deploy.bag_fusion import fusion_settings, make_classifier
+    from deploy.bag_fusion import make_classifier, make_fusion
     from services.convert import truth_frame
-    from services.fusion.core import Fusion, FusionConfig
-    from services.params import override
     from sim.scoring import pool, score_run
     from sim.suites import get_suite, is_dev
 
@@ -175,16 +172,13 @@ def evaluate(seed: int, count: int, odometry: Odometry = "scan-matching",
     if count < 1:
         raise ValueError(f"--count: at least one scene, got {count}")
 
-    def make_fusion(played: BagPlayback) -> Fusion:
-        return Fusion(override(override(FusionConfig(), fusion_settings(played)), fusion_set))
-
     scores: dict[str, list[Any]] = {m: [] for m in methods}
     scans = 0
     for scene in get_suite("random", count, seed):
         played, samples, mount = playback(room_scene(scene), odometry)
         classifiers = [make_classifier(m, played) for m in methods if m != "fused"]
         run = run_inprocess(played, classifiers,
-                            make_fusion(played) if "fused" in methods else None)
+                            make_fusion(played, sets=fusion_set) if "fused" in methods else None)
         frames = [truth_frame(s) for s in samples]
         scans += len(samples)
         for m in methods:

@@ -107,6 +107,12 @@ class FreeSpaceGrid:
 
     def __init__(self, config: FreeSpaceConfig | None = None) -> None:
         self.config = config or FreeSpaceConfig()
+        cfg = self.config
+        reach = int(math.ceil(cfg.structure_radius_px / cfg.cell_px))
+        self._near: np.ndarray = np.array(
+            [(i, j) for i in range(-reach, reach + 1) for j in range(-reach, reach + 1)
+             if math.hypot(i, j) * cfg.cell_px <= cfg.structure_radius_px + 1e-9])
+        """The cell offsets within ``structure_radius_px`` of a cell."""
         self.reset()
 
     def reset(self) -> None:
@@ -225,21 +231,20 @@ class FreeSpaceGrid:
             return out
         centre = self._cells(pts)
         out[:, 0] = self._lookup(self._free, centre)
-        reach = int(math.ceil(cfg.structure_radius_px / cfg.cell_px))
-        offsets = np.array([(i, j) for i in range(-reach, reach + 1)
-                            for j in range(-reach, reach + 1)
-                            if math.hypot(i, j) * cfg.cell_px <= cfg.structure_radius_px + 1e-9])
         for k in range(pts.shape[0]):
-            near = centre[k] + offsets
+            near = centre[k] + self._near
             hits = self._lookup(self._hits, near)
             seen = hits + self._lookup(self._free, near)
             occupied = (hits >= cfg.min_hits) & (hits >= cfg.occupied_fraction * seen)
             out[k, 1] = float(occupied.any())
         return out
 
-    def entered_free_space(self, xy_px: np.ndarray) -> np.ndarray:
-        """(K,) bool: whether each world position (K, 2) lies where earlier rays saw free space
-        and no structure is near (the module docstring's two conditions)."""
-        ev = self.evidence(xy_px)
-        out: np.ndarray = (ev[:, 0] >= self.config.min_free_scans) & (ev[:, 1] == 0.0)
+    def entered(self, evidence: np.ndarray) -> np.ndarray:
+        """(K,) bool from :meth:`evidence`'s (K, 2): where earlier rays saw free space and no
+        structure is near (the module docstring's two conditions)."""
+        out: np.ndarray = (evidence[:, 0] >= self.config.min_free_scans) & (evidence[:, 1] == 0.0)
         return out
+
+    def entered_free_space(self, xy_px: np.ndarray) -> np.ndarray:
+        """(K,) bool: whether each world position (K, 2) entered free space (:meth:`entered`)."""
+        return self.entered(self.evidence(xy_px))

@@ -584,11 +584,12 @@ class Fusion:
         if scan is not None and pose is not None:
             # The free-space grid of earlier rays: the track model's two features, and where
             # the gate is on, a candidate that did not enter free space is voted static.
-            gate = cfg.free_space
             evidence = self._free_space.evidence(np.array([d.center for d in decided]))
-            for d, (free_scans, structure) in zip(decided, evidence.tolist(), strict=True):
+            entered = self._free_space.entered(evidence)
+            for d, (free_scans, structure), moved_in in zip(decided, evidence.tolist(), entered,
+                                                            strict=True):
                 d.free_scans, d.structure_near = free_scans, structure
-                if gate.enabled and (free_scans < gate.min_free_scans or structure):
+                if cfg.free_space.enabled and not moved_in:
                     d.label, d.confidence, d.score = "static", 1.0, -cfg.evidence_cap
             self._free_space.add(scan, pose)  # after the decision: only earlier rays count
 

@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -54,8 +54,8 @@ from services.types import Detection, PoseEstimate, ScanData
 from sim.scoring import TruthFrame
 
 __all__ = ["DECIMALS", "FOREST", "EvidenceFit", "FitSample", "TrackFit", "candidate_rows",
-           "export_forest", "fit_evidence", "fit_table", "fit_track_model", "same_scans",
-           "track_rows", "vote_row"]
+           "export_forest", "fit_evidence", "fit_table", "fit_track_model", "track_rows",
+           "vote_row"]
 
 DECIMALS = 2
 """Places the fitted log-likelihood ratios are rounded to."""
@@ -76,17 +76,10 @@ class FitSample:
     frame: TruthFrame
     scan: ScanData | None = field(default=None, compare=False)
     """The sample's scan, for the track model's free-space features (None: both 0); not
-    compared (arrays), :func:`same_scans` compares it."""
+    compared (its arrays have no single truth value)."""
     pose: PoseEstimate | None = None
     """The map builder's pose of the sample, with the scan."""
 
-
-def same_scans(a: FitSample, b: FitSample) -> bool:
-    """Whether two samples carry the same scan (or both none)."""
-    if a.scan is None or b.scan is None:
-        return a.scan is b.scan
-    return all(np.array_equal(getattr(a.scan, f.name), getattr(b.scan, f.name))
-               for f in fields(a.scan))
 
 
 @dataclass(frozen=True)

@@ -6,8 +6,10 @@ only, by a command; rerunning the command with the shipped arguments reproduces 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -182,8 +184,11 @@ def test_fit_fusion_settings_prints_every_setting_on_dev_only(
 
 def test_collecting_in_two_processes_gives_what_one_gives() -> None:
     from deploy.fit_data import FIT_METHODS, collect
-    from services.fusion.fit import same_scans
     from sim.suites import get_suite
+
+    def same_scans(a: Any, b: Any) -> bool:  # FitSample leaves its scan out of ==
+        return all(np.array_equal(getattr(a.scan, f.name), getattr(b.scan, f.name))
+                   for f in dataclasses.fields(a.scan))
 
     scenarios = get_suite("dev", 2, 1000)
     one = collect(scenarios, FIT_METHODS, workers=1)
