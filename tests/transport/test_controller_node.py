@@ -21,7 +21,7 @@ from services.controller.core import ControllerConfig, plan
 from services.controller.node import ControllerNodeConfig, Watchdog, main, obstacles
 from services.types import PoseEstimate
 from tests.transport.helpers import client, endpoint, output, process, router, wait_until
-from transport.session import query_json
+from transport.session import alive_services, query_json
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -122,8 +122,8 @@ class Pipeline:
 def _connect(s: Any, proc: Any) -> Pipeline:
     """The stand-in pipeline, once the controller process is up and subscribed."""
     pipe = Pipeline(s)
-    up = wait_until(lambda: keys.admin("controller") in query_json(
-        s, keys.admin("controller"), 0.5), 30.0)
+    # Ready once its liveliness token is up (announce() follows the status fields).
+    up = wait_until(lambda: "controller" in alive_services(s, timeout_s=0.5), 30.0)
     assert up, output(proc, 1.0)
     assert wait_until(lambda: pipe.pose.matching_status.matching
                       and pipe.tracks.matching_status.matching, 5.0)

@@ -30,7 +30,7 @@ from tests.transport.helpers import (
     service_status,
     wait_until,
 )
-from transport.session import query_json
+from transport.session import alive_services, query_json
 
 P = (100.0, 100.0)
 """An object two of three classifiers call dynamic."""
@@ -135,8 +135,9 @@ def fusion_node(port: int, *args: str) -> Iterator[tuple[Any, queue.Queue[Tracks
         probe.declare_subscriber(
             keys.tracks(), lambda s: got.put(decode(s.payload.to_bytes(), expected=Tracks))
         )
-        up = wait_until(lambda: keys.admin("fusion") in query_json(
-            probe, keys.admin("fusion"), 0.5), 30.0)
+        # Ready once its liveliness token is up: announce() comes after the status fields
+        # (the admin queryable answers earlier, while the node still asks the source).
+        up = wait_until(lambda: "fusion" in alive_services(probe, timeout_s=0.5), 30.0)
         assert up, output(proc, 1.0)
         yield probe, got, proc
 
