@@ -558,7 +558,8 @@ class Fusion:
         *, scan: ScanData | None = None, pose: PoseEstimate | None = None,
     ) -> list[FusedTrack]:
         """Fuse one sample. `reports` holds exactly the methods that answered for it; `scan`
-        and `pose` (this sample's) feed the background model when it is enabled."""
+        and `pose` (this sample's) feed the background model when it is enabled, and the
+        free-space grid when the gate or the track rule reads it."""
         cfg = self.config
         methods = sorted(reports)
         weights = self._weights(methods, omega_rad)
@@ -581,7 +582,7 @@ class Fusion:
             for d, static in zip(decided, on_bg, strict=True):
                 if static:
                     d.label, d.confidence, d.score = "static", 1.0, -cfg.evidence_cap
-        if scan is not None and pose is not None:
+        if scan is not None and pose is not None and self._reads_free_space():
             # The free-space grid of earlier rays: the track model's two features, and where
             # the gate is on, a candidate that did not enter free space is voted static.
             evidence = self._free_space.evidence(np.array([d.center for d in decided]))
@@ -612,6 +613,13 @@ class Fusion:
                 self._spawn(cand)
         published = [self._publish(t) for t in self._tracks]
         return self._without_duplicates(published) if cfg.suppress_duplicates else published
+
+    def _reads_free_space(self) -> bool:
+        """Whether anything reads the free-space grid: the gate, or the track rule's model.
+        Otherwise its rays are not traced (on a bag's 768-beam scans they cost more than the
+        rest of fusion), and its two features stay 0; a swap to the track rule starts the
+        grid on that sample."""
+        return self.config.free_space.enabled or self.config.vote_rule == "track"
 
     def _without_duplicates(self, tracks: list[FusedTrack]) -> list[FusedTrack]:
         """`tracks` with each dynamic one near a stronger dynamic one published static

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -376,8 +377,9 @@ def test_the_track_model_reads_where_earlier_rays_saw_free_space() -> None:
     pose = PoseEstimate(0.0, 0.0, 0.0)
     free_at, near_at = TRACK_FEATURES.index("free_scans"), TRACK_FEATURES.index("structure_near")
 
-    def last_features(scan: ScanData | None, center: tuple[float, float]) -> np.ndarray:
-        fusion = _FeatureRecorder(TRACK)
+    def last_features(scan: ScanData | None, center: tuple[float, float],
+                      config: FusionConfig = TRACK) -> np.ndarray:
+        fusion = _FeatureRecorder(config)
         for _ in range(8):
             fusion.rows.clear()
             fusion.update({"kf": [Detection(center=center, label="dynamic", confidence=1.0)]},
@@ -390,3 +392,6 @@ def test_the_track_model_reads_where_earlier_rays_saw_free_space() -> None:
     assert on_wall[free_at] == 0.0 and on_wall[near_at] == 1.0
     blind = last_features(None, (60.0, 5.0))
     assert blind[free_at] == 0.0 and blind[near_at] == 0.0
+    # A rule that does not read the grid (the evidence rule, gate off) traces no rays.
+    unread = last_features(wall, (60.0, 5.0), replace(TRACK, vote_rule="evidence"))
+    assert unread[free_at] == 0.0 and unread[near_at] == 0.0
