@@ -20,10 +20,13 @@ def _recording_fusion() -> Any:
     """A real Fusion that also keeps what it was fed each sample: (reports, omega_rad, scan,
     pose)."""
     from services.fusion.core import Fusion
+    from services.fusion.fit import fit_config
 
     class RecordingFusion(Fusion):
         def __init__(self) -> None:
-            super().__init__()
+            # What it records are its inputs, which open loop do not depend on its labels: so
+            # a constant track model, and the fit never reads the model it replaces.
+            super().__init__(fit_config())
             self.fed: list[tuple[dict[str, tuple[Any, ...]], float, Any, Any]] = []
             """Per sample: (reports, omega_rad, scan, pose)."""
 

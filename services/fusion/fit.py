@@ -150,10 +150,17 @@ def _loss(theta: np.ndarray, X: np.ndarray, y: np.ndarray, l2: float
     return float(np.mean(nll) + l2 * np.sum(theta[1:] ** 2)), grad
 
 
+def fit_config() -> FusionConfig:
+    """Fusion's default settings with a constant track model in place of the shipped one:
+    what a fit collects and replays does not depend on the model it replaces, so a fit also
+    runs when the shipped model no longer matches :data:`TRACK_FEATURES`."""
+    return FusionConfig(track_model=TrackModel.constant(TRACK_FEATURES, 0.0))
+
+
 def fit_evidence(samples: Sequence[FitSample], methods: Sequence[str],
                  config: FusionConfig | None = None, l2: float = 1e-4) -> EvidenceFit:
     """The maximum-likelihood table for `methods` on `samples` (see the module docstring)."""
-    cfg = config or FusionConfig()
+    cfg = config or fit_config()
     X, y = candidate_rows(samples, methods, cfg)
     return fit_table(X, y, methods, cfg, l2)
 
@@ -233,10 +240,9 @@ def fit_track_model(scenes: Sequence[Sequence[FitSample]], evidence: EvidenceFit
     from sklearn.ensemble import HistGradientBoostingClassifier
     from threadpoolctl import threadpool_limits
 
-    base = config or FusionConfig()
-    zero = TrackModel.constant(TRACK_FEATURES, 0.0)  # the labels do not matter here
+    base = config or fit_config()
     cfg = replace(base, evidence=evidence.evidence, evidence_bias=evidence.bias,
-                  track_model=zero)
+                  track_model=TrackModel.constant(TRACK_FEATURES, 0.0))  # labels unused here
     X, y = track_rows(scenes, cfg)
     if len(y) == 0 or y.min() == y.max():
         raise ValueError(f"fit: need track updates of both labels, got {len(y)} of which "

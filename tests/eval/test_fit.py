@@ -199,6 +199,24 @@ def test_collecting_in_two_processes_gives_what_one_gives() -> None:
                for a, b in zip(one, two, strict=True) for s, t in zip(a, b, strict=True))
 
 
+def test_the_fit_never_reads_the_model_it_replaces(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Collecting and fitting run with the shipped track model unreadable: what a fit
+    records are fusion's inputs, so a change of :data:`TRACK_FEATURES` can be refitted."""
+    from deploy.fit_data import FIT_METHODS, collect
+    from services.fusion import core
+    from sim.suites import get_suite
+
+    def unreadable() -> Any:
+        raise ValueError("track_model.json: features do not match")
+
+    monkeypatch.setattr(core, "fitted_track_model", unreadable)
+    with pytest.raises(ValueError, match="do not match"):
+        FusionConfig()  # what the default reads
+    scenes = collect(get_suite("dev", 1, 1000), FIT_METHODS, workers=1)
+    evidence = fit_evidence([s for scene in scenes for s in scene], list(FIT_METHODS))
+    assert fit_track_model(scenes, evidence).updates > 0
+
+
 def test_a_negative_family_count_is_refused(tmp_path: Path,
                                             capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "evidence.toml"
