@@ -109,8 +109,9 @@ with SIGINT once they are done; a loaded machine once took over 60 s for them)."
 
 @dataclass
 class ProbedRun:
-    """A running probed pipeline (:func:`probed_run`): its client session, the seqs of scans
-    and fused tracks it has seen, and, once the run is over, the launcher's log."""
+    """A running probed pipeline (:func:`probed_run`): its client session (the prober: it
+    puts the hostile messages and reads statuses), the seqs of scans and fused tracks a
+    second session has seen, and, once the run is over, the launcher's log."""
 
     session: Any
     scans: _Seqs
@@ -129,8 +130,12 @@ def probed_run(tmp_path: Path, port: int) -> Iterator[ProbedRun]:
     with process(argv) as proc:
         s = wait_until(lambda: _open_client(port), 60.0, step_s=0.2)
         assert s is not None, output(proc, 1.0)
+        # The rates are watched from a session of its own, as another user would: what the
+        # prober's own link does with its oversized puts is not the pipeline's rate.
+        watcher = _open_client(port)
+        assert watcher is not None
         try:
-            run = ProbedRun(s, _Seqs(s, keys.scan()), _Seqs(s, keys.tracks()))
+            run = ProbedRun(s, _Seqs(watcher, keys.scan()), _Seqs(watcher, keys.tracks()))
             token = s.liveliness().declare_token(keys.alive("probe"))
             assert wait_until(lambda: len(run.fused.got) >= 30, 60.0), output(proc, 1.0)
             yield run
@@ -138,6 +143,7 @@ def probed_run(tmp_path: Path, port: int) -> Iterator[ProbedRun]:
             proc.send_signal(signal.SIGINT)
             run.log = output(proc, 30.0)
         finally:
+            watcher.close()
             s.close()
 
 
@@ -150,16 +156,29 @@ def _hit(s: Any, payloads: list[tuple[str, bytes]], scans: _Seqs, fused: _Seqs) 
         s.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
     # From the end of the puts: a burst of 50 MB with BLOCK can take seconds to leave on a
     # loaded machine, and the scans of that time say nothing about the stages.
-    _keeps_the_scan_rate(scans, fused, time.monotonic(), watch_s=10.0)
+    _keeps_the_scan_rate(scans, fused, time.monotonic(), watch_s=10.0, session=s)
 
 
-def _keeps_the_scan_rate(scans: _Seqs, fused: _Seqs, hit_at: float, watch_s: float) -> None:
+def _published(session: Any) -> Any:
+    """The simulator's ``published_samples`` (its status), for a failure's message."""
+    st = query_json(session, keys.admin("simulator"), 2.0).get(keys.admin("simulator"))
+    return st.get("published_samples") if isinstance(st, dict) else st
+
+
+def _keeps_the_scan_rate(scans: _Seqs, fused: _Seqs, hit_at: float, watch_s: float,
+                         session: Any = None) -> None:
     """Every scan published from 1 s after the hostile message on has its fused tracks: the
     first 5 or more of them, watched for at most `watch_s` after that second (the wait ends
     as soon as 5 are in; a simulator that stopped for good still fails it)."""
     time.sleep(max(0.0, hit_at + 1.0 - time.monotonic()))
     wait_until(lambda: len(scans.since(hit_at + 1.0)) >= 5, watch_s)
     expected = set(scans.since(hit_at + 1.0))
+    if len(expected) < 5 and session is not None:  # which stopped: the simulator, or the watch
+        first = _published(session)
+        time.sleep(2.0)
+        raise AssertionError(f"{len(expected)} scans seen in {watch_s} s (last seen "
+                             f"{scans.last}); the simulator's published_samples: {first}, "
+                             f"2 s later {_published(session)}")
     assert len(expected) >= 5, "the simulator stopped publishing"
     assert wait_until(lambda: expected <= set(fused.since(hit_at)), 5.0), (
         sorted(expected - set(fused.since(hit_at))))
