@@ -616,9 +616,9 @@ class Fusion:
 
     def _reads_free_space(self) -> bool:
         """Whether anything reads the free-space grid: the gate, or the track rule's model.
-        Otherwise its rays are not traced (on a bag's 768-beam scans they cost more than the
-        rest of fusion), and its two features stay 0; a swap to the track rule starts the
-        grid on that sample."""
+        Otherwise its rays are not traced (on a bag's 768-beam scans, about half of fusion's
+        time: decisions/fusion-free-space-features.md), and its two features stay 0; a swap
+        to the track rule starts the grid on that sample."""
         return self.config.free_space.enabled or self.config.vote_rule == "track"
 
     def _without_duplicates(self, tracks: list[FusedTrack]) -> list[FusedTrack]:
