@@ -222,7 +222,7 @@ class FreeSpaceGrid:
     def evidence(self, xy_px: np.ndarray) -> np.ndarray:
         """(K, 2) for world positions (K, 2): how many scans' rays crossed each one's cell,
         and 1.0 where a cell within ``structure_radius_px`` is occupied (structure), else 0.0.
-        The gate reads both (:meth:`entered_free_space`); the track model reads them as
+        The gate reads both (:meth:`entered`); the track model reads them as
         features (:func:`services.fusion.core.track_features`)."""
         cfg = self.config
         pts = np.asarray(xy_px, dtype=np.float64).reshape(-1, 2)
@@ -231,12 +231,12 @@ class FreeSpaceGrid:
             return out
         centre = self._cells(pts)
         out[:, 0] = self._lookup(self._free, centre)
-        for k in range(pts.shape[0]):
-            near = centre[k] + self._near
-            hits = self._lookup(self._hits, near)
-            seen = hits + self._lookup(self._free, near)
-            occupied = (hits >= cfg.min_hits) & (hits >= cfg.occupied_fraction * seen)
-            out[k, 1] = float(occupied.any())
+        # Every position's neighbour cells at once: (K * M, 2), read back as (K, M).
+        near = (centre[:, None, :] + self._near[None, :, :]).reshape(-1, 2)
+        hits = self._lookup(self._hits, near)
+        seen = hits + self._lookup(self._free, near)
+        occupied = (hits >= cfg.min_hits) & (hits >= cfg.occupied_fraction * seen)
+        out[:, 1] = occupied.reshape(pts.shape[0], -1).any(axis=1)
         return out
 
     def entered(self, evidence: np.ndarray) -> np.ndarray:

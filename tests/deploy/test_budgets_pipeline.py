@@ -166,20 +166,19 @@ def _published(session: Any) -> Any:
 
 
 def _keeps_the_scan_rate(scans: _Seqs, fused: _Seqs, hit_at: float, watch_s: float,
-                         session: Any = None) -> None:
+                         session: Any) -> None:
     """Every scan published from 1 s after the hostile message on has its fused tracks: the
     first 5 or more of them, watched for at most `watch_s` after that second (the wait ends
     as soon as 5 are in; a simulator that stopped for good still fails it)."""
     time.sleep(max(0.0, hit_at + 1.0 - time.monotonic()))
     wait_until(lambda: len(scans.since(hit_at + 1.0)) >= 5, watch_s)
     expected = set(scans.since(hit_at + 1.0))
-    if len(expected) < 5 and session is not None:  # which stopped: the simulator, or the watch
+    if len(expected) < 5:  # which stopped: the simulator, or the watch
         first = _published(session)
         time.sleep(2.0)
         raise AssertionError(f"{len(expected)} scans seen in {watch_s} s (last seen "
                              f"{scans.last}); the simulator's published_samples: {first}, "
                              f"2 s later {_published(session)}")
-    assert len(expected) >= 5, "the simulator stopped publishing"
     assert wait_until(lambda: expected <= set(fused.since(hit_at)), 5.0), (
         sorted(expected - set(fused.since(hit_at))))
 
