@@ -173,14 +173,24 @@ def _keeps_the_scan_rate(scans: _Seqs, fused: _Seqs, hit_at: float, watch_s: flo
     time.sleep(max(0.0, hit_at + 1.0 - time.monotonic()))
     wait_until(lambda: len(scans.since(hit_at + 1.0)) >= 5, watch_s)
     expected = set(scans.since(hit_at + 1.0))
-    if len(expected) < 5:  # which stopped: the simulator, or the watch
+    # Which stopped: the simulator, or the watch. Seen here once: "3 scans seen in 10.0 s
+    # (last seen 284); published_samples 265, 2 s later 285", i.e. the simulator itself
+    # stalled about 10 s and went on (a guess, not shown: its BLOCK publications backed up
+    # behind the router's link to fusion, busy with the oversized reports; fusion reads
+    # sim/scan since the free-space features).
+    if len(expected) < 5:
         first = _published(session)
         time.sleep(2.0)
         raise AssertionError(f"{len(expected)} scans seen in {watch_s} s (last seen "
                              f"{scans.last}); the simulator's published_samples: {first}, "
                              f"2 s later {_published(session)}")
-    assert wait_until(lambda: expected <= set(fused.since(hit_at)), 5.0), (
-        sorted(expected - set(fused.since(hit_at))))
+    # 15 s, not 5: once a full run of the suite here saw seqs 273-277 untracked after 5 s.
+    # Whether they came later or were let go by a stage behind was not recorded; the
+    # message now names every stage's drops.
+    if not wait_until(lambda: expected <= set(fused.since(hit_at)), 15.0):
+        dropped = {name: st.get("dropped") for name, st in _statuses(session).items()}
+        raise AssertionError(f"scans {sorted(expected - set(fused.since(hit_at)))} have no "
+                             f"fused tracks; each stage's drops: {dropped}")
 
 
 @pytest.mark.timeout(150)
