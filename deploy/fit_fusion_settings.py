@@ -1,8 +1,9 @@
 """``dynobs fit fusion-settings``: the dev figures behind fusion's hand-chosen settings.
 
-Three fusion settings are chosen by hand from figures (held-out protocol, docs/evaluation.md,
+Four fusion settings are chosen by hand from figures (held-out protocol, docs/evaluation.md,
 rule 3): the default vote rule (``FusionConfig.vote_rule``), ``suppress_duplicates`` and the
-track rule's ``track_decay`` (decision: docs/decisions/fusion-track-rule.md). This command
+track rule's ``track_decay`` (decision: docs/decisions/fusion-track-rule.md), and
+``suppress_along_segment`` (docs/decisions/fusion-duplicates-along-segment.md). This command
 measures them on dev scenes only and prints the figures the decision file records.
 
 Every scene runs once in process, open loop, with every shipped classifier
@@ -47,6 +48,8 @@ def settings() -> list[tuple[str, dict[str, Any]]]:
                         {"vote_rule": rule, "suppress_duplicates": suppress}))
     out += [(f"rule track, track_decay {d}", {"vote_rule": "track", "track_decay": d})
             for d in DECAYS]
+    out += [(f"rule track, suppress_along_segment {along}",
+             {"vote_rule": "track", "suppress_along_segment": along}) for along in (True, False)]
     return out
 
 

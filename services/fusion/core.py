@@ -25,9 +25,11 @@ The paper stops at per-method labels; fusing them is dynobs' addition. Per sampl
    decisions for the other label, so one dissenting sample cannot flip a confirmed track.
 4. **One claim per object** (an addition, ``suppress_duplicates``): a dynamic track within
    ``association_gate_px`` of a stronger dynamic track (updated this sample rather than
-   coasting, then the larger accumulated evidence) is published ``static``.
-   Two tracks on one walker (a coasting one and its successor, or two methods' centres more
-   than the gate apart) were most of the evidence rule's false positives on dev.
+   coasting, then the larger accumulated evidence) is published ``static``; with
+   ``suppress_along_segment`` (an addition too) also one within the gate of anywhere along
+   that track's latest segment, as on a mover seen along its long edge. Two tracks on one
+   walker (a coasting one and its successor, or two methods' centres more than the gate
+   apart) were most of the evidence rule's false positives on dev.
 
 **The evidence rule.** Each vote adds a log-likelihood ratio (dynamic : static) to a
 prior ``evidence_bias``: ``evidence[m] = (dynamic report, static report)``; a silent method adds
@@ -84,6 +86,7 @@ from services.free_space import FreeSpaceConfig, FreeSpaceGrid
 from services.fusion.track_model import TrackModel
 from services.fusion.track_model import fitted_track_model as _fitted_track_model
 from services.types import Detection, Label, PoseEstimate, ScanData
+from sim.geometry import point_segment_distance
 
 EVIDENCE_FILE = Path(__file__).resolve().with_name("evidence.toml")
 """The evidence rule's fitted table, written by ``dynobs fit fusion --suite dev``
@@ -205,6 +208,12 @@ class FusionConfig:
     (updated this sample rather than coasting, then the larger accumulated evidence; ties: the
     older) is published ``static``, so one moving object carries one dynamic claim. The track
     lives on (and is still an obstacle to the controller)."""
+    suppress_along_segment: bool = True
+    """An addition to ``suppress_duplicates``: a dynamic track within ``association_gate_px``
+    of anywhere along a stronger, updated track's latest segment (its longest member's two
+    ends and the line between) is its duplicate too, not only one near its centre. A mover
+    seen along its long edge carries several tracks along that edge, each more than the gate
+    from the others' centres (docs/decisions/fusion-duplicates-along-segment.md)."""
     dynamic_only: tuple[str, ...] = ("sta",)
     """Methods that only report dynamic objects: their silence is a static vote."""
     association_gate_px: float = 15.0
@@ -459,6 +468,12 @@ def _longest(members: Mapping[str, Detection]) -> np.ndarray | None:
     return np.asarray(max(segments, key=lambda e: math.dist(*e)), float)
 
 
+def _near(p: tuple[float, float], segments: np.ndarray, gate_px: float) -> bool:
+    """Whether `p` lies within `gate_px` of any of `segments` ((S, 2, 2) px end pairs)."""
+    d = point_segment_distance([p], segments[:, 0], segments[:, 1])
+    return bool((d < gate_px).any())
+
+
 def _length_px(ends: np.ndarray | None) -> float:
     """A segment's length, px (0 for None)."""
     return 0.0 if ends is None else math.dist(*ends)
@@ -634,13 +649,21 @@ class Fusion:
             return (it.misses, -(it.model_evidence if track_rule else it.evidence), t.id)
 
         gate = self.config.association_gate_px
-        kept: list[tuple[float, float]] = []
+        along = self.config.suppress_along_segment
+        # Per kept track, (S, 2, 2) segments a duplicate lies near: its centre (a segment of
+        # no length) and, with ``suppress_along_segment``, its latest segment.
+        kept: list[np.ndarray] = []
         duplicate: set[int] = set()
         for t in sorted((t for t in tracks if t.label == "dynamic"), key=strength):
-            if any(math.dist(t.position, k) < gate for k in kept):
+            if kept and _near(t.position, np.concatenate(kept), gate):
                 duplicate.add(t.id)
-            else:
-                kept.append(t.position)
+                continue
+            c = np.asarray(t.position, float)
+            reach = [np.stack((c, c))]
+            it = own[t.id]
+            if along and it.misses == 0 and it.ends is not None:
+                reach.append(it.ends)  # this sample's segment; a coasting track's is stale
+            kept.append(np.stack(reach))
         return [replace(t, label="static") if t.id in duplicate else t for t in tracks]
 
     def _predict(self) -> None:

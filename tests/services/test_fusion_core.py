@@ -309,6 +309,24 @@ def test_a_second_dynamic_track_on_one_object_is_published_static() -> None:
     assert run(True)[-1] == ["dynamic", "static"]
 
 
+def test_a_dynamic_track_along_a_stronger_one_s_segment_is_published_static() -> None:
+    """A 60 px bar moving sideways, and a second candidate near one of its ends: 28 px from
+    the bar's centre (beyond the gate), 3 px from its segment. With
+    ``suppress_along_segment`` only the bar carries the dynamic claim; without it, both."""
+    def run(along: bool) -> list[str]:
+        fusion = Fusion(FusionConfig(vote_rule="majority", suppress_along_segment=along))
+        tracks = []
+        for t in range(6):
+            y = 3.0 * t
+            bar = Detection((30.0, y), "dynamic", 0.9, endpoints=((0.0, y), (60.0, y)))
+            near_end = [det(58.0, y + 3.0)] if t >= 1 else []  # younger: the weaker one
+            tracks = fusion.update({"kf": [bar, *near_end]})
+        return [tr.label for tr in sorted(tracks, key=lambda tr: tr.id)]
+
+    assert run(False) == ["dynamic", "dynamic"]
+    assert run(True) == ["dynamic", "static"]
+
+
 def test_ends_step_tells_a_rigid_mover_from_an_end_that_moved_alone() -> None:
     from services.fusion.core import ends_step
 
