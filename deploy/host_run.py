@@ -209,8 +209,9 @@ class HostRun:
         return final
 
 
-def recorder_for(plan_: HostPlan) -> Recorder | None:
-    """The scoring recorder, on the simulator's host unless scoring is off."""
+def recorder_for(plan_: HostPlan, session: Any) -> Recorder | None:
+    """The scoring recorder, on the simulator's host unless scoring is off; declared on that
+    host's router `session` (deploy/recorder.py)."""
     if not (plan_.runs_simulator and plan_.launch.score):
         return None
     from deploy.recorder import Recorder, RunAccumulator
@@ -219,7 +220,6 @@ def recorder_for(plan_: HostPlan) -> Recorder | None:
     scene = load_scenario(plan_.opts.scenario)
     accumulator = RunAccumulator(scene.name, scene.samples, tuple(scored_methods(plan_.graph)),
                                  float(scene.robot.radius), features=has_features(plan_.graph))
-    recorder = Recorder(accumulator, plan_.local_endpoint, plan_.launch.robot,
-                        secrets=plan_.opts.secure)
+    recorder = Recorder(accumulator, session, plan_.launch.robot)
     recorder.__enter__()
     return recorder

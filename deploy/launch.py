@@ -109,7 +109,7 @@ def launch_host(plan_: HostPlan, start_timeout_s: float = 60.0, peer_timeout_s: 
     recorded = missing = None
     with run.sup:
         try:
-            recorder = recorder_for(plan_)
+            recorder = recorder_for(plan_, session)
             run.start(recorder)
             run.until_done(recorder)
             run.finished = True

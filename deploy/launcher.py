@@ -68,7 +68,6 @@ from deploy.run_plan import (
     DEFAULT_SCENARIO,
     SIMULATOR,
     RunOptions,
-    connect_endpoint,
     has_features,
     loadable_methods,
     observer_specs,
@@ -171,13 +170,14 @@ def _prepare(opts: RunOptions) -> tuple[Scenario | None, list[str], Graph] | Run
     return scenario, methods, g
 
 
-def _scoring_recorder(opts: RunOptions, scenario: Scenario, g: Graph) -> Recorder:
+def _scoring_recorder(opts: RunOptions, scenario: Scenario, g: Graph,
+                      session: Any) -> Recorder:
+    """The scoring recorder, declared on the router's own `session` (deploy/recorder.py)."""
     from deploy.recorder import Recorder, RunAccumulator
 
     accumulator = RunAccumulator(scenario.name, scenario.samples, tuple(scored_methods(g)),
                                  float(scenario.robot.radius), features=has_features(g))
-    recorder = Recorder(accumulator, connect_endpoint(opts.listen), opts.robot,
-                        secrets=opts.secure)
+    recorder = Recorder(accumulator, session, opts.robot)
     recorder.__enter__()
     return recorder
 
@@ -264,7 +264,7 @@ def execute(opts: RunOptions) -> RunOutcome:
             sup.start_all(observers)
             want = set(opts.wait_for) | {o.name for o in observers}
             if opts.score and scenario is not None:
-                recorder = _scoring_recorder(opts, scenario, g)
+                recorder = _scoring_recorder(opts, scenario, g, session)
                 want.add(RECORDER)
             sup.start_all(services[:-1])
             want |= {s.name for s in services[:-1]}

@@ -43,7 +43,6 @@ import math
 import time
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from types import TracebackType
 from typing import Any
 
@@ -60,7 +59,6 @@ from services.convert import (
 from services.runtime import Node, NodeConfig
 from services.types import Detection
 from sim.geometry import signed_distance_circle, signed_distance_polygon
-from transport.auth import OBSERVER
 
 SERVICE = "recorder"
 """The recorder's liveliness name: ``alive/recorder``; pass it to the launcher's wait_for."""
@@ -257,33 +255,32 @@ class Recorder:
     """A Zenoh client recording one run into a :class:`RunAccumulator`; a context manager.
 
     A :class:`services.runtime.Node` named `service` in the recorders' mode (an unbounded
-    inbox, decoding on the caller's thread). On entry: opens a client session to `endpoint`,
-    subscribes, then declares ``alive/{service}``; ``admin/{service}/status`` shows what it
-    received. Signals are left to the caller (the launcher). On exit: undeclares everything
-    and closes the session. Read the recording with :meth:`wait_complete` / :meth:`drain` and
+    inbox, decoding on the caller's thread), declared on `session`: the launcher's own router
+    session. Not a client session of its own: a client linked to the router of its own
+    process can stall that router (a message sent with BLOCK waits on the thread that routes
+    it while the link's queue is full, and the same threads would have to read that link;
+    docs/decisions/recorder-on-the-router-session.md). On entry: subscribes, then declares
+    ``alive/{service}``; ``admin/{service}/status`` shows what it received. Signals are left
+    to the caller (the launcher). On exit: undeclares everything; the session stays open.
+    Read the recording with :meth:`wait_complete` / :meth:`drain` and
     ``accumulator.result()``.
     """
 
     def __init__(
         self,
         accumulator: RunAccumulator,
-        endpoint: str,
+        session: Any,
         robot: str = keys.DEFAULT_ROBOT,
         service: str = SERVICE,
-        secrets: Path | None = None,
     ) -> None:
-        """`secrets`: authenticate as the observer of that secrets directory (--secure)."""
-        keys.alive(service, robot)  # a bad name fails here, not after the session opened
+        keys.alive(service, robot)  # a bad name fails here, not after declaring anything
         self.accumulator = accumulator
-        self.endpoint = endpoint
         self.robot = robot
         self.service = service
         settings = {"scenario": accumulator.scenario, "samples": accumulator.samples,
                     "methods": accumulator.methods}
-        conf = NodeConfig(robot=robot, connect=(endpoint,), secrets=secrets,
-                          identity=OBSERVER if secrets is not None else None)
-        self._node = Node(service, conf,
-                          config=settings, handle_signals=False, never_drop=True)
+        self._node = Node(service, NodeConfig(robot=robot), config=settings,
+                          handle_signals=False, never_drop=True, session=session)
 
     def __enter__(self) -> Recorder:
         node = self._node

@@ -4,7 +4,7 @@ operator commands' authenticated sessions (docs/security.md).
 - :func:`run_router` is the router of ``dynobs run`` (profile ``local-router``); under
   ``--secure DIR`` it admits only DIR's identities (usrpwd) and applies the access control
   :mod:`deploy.acl` derives from the graph. :func:`check_run` finds, before anything starts,
-  every identity a run needs (each service's, the observer's for the recorders).
+  every identity a run needs (each service's, the observer's for a recording or a viewer).
 - :func:`secure_host_router` does the same to a launch host's ``host-router`` fragments: the
   router also presents its own identity ``router-{host}`` to the routers it connects to, and
   admits the other hosts' routers by their certificates' common names. Several hosts need a
@@ -79,9 +79,10 @@ def secured_note(secrets: Path) -> str:
 
 def needed_identities(g: Graph, opts: RunOptions) -> list[str]:
     """The identities a run of `g` with `opts` authenticates as: every service, and the
-    observer when a recorder or a viewer runs."""
+    observer when a recording (``--record``) or a viewer runs. The scoring recorder needs
+    none: it declares on the router's own session (deploy/recorder.py)."""
     names = [s.name for s in g.services]
-    if opts.score or opts.record is not None or opts.viz:
+    if opts.record is not None or opts.viz:
         names.append(OBSERVER)
     return names
 

@@ -513,6 +513,10 @@ class Node:
     `never_drop` makes the inbox unbounded in samples instead of ``conf.inbox_size``, with
     the byte bound :data:`~services.inbox.NEVER_DROP_BYTES` (the recorders' mode, module
     docstring).
+
+    `session`: an open session to declare on instead of opening one (the launcher's router
+    session, for its scoring recorder: docs/decisions/recorder-on-the-router-session.md).
+    The node neither guards it (:mod:`services.run_guard`) nor closes it.
     """
 
     def __init__(
@@ -522,6 +526,7 @@ class Node:
         config: Any = None,
         handle_signals: bool = True,
         never_drop: bool = False,
+        session: Any = None,
     ) -> None:
         keys.alive(service)  # raises ValueError for a bad service name
         parent_death.apply_from_env()  # a launcher's child dies with it (once per process)
@@ -552,6 +557,7 @@ class Node:
         self._started = time.monotonic()
         self._old_handlers: dict[int, Any] = {}
         self.session: Any = None
+        self._given_session = session
         self._run_guard: run_guard.RunGuard | None = None
 
     # -- lifecycle
@@ -562,9 +568,12 @@ class Node:
                 self._old_handlers[sig] = signal.signal(sig, self._on_signal)
         return_freed_memory()  # once per process: freed buffers go back (services/memory.py)
         try:
-            self.session = open_session(self.conf.zenoh_fragments(self.service))
-            # Only the run that started it (issue #16 item 5): services/run_guard.py.
-            self._run_guard = run_guard.join(self, self.conf.mode, self.conf.connect)
+            if self._given_session is not None:
+                self.session = self._given_session
+            else:
+                self.session = open_session(self.conf.zenoh_fragments(self.service))
+                # Only the run that started it (issue #16 item 5): services/run_guard.py.
+                self._run_guard = run_guard.join(self, self.conf.mode, self.conf.connect)
             self._started = time.monotonic()
             self.add_admin("status", lambda _req: self.status())
             self.add_admin("config", lambda _req: self._config_json)
@@ -592,9 +601,9 @@ class Node:
         guard, self._run_guard = self._run_guard, None
         if guard is not None:
             guard.close()
-        if self.session is not None:
+        if self.session is not None and self._given_session is None:
             self.session.close()
-            self.session = None
+        self.session = None
         self._count_unread()
         for sig, old in self._old_handlers.items():
             signal.signal(sig, old)

@@ -173,11 +173,11 @@ def _keeps_the_scan_rate(scans: _Seqs, fused: _Seqs, hit_at: float, watch_s: flo
     time.sleep(max(0.0, hit_at + 1.0 - time.monotonic()))
     wait_until(lambda: len(scans.since(hit_at + 1.0)) >= 5, watch_s)
     expected = set(scans.since(hit_at + 1.0))
-    # Which stopped: the simulator, or the watch. Seen here once: "3 scans seen in 10.0 s
-    # (last seen 284); published_samples 265, 2 s later 285", i.e. the simulator itself
-    # stalled about 10 s and went on (a guess, not shown: its BLOCK publications backed up
-    # behind the router's link to fusion, busy with the oversized reports; fusion reads
-    # sim/scan since the free-space features).
+    # Which stopped: the simulator, or the watch. Seen here about once in 15 runs: "3 scans
+    # seen in 10.0 s (last seen 284); published_samples 265, 2 s later 285". The cause: the
+    # launcher's recorder, a client of the router in the router's own process, stalled
+    # that router for 5 s under the oversized BLOCK puts (docs/decisions/
+    # recorder-on-the-router-session.md; tests/deploy/test_router_process.py).
     if len(expected) < 5:
         first = _published(session)
         time.sleep(2.0)

@@ -11,7 +11,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -60,8 +60,10 @@ def wait_until(cond: Callable[[], Any], timeout_s: float, step_s: float = 0.05) 
 
 
 @contextmanager
-def process(argv: Sequence[str]) -> Iterator[subprocess.Popen[str]]:
-    """A child `python ...` in the repo, killed (whole group) if still running at the end."""
+def process(argv: Sequence[str],
+            env: Mapping[str, str] | None = None) -> Iterator[subprocess.Popen[str]]:
+    """A child `python ...` in the repo, killed (whole group) if still running at the end;
+    `env` adds to (or overrides) this process's environment."""
     proc = subprocess.Popen(
         [sys.executable, *argv],
         cwd=REPO,
@@ -70,7 +72,7 @@ def process(argv: Sequence[str]) -> Iterator[subprocess.Popen[str]]:
         stdin=subprocess.DEVNULL,
         text=True,
         start_new_session=True,
-        env=dict(os.environ, PYTHONUNBUFFERED="1"),
+        env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})},
     )
     try:
         yield proc
