@@ -1,6 +1,7 @@
 """Record a pipeline run over Zenoh into the :class:`~deploy.inprocess.RunResult` scoring reads.
 
-The recorder is a Zenoh client beside the services: it subscribes to ``sim/truth``, every
+The recorder runs in the launcher, on the router's own session (not a client of it:
+docs/decisions/recorder-on-the-router-session.md). It subscribes to ``sim/truth``, every
 ``perception/{method}/objects``, ``perception/fused/tracks`` and (when the graph has a feature
 extractor) ``features/objects``, then declares the liveliness
 token ``alive/recorder`` (after its subscriptions, so a launcher that waits for the token
@@ -252,7 +253,8 @@ class RunAccumulator:
 
 
 class Recorder:
-    """A Zenoh client recording one run into a :class:`RunAccumulator`; a context manager.
+    """Records one run, from the router's own session, into a :class:`RunAccumulator`; a
+    context manager.
 
     A :class:`services.runtime.Node` named `service` in the recorders' mode (an unbounded
     inbox, decoding on the caller's thread), declared on `session`: the launcher's own router
