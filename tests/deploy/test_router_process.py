@@ -16,7 +16,6 @@ test runs. Ports 28110-28119 are this file's.
 
 from __future__ import annotations
 
-import re
 import signal
 import threading
 import time
@@ -28,20 +27,14 @@ import zenoh
 
 from protocol import keys
 from protocol.codec import MAX_MESSAGE_BYTES
+from tests.deploy.test_budgets_pipeline import FIG18, _scenario
 from tests.deploy.test_run import _open_client
 from tests.protocol import hostile
-from tests.transport.helpers import REPO, endpoint, output, process, wait_until
+from tests.transport.helpers import endpoint, output, process, wait_until
 
-FIG18 = REPO / "sim/scenarios/paper/fig18.toml"
 ONE_RX_THREAD = {"ZENOH_RUNTIME": "(rx: (worker_threads: 1))"}
 BURST = 4
 """7.8 MB reports in the burst: together well beyond what loopback sockets buffer."""
-
-
-def _long_scenario(tmp_path: Path) -> Path:
-    out = tmp_path / FIG18.name
-    out.write_text(re.sub(r"(?m)^samples\s*=\s*\d+", "samples = 3000", FIG18.read_text()))
-    return out
 
 
 class _Arrivals:
@@ -64,7 +57,7 @@ class _Arrivals:
 @pytest.mark.timeout(120)
 def test_a_burst_of_large_blocking_reports_does_not_stall_the_router(tmp_path: Path) -> None:
     port = 28110
-    argv = ["-m", "deploy", "run", str(_long_scenario(tmp_path)), "--realtime",
+    argv = ["-m", "deploy", "run", str(_scenario(tmp_path, FIG18, 3000)), "--realtime",
             "--methods", "kf", "--listen", endpoint(port), "--wait-for", "probe"]
     with process(argv, env=ONE_RX_THREAD) as proc:
         s = wait_until(lambda: _open_client(port), 60.0, step_s=0.2)
