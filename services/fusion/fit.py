@@ -150,11 +150,17 @@ def _loss(theta: np.ndarray, X: np.ndarray, y: np.ndarray, l2: float
     return float(np.mean(nll) + l2 * np.sum(theta[1:] ** 2)), grad
 
 
+def _constant_model() -> TrackModel:
+    """A track model of log-odds 0 over :data:`TRACK_FEATURES`: where a fit's labels do not
+    matter."""
+    return TrackModel.constant(TRACK_FEATURES, 0.0)
+
+
 def fit_config() -> FusionConfig:
     """Fusion's default settings with a constant track model in place of the shipped one:
     what a fit collects and replays does not depend on the model it replaces, so a fit also
     runs when the shipped model no longer matches :data:`TRACK_FEATURES`."""
-    return FusionConfig(track_model=TrackModel.constant(TRACK_FEATURES, 0.0))
+    return FusionConfig(track_model=_constant_model())
 
 
 def fit_evidence(samples: Sequence[FitSample], methods: Sequence[str],
@@ -242,7 +248,7 @@ def fit_track_model(scenes: Sequence[Sequence[FitSample]], evidence: EvidenceFit
 
     base = config or fit_config()
     cfg = replace(base, evidence=evidence.evidence, evidence_bias=evidence.bias,
-                  track_model=TrackModel.constant(TRACK_FEATURES, 0.0))  # labels unused here
+                  track_model=_constant_model())
     X, y = track_rows(scenes, cfg)
     if len(y) == 0 or y.min() == y.max():
         raise ValueError(f"fit: need track updates of both labels, got {len(y)} of which "

@@ -92,6 +92,11 @@ class _Seqs:
         with self._lock:
             self.got.append((time.monotonic(), seq))
 
+    def arrivals_since(self, t0: float) -> list[float]:
+        """The arrival times from `t0` on."""
+        with self._lock:
+            return [t for t, _ in self.got if t >= t0]
+
     def since(self, t0: float) -> list[int]:
         with self._lock:
             return [q for t, q in self.got if t >= t0]

@@ -17,17 +17,15 @@ test runs. Ports 28110-28119 are this file's.
 from __future__ import annotations
 
 import signal
-import threading
 import time
 from pathlib import Path
-from typing import Any
 
 import pytest
 import zenoh
 
 from protocol import keys
 from protocol.codec import MAX_MESSAGE_BYTES
-from tests.deploy.test_budgets_pipeline import FIG18, _scenario
+from tests.deploy.test_budgets_pipeline import FIG18, _scenario, _Seqs
 from tests.deploy.test_run import _open_client
 from tests.protocol import hostile
 from tests.transport.helpers import endpoint, output, process, wait_until
@@ -35,23 +33,6 @@ from tests.transport.helpers import endpoint, output, process, wait_until
 ONE_RX_THREAD = {"ZENOH_RUNTIME": "(rx: (worker_threads: 1))"}
 BURST = 4
 """7.8 MB reports in the burst: together well beyond what loopback sockets buffer."""
-
-
-class _Arrivals:
-    """Monotonic arrival times of one key's samples."""
-
-    def __init__(self, s: Any, key: str) -> None:
-        self.at: list[float] = []
-        self._lock = threading.Lock()
-        s.declare_subscriber(key, self._on)
-
-    def _on(self, _sample: Any) -> None:
-        with self._lock:
-            self.at.append(time.monotonic())
-
-    def since(self, t0: float) -> list[float]:
-        with self._lock:
-            return [t for t in self.at if t >= t0]
 
 
 @pytest.mark.timeout(120)
@@ -65,16 +46,16 @@ def test_a_burst_of_large_blocking_reports_does_not_stall_the_router(tmp_path: P
         watcher = _open_client(port)
         assert watcher is not None
         try:
-            scans = _Arrivals(watcher, keys.scan())
+            scans = _Seqs(watcher, keys.scan())
             token = s.liveliness().declare_token(keys.alive("probe"))
-            assert wait_until(lambda: len(scans.at) >= 10, 60.0), output(proc, 1.0)
+            assert wait_until(lambda: len(scans.got) >= 10, 60.0), output(proc, 1.0)
             report = hostile.big_report("madeup", 1, MAX_MESSAGE_BYTES)
             t0 = time.monotonic()
             for _ in range(BURST):  # the recorder and fusion subscribe to perception/*
                 s.put(keys.perception("madeup"), report,
                       congestion_control=zenoh.CongestionControl.BLOCK)
             time.sleep(8.0)
-            arrived = [t0, *scans.since(t0), time.monotonic()]
+            arrived = [t0, *scans.arrivals_since(t0), time.monotonic()]
             token.undeclare()
             proc.send_signal(signal.SIGINT)
             log = output(proc, 30.0)
