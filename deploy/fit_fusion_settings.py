@@ -10,8 +10,13 @@ Every scene runs once in process, open loop, with every shipped classifier
 (:func:`deploy.fit_data.collect`); fusion then replays the recorded reports under each setting, so
 the methods' reports are the same for all of them. Fused is scored as ``dynobs eval`` scores
 it (:func:`sim.scoring.score_run` on every published track). The default suite is dev seed
-1001 (30 scenes): disjoint from the 12 scenes of seed 1000 that ``dynobs fit fusion`` fits
-the table and the track model on, so the settings are not judged on the fit's own data.
+1001 (30 scenes): disjoint from the scenes of seed 1000 that ``dynobs fit fusion`` fits the
+table and the track model on, so the settings are not judged on the fit's own data.
+
+``dynobs fit fusion-forest`` does the same for the track model's tree count
+(``services.fusion.fit.FOREST``): it refits the model from the fit's recorded rows
+(:mod:`deploy.fit_rows`) once per count and prints fused's figures on dev seed 1001, random
+scenes and each family's (decision: docs/decisions/fusion-fit-rows.md).
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 DEFAULT_SEED = 1001
@@ -93,4 +99,82 @@ def run_settings(args: argparse.Namespace) -> int:
         ttd = "-" if o.time_to_detect is None else f"{o.time_to_detect:.1f}"
         print(f"  {label:44s} {o.f1:5.3f} {o.precision:5.3f} {o.recall:5.3f} {o.fp:5d} "
               f"{o.fn:5d} {ttd}")
+    return 0
+
+
+FOREST_TREES = (200, 400, 600, 800)
+"""Tree counts ``dynobs fit fusion-forest`` compares (the shipped count among them)."""
+FOREST_COUNT = 100
+"""Random dev scenes ``dynobs fit fusion-forest`` judges on by default (seed 1001)."""
+FOREST_FAMILIES = 30
+"""Scenes of each family it judges on by default (seed 1001)."""
+
+
+def add_forest_parser(sub: Any) -> None:
+    """Register ``fit fusion-forest`` on the ``fit`` subparsers."""
+    p = sub.add_parser("fusion-forest",
+                       help="measure the track model's tree count on dev (prints)")
+    p.add_argument("--count", type=int, default=FOREST_COUNT,
+                   help=f"random dev scenes to judge on (default {FOREST_COUNT})")
+    p.add_argument("--seed", type=int, default=DEFAULT_SEED,
+                   help=f"their dev seed (default {DEFAULT_SEED}; not the fit's 1000)")
+    p.add_argument("--families", type=int, default=FOREST_FAMILIES,
+                   help=f"scenes of each family to judge on too (default {FOREST_FAMILIES})")
+    p.add_argument("--trees", default=",".join(map(str, FOREST_TREES)),
+                   help="tree counts to compare, comma-separated")
+    p.add_argument("--rows", type=Path, default=None,
+                   help="the fit's rows (default the shipped rows file)")
+    p.set_defaults(func=run_forest)
+
+
+def run_forest(args: argparse.Namespace) -> int:
+    """Carry out ``dynobs fit fusion-forest``: refit the track model from the fit's rows with
+    each tree count (the rest of :data:`services.fusion.fit.FOREST` as shipped) and print
+    fused's figures on dev scenes of another seed than the fit's."""
+    from deploy.fit_data import FIT_METHODS, collect
+    from deploy.fit_rows import ROWS_FILE, FitRows, fit_from_rows
+    from services.fusion import fit
+    from sim.families import FAMILIES
+    from sim.suites import DEV_SEED, get_suite, is_dev
+
+    try:
+        trees = [int(t) for t in args.trees.split(",")]
+        if not trees or min(trees) < 1:
+            raise ValueError("want positive integers")
+    except ValueError as exc:
+        print(f"dynobs fit fusion-forest: --trees: {args.trees!r}: {exc}", file=sys.stderr)
+        return 2
+    if args.seed == DEV_SEED or not is_dev("dev", args.count, args.seed) or args.families < 0:
+        print(f"dynobs fit fusion-forest: --seed {args.seed}, --families {args.families}: "
+              f"judge on a dev seed other than the fit's {DEV_SEED}, with --families >= 0 "
+              "(docs/evaluation.md)", file=sys.stderr)
+        return 2
+    try:
+        rows = FitRows.read(args.rows if args.rows is not None else ROWS_FILE)
+    except ValueError as exc:
+        print(f"dynobs fit fusion-forest: --rows: {exc}", file=sys.stderr)
+        return 2
+    suites = {"random": get_suite("dev", args.count, args.seed)}
+    suites.update({f: get_suite(f, args.families, args.seed) for f in FAMILIES
+                   if args.families})
+    scenes = {name: collect(scs, list(FIT_METHODS)) for name, scs in suites.items() if scs}
+    judged = ", ".join(f"{name} {len(s)} scenes" for name, s in scenes.items())
+    print(f"track model refitted per tree count from the rows of `{rows.command}`; "
+          f"fused F1 (time to detect) on dev seed {args.seed}, open loop: {judged}")
+    try:
+        for n in trees:
+            table, track = fit_from_rows(rows, forest={**fit.FOREST, "max_iter": n})
+            overrides = {"evidence": table.evidence, "evidence_bias": table.bias,
+                         "track_model": track.model}
+            cells = []
+            for s in scenes.values():
+                o = fused_score(s, overrides).overall
+                ttd = "-" if o.time_to_detect is None else f"{o.time_to_detect:g}"
+                cells.append(f"{o.f1:.3f} ({ttd})")
+            mark = " (shipped)" if n == fit.FOREST["max_iter"] else ""
+            print(f"  {n:4d} trees{mark:10s} " + "  ".join(
+                f"{name} {c}" for name, c in zip(scenes, cells, strict=True)), flush=True)
+    except ValueError as exc:
+        print(f"dynobs fit fusion-forest: {exc}", file=sys.stderr)
+        return 2
     return 0

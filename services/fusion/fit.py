@@ -54,15 +54,17 @@ from services.types import Detection, PoseEstimate, ScanData
 from sim.scoring import TruthFrame
 
 __all__ = ["DECIMALS", "FOREST", "EvidenceFit", "FitSample", "TrackFit", "candidate_rows",
-           "export_forest", "fit_evidence", "fit_table", "fit_track_model", "track_rows",
-           "vote_row"]
+           "export_forest", "fit_evidence", "fit_forest", "fit_table", "fit_track_model",
+           "track_fit_config", "track_rows", "vote_row"]
 
 DECIMALS = 2
 """Places the fitted log-likelihood ratios are rounded to."""
-FOREST = {"max_iter": 200, "learning_rate": 0.1, "max_leaf_nodes": 15,
+FOREST = {"max_iter": 400, "learning_rate": 0.1, "max_leaf_nodes": 15,
           "early_stopping": False, "random_state": 0}
 """The track model's ``HistGradientBoostingClassifier`` settings (scikit-learn's defaults
-but for these; chosen by hand, not tuned: docs/decisions/fusion-track-forest.md)."""
+but for these). The leaves and the rate were set by hand; the tree count was chosen on dev
+(fitted on seed 1000, judged on seed 1001): docs/decisions/fusion-track-forest.md,
+docs/decisions/fusion-fit-rows.md."""
 
 
 @dataclass(frozen=True)
@@ -243,18 +245,31 @@ def fit_track_model(scenes: Sequence[Sequence[FitSample]], evidence: EvidenceFit
                     config: FusionConfig | None = None) -> TrackFit:
     """The track model fitted on `scenes` (each a scene's samples in order), with fusion
     voting by the fitted `evidence` table (see the module docstring)."""
+    X, y = track_rows(scenes, track_fit_config(evidence, config))
+    return fit_forest(X, y)
+
+
+def track_fit_config(evidence: EvidenceFit, config: FusionConfig | None = None
+                     ) -> FusionConfig:
+    """The fusion a track model's rows are recorded with: `config` (default
+    :func:`fit_config`) voting by the fitted `evidence` table, with a constant track model."""
+    base = config or fit_config()
+    return replace(base, evidence=evidence.evidence, evidence_bias=evidence.bias,
+                   track_model=_constant_model())
+
+
+def fit_forest(X: np.ndarray, y: np.ndarray, forest: Mapping[str, Any] | None = None
+               ) -> TrackFit:
+    """The track model (`forest`'s settings, default :data:`FOREST`; on one thread) fitted on
+    rows `X` of :data:`TRACK_FEATURES` (:func:`track_rows`) with truth `y` (1 = dynamic)."""
     from sklearn.ensemble import HistGradientBoostingClassifier
     from threadpoolctl import threadpool_limits
 
-    base = config or fit_config()
-    cfg = replace(base, evidence=evidence.evidence, evidence_bias=evidence.bias,
-                  track_model=_constant_model())
-    X, y = track_rows(scenes, cfg)
     if len(y) == 0 or y.min() == y.max():
         raise ValueError(f"fit: need track updates of both labels, got {len(y)} of which "
                          f"{int(y.sum())} dynamic")
     with threadpool_limits(limits=1):
-        clf = HistGradientBoostingClassifier(**FOREST).fit(X, y)
+        clf = HistGradientBoostingClassifier(**(FOREST if forest is None else forest)).fit(X, y)
     model = export_forest(clf, TRACK_FEATURES)
     z = model.log_odds_rows(X)
     loss = float(np.mean(np.logaddexp(0.0, z) - y * z))

@@ -1,13 +1,18 @@
-"""``dynobs fit fusion``: the shipped evidence table is what the command writes on dev.
+"""``dynobs fit fusion``: the shipped evidence table and track model are what the command
+writes on dev.
 
-The held-out protocol (docs/evaluation.md): the table fusion loads is fitted on dev scenes
-only, by a command; rerunning the command with the shipped arguments reproduces the file.
+The held-out protocol (docs/evaluation.md): what fusion loads is fitted on dev scenes only, by
+a command, and a test reruns it. Running every classifier over the shipped 350 scenes takes
+minutes, so the command also writes the rows it fits on (deploy/fit_rows.py): here the shipped
+files are refitted from the shipped rows byte for byte, the rows of five of the scenes are
+made again from scratch, and on a small suite a fresh fit and a refit of its rows agree.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import lzma
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +21,8 @@ import pytest
 
 from deploy.cli import main
 from deploy.fit import SHIPPED_ARGS
+from deploy.fit_data import FIT_METHODS, collect
+from deploy.fit_rows import ROWS_FILE, FitRows, quantised
 from services.fusion.core import (
     EVIDENCE_FILE,
     TRACK_FEATURES,
@@ -25,15 +32,33 @@ from services.fusion.core import (
     fitted_track_model,
     load_evidence,
 )
-from services.fusion.fit import FOREST, FitSample, export_forest, fit_evidence, fit_track_model
+from services.fusion.fit import (
+    FOREST,
+    FitSample,
+    candidate_rows,
+    export_forest,
+    fit_config,
+    fit_evidence,
+    fit_track_model,
+    track_rows,
+)
 from services.fusion.track_model import TRACK_MODEL_FILE, load_track_model
 from services.types import Detection, Label
+from sim.families import FAMILIES
 from sim.scoring import TruthFrame, TruthObject
+from sim.suites import DEV_SEED, get_suite
 
 
-def test_the_shipped_table_is_what_the_shipped_command_writes(tmp_path: Path) -> None:
+@pytest.fixture(scope="module")
+def shipped_rows() -> FitRows:
+    return FitRows.read(ROWS_FILE)
+
+
+def test_the_shipped_files_are_what_a_refit_of_the_shipped_rows_writes(
+        tmp_path: Path, shipped_rows: FitRows) -> None:
     out, track_out = tmp_path / "evidence.toml", tmp_path / "track_model.json"
-    assert main(["fit", *SHIPPED_ARGS, "--out", str(out), "--track-out", str(track_out)]) == 0
+    assert main(["fit", "fusion", "--from-rows", "--out", str(out),
+                 "--track-out", str(track_out)]) == 0
     assert out.read_text(encoding="utf-8") == EVIDENCE_FILE.read_text(encoding="utf-8")
     assert (track_out.read_text(encoding="utf-8")
             == TRACK_MODEL_FILE.read_text(encoding="utf-8"))
@@ -41,9 +66,83 @@ def test_the_shipped_table_is_what_the_shipped_command_writes(tmp_path: Path) ->
     assert (table, bias) == fitted_evidence()
     cfg = FusionConfig()
     assert dict(cfg.evidence) == table and cfg.evidence_bias == bias
-    assert load_track_model(track_out, TRACK_FEATURES) == fitted_track_model() == cfg.track_model
+    assert load_track_model(track_out, TRACK_FEATURES) == (
+        fitted_track_model()) == cfg.track_model
+    command = "dynobs fit " + " ".join(SHIPPED_ARGS)
+    assert shipped_rows.command == command
     for path in (out, track_out):
-        assert "`dynobs fit " + " ".join(SHIPPED_ARGS) + "`" in path.read_text(encoding="utf-8")
+        assert f"`{command}`" in path.read_text(encoding="utf-8")
+
+
+def test_the_shipped_rows_are_of_the_scenes_the_shipped_command_names(
+        shipped_rows: FitRows) -> None:
+    args = dict(zip(SHIPPED_ARGS[1::2], SHIPPED_ARGS[2::2], strict=True))
+    random = [sc.name for sc in get_suite(args["--suite"], int(args["--count"]))]
+    families = [sc.name for f in FAMILIES
+                for sc in get_suite(f, int(args["--families"]), DEV_SEED)]
+    assert shipped_rows.candidate_scenes == tuple(random)
+    assert shipped_rows.track_scenes == (*random, *families)
+    assert shipped_rows.methods == FIT_METHODS and shipped_rows.features == TRACK_FEATURES
+
+
+def test_the_shipped_rows_are_what_the_classifiers_give_on_a_fresh_run(
+        shipped_rows: FitRows) -> None:
+    """The rows of the first and the last random scene and of each family's first scene,
+    made again: every classifier over the scene, fusion voting by the shipped table."""
+    names = [shipped_rows.candidate_scenes[0], shipped_rows.candidate_scenes[-1],
+             *(f"{f}-{DEV_SEED}-000" for f in FAMILIES)]
+    scenarios = {sc.name: sc for sc in get_suite("dev", len(shipped_rows.candidate_scenes))}
+    scenarios.update({sc.name: sc for f in FAMILIES for sc in get_suite(f, 1, DEV_SEED)})
+    picked = [scenarios[n] for n in names]
+    scenes = collect(picked, list(FIT_METHODS))
+    table, bias = fitted_evidence()
+    track_cfg = dataclasses.replace(fit_config(), evidence=table, evidence_bias=bias)
+    for name, samples in zip(names, scenes, strict=True):
+        X, y = track_rows([samples], track_cfg)
+        want_X, want_y = shipped_rows.scene_tracks(name)
+        np.testing.assert_array_equal(quantised(X), want_X, err_msg=name)
+        np.testing.assert_array_equal(y.astype(np.uint8), want_y, err_msg=name)
+        if name in shipped_rows.candidate_scenes:
+            X, y = candidate_rows(samples, list(FIT_METHODS), fit_config())
+            want_X, want_y = shipped_rows.scene_candidates(name)
+            np.testing.assert_array_equal(quantised(X), want_X, err_msg=name)
+            np.testing.assert_array_equal(y.astype(np.uint8), want_y, err_msg=name)
+
+
+def test_a_fresh_fit_and_a_refit_of_its_rows_write_the_same_files(tmp_path: Path) -> None:
+    fresh = [tmp_path / "fresh.toml", tmp_path / "fresh.json"]
+    refit = [tmp_path / "refit.toml", tmp_path / "refit.json"]
+    rows = tmp_path / "rows.xz"
+    assert main(["fit", "fusion", "--suite", "dev", "--count", "2", "--families", "1",
+                 "--out", str(fresh[0]), "--track-out", str(fresh[1]),
+                 "--rows-out", str(rows)]) == 0
+    assert main(["fit", "fusion", "--from-rows", str(rows), "--out", str(refit[0]),
+                 "--track-out", str(refit[1])]) == 0
+    for a, b in zip(fresh, refit, strict=True):
+        assert a.read_bytes() == b.read_bytes()
+    got = FitRows.read(rows)
+    assert got.command == "dynobs fit fusion --suite dev --count 2 --families 1"
+    assert got.track_scenes == (*got.candidate_scenes, *(f"{f}-{DEV_SEED}-000"
+                                                         for f in FAMILIES))
+    rows_again = tmp_path / "again.xz"
+    got.write(rows_again)
+    assert rows_again.read_bytes() == rows.read_bytes()  # the same rows, the same bytes
+
+
+def test_a_broken_rows_file_is_named_and_refused(tmp_path: Path,
+                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "evidence.toml"
+    for name, data in (("garbage.xz", b"not xz at all"),
+                       ("truncated.xz", ROWS_FILE.read_bytes()[:5000]),
+                       ("empty.xz", lzma.compress(b"{}\n"))):
+        bad = tmp_path / name
+        bad.write_bytes(data)
+        assert main(["fit", "fusion", "--from-rows", str(bad), "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert str(bad) in err and "not a fusion fit rows file" in err
+        assert "Traceback" not in err and not out.exists()
+    assert main(["fit", "fusion", "--from-rows", "--count", "3", "--out", str(out)]) == 2
+    assert "--from-rows" in capsys.readouterr().err and not out.exists()
 
 
 @pytest.mark.parametrize(
@@ -223,3 +322,21 @@ def test_a_negative_family_count_is_refused(tmp_path: Path,
     assert main(["fit", "fusion", "--families", "-1", "--out", str(out)]) == 2
     assert "--families" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_fit_fusion_forest_refits_the_rows_per_tree_count_and_judges_on_another_dev_seed(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["fit", "fusion-forest", "--count", "1", "--families", "0",
+                 "--trees", "3,6"]) == 0
+    out = capsys.readouterr().out
+    assert "dev seed 1001" in out and "random 1 scenes" in out
+    lines = [line.split() for line in out.splitlines() if "trees" in line and "random" in line
+             and line.startswith("  ")]
+    assert [line[0] for line in lines] == ["3", "6"]
+    for line in lines:
+        f1 = float(line[line.index("random") + 1])
+        assert 0.0 <= f1 <= 1.0
+    for bad in (["--seed", str(DEV_SEED)], ["--seed", "2"], ["--trees", "0"],
+                ["--trees", "x"], ["--families", "-1"]):
+        assert main(["fit", "fusion-forest", "--count", "1", *bad]) == 2
+        assert "Traceback" not in capsys.readouterr().err
