@@ -1,9 +1,10 @@
 """``dynobs fit fusion-settings``: the dev figures behind fusion's hand-chosen settings.
 
-Four fusion settings are chosen by hand from figures (held-out protocol, docs/evaluation.md,
+Five fusion settings are chosen by hand from figures (held-out protocol, docs/evaluation.md,
 rule 3): the default vote rule (``FusionConfig.vote_rule``), ``suppress_duplicates`` and the
-track rule's ``track_decay`` (decision: docs/decisions/fusion-track-rule.md), and
-``suppress_along_segment`` (docs/decisions/fusion-duplicates-along-segment.md). This command
+track rule's ``track_decay`` (decision: docs/decisions/fusion-track-rule.md),
+``suppress_along_segment`` (docs/decisions/fusion-duplicates-along-segment.md) and
+``coast_static_after`` (docs/decisions/fusion-coasting-label.md). This command
 measures them on dev scenes only and prints the figures the decision file records.
 
 Every scene runs once in process, open loop, with every shipped classifier
@@ -31,6 +32,8 @@ DEFAULT_SEED = 1001
 DEFAULT_COUNT = 30
 RULES = ("track", "evidence", "majority")
 DECAYS = (0.0, 0.3, 0.5)
+COAST_STATIC_AFTER = (1, 2, 3, 4)
+"""``coast_static_after`` values compared; 4 is above ``max_coast_samples`` (3): never."""
 
 
 def add_parser(sub: Any) -> None:
@@ -56,6 +59,9 @@ def settings() -> list[tuple[str, dict[str, Any]]]:
             for d in DECAYS]
     out += [(f"rule track, suppress_along_segment {along}",
              {"vote_rule": "track", "suppress_along_segment": along}) for along in (True, False)]
+    out += [(f"rule track, coast_static_after {n}", {"vote_rule": "track",
+                                                      "coast_static_after": n})
+            for n in COAST_STATIC_AFTER]
     return out
 
 

@@ -21,7 +21,8 @@ The paper stops at per-method labels; fusing them is dynobs' addition. Per sampl
    2 dof). Lifecycle: a new track is ``tentative``; after ``confirm_hits`` updates it is
    ``confirmed``; a confirmed track that misses a sample is ``coasting`` (predicted only);
    a track is deleted after ``max_coast_samples`` consecutive misses (a tentative one after
-   its first miss). A track's label flips only after ``label_hysteresis`` consecutive
+   its first miss), and published ``static`` from ``coast_static_after`` misses on (an
+   addition). A track's label flips only after ``label_hysteresis`` consecutive
    decisions for the other label, so one dissenting sample cannot flip a confirmed track.
 4. **One claim per object** (an addition, ``suppress_duplicates``): a dynamic track within
    ``association_gate_px`` of a stronger dynamic track (updated this sample rather than
@@ -230,6 +231,13 @@ class FusionConfig:
     """Updates before a track is confirmed."""
     max_coast_samples: int = 3
     """Consecutive misses before a confirmed track is deleted."""
+    coast_static_after: int = 2
+    """An addition: a track that has missed this many consecutive samples is published
+    ``static`` (it lives on, an obstacle at its predicted position, and keeps its own label
+    for when it is measured again). Its position is then a prediction no method has
+    confirmed for that long; on dev scenes such dynamic claims were mostly more than the
+    scoring gate from every mover (docs/decisions/fusion-coasting-label.md). Above
+    ``max_coast_samples``: never."""
     label_hysteresis: int = 2
     """Consecutive decisions needed to flip a track's label under the per-sample rules
     (``majority``, ``weighted``, ``any``, ``unanimous``); the ``evidence`` rule's memory is
@@ -252,7 +260,8 @@ class FusionConfig:
                 raise ValueError(f"{name}: must be > 0")
         if self.process_noise < 0 or self.initial_speed_std <= 0:
             raise ValueError("process_noise must be >= 0 and initial_speed_std > 0")
-        for name in ("confirm_hits", "max_coast_samples", "label_hysteresis"):
+        for name in ("confirm_hits", "max_coast_samples", "coast_static_after",
+                     "label_hysteresis"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}: must be >= 1")
         if any(w < 0 for w in self.weights.values()) or self.default_weight < 0:
@@ -788,12 +797,14 @@ class Fusion:
             return False  # a tentative track that misses once was noise
         return t.misses <= self.config.max_coast_samples
 
-    @staticmethod
-    def _publish(t: _Track) -> FusedTrack:
+    def _publish(self, t: _Track) -> FusedTrack:
+        label, confidence = t.label, t.confidence
+        if label == "dynamic" and t.misses >= self.config.coast_static_after:
+            label, confidence = "static", 0.5  # no measurement backs either label
         return FusedTrack(
             id=t.id,
-            label=t.label,
-            confidence=t.confidence,
+            label=label,
+            confidence=confidence,
             votes=dict(t.votes),
             position=(float(t.x[0]), float(t.x[1])),
             velocity=(float(t.x[2]), float(t.x[3])),

@@ -105,6 +105,23 @@ def test_lifecycle_coasting_then_deleted() -> None:
     assert fusion.update({"mba": []}) == []
 
 
+def test_a_dynamic_track_is_published_static_once_it_has_coasted_long() -> None:
+    # The majority rule, so that the label is the votes' and not the shipped model's.
+    fusion = Fusion(FusionConfig(vote_rule="majority", coast_static_after=2))
+    walker = [{"mba": [det(10 + 3.0 * t, 50)], "cba1": [det(10 + 3.0 * t, 50)]}
+              for t in range(8)]
+    assert [fusion.update(sample)[0].label for sample in walker[:5]][-1] == "dynamic"
+    coasting = [fusion.update({"mba": [], "cba1": []})[0] for _ in range(2)]
+    assert [(t.state, t.label) for t in coasting] == [("coasting", "dynamic"),
+                                                      ("coasting", "static")]
+    assert coasting[1].confidence == 0.5
+    # Measured again, it is its own (dynamic) self, under the same id.
+    back = fusion.update(walker[7])
+    assert [(t.id, t.state, t.label) for t in back] == [(coasting[0].id, "confirmed", "dynamic")]
+    with pytest.raises(ValueError, match="coast_static_after"):
+        FusionConfig(coast_static_after=0)
+
+
 def test_hysteresis_keeps_a_confirmed_dynamic_track_on_one_dissent() -> None:
     # label_hysteresis governs the per-sample rules; the evidence rule is tested below.
     fusion = Fusion(FusionConfig(vote_rule="majority", label_hysteresis=2))
