@@ -504,7 +504,8 @@ def per_process(graph: Mapping[str, Any], bare: Mapping[str, Any],
             "in-process" if name in compute_ms else None,
             "in_process_compute_ms": round(compute_ms[name], 3) if name in compute_ms else None,
             "overhead_ms": round(overhead, 3) if overhead is not None else None,
-            "overhead_vs_bare": round(overhead / bare_cpu, 2)
+            # Three decimals: the target (<= 2) is judged on this, and 2.004 is not 2.
+            "overhead_vs_bare": round(overhead / bare_cpu, 3)
             if overhead is not None and bare_cpu else None,
             "rss_mb": graph["rss_mb"].get(name),
             "bare_rss_mb": bare["rss_mb"].get(name),
