@@ -182,7 +182,7 @@ def make_rows(command: str, scenarios: Sequence[Any], scenes: Sequence[Sequence[
     cfg = fit_config()
     cand, cand_y, cand_n = scene_rows(scenes, lambda sc: candidate_rows(sc, methods, cfg))
     table = fit_table(cand.astype(float), cand_y.astype(float), methods, cfg)
-    track_cfg = track_fit_config(table)
+    track_cfg = track_fit_config(table.evidence, table.bias)
     tracks, track_y, track_n = scene_rows([*scenes, *family_scenes],
                                           lambda sc: track_rows([sc], track_cfg))
     return FitRows(command=command, methods=tuple(methods), features=TRACK_FEATURES,

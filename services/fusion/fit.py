@@ -20,7 +20,9 @@ places, so the written table is the same on every run and machine the optimiser 
 that precision on (decision: docs/decisions/fusion-evidence-table.md).
 
 The ``track`` rule's model (:class:`services.fusion.track_model.TrackModel`) is fitted after
-the table, by :func:`fit_track_model`: fusion (with the fitted table) runs over each scene's
+the table, by :func:`fit_track_model` (:func:`track_rows`, then :func:`fit_forest`;
+``dynobs fit fusion`` calls the two itself, so as to record the rows in between:
+:mod:`deploy.fit_rows`): fusion (with the fitted table) runs over each scene's
 samples in order; at every update of a track its :func:`services.fusion.core.track_features`
 are one row and the truth at the track's updated position (the same rule as a candidate's)
 its label. The tracker's association and the features do not depend on any label, so the
@@ -245,17 +247,17 @@ def fit_track_model(scenes: Sequence[Sequence[FitSample]], evidence: EvidenceFit
                     config: FusionConfig | None = None) -> TrackFit:
     """The track model fitted on `scenes` (each a scene's samples in order), with fusion
     voting by the fitted `evidence` table (see the module docstring)."""
-    X, y = track_rows(scenes, track_fit_config(evidence, config))
+    X, y = track_rows(scenes, track_fit_config(evidence.evidence, evidence.bias, config))
     return fit_forest(X, y)
 
 
-def track_fit_config(evidence: EvidenceFit, config: FusionConfig | None = None
-                     ) -> FusionConfig:
+def track_fit_config(evidence: Mapping[str, tuple[float, float]], bias: float,
+                     config: FusionConfig | None = None) -> FusionConfig:
     """The fusion a track model's rows are recorded with: `config` (default
-    :func:`fit_config`) voting by the fitted `evidence` table, with a constant track model."""
+    :func:`fit_config`) voting by the `evidence` table and `bias` (the fitted ones, or the
+    shipped ones), with a constant track model."""
     base = config or fit_config()
-    return replace(base, evidence=evidence.evidence, evidence_bias=evidence.bias,
-                   track_model=_constant_model())
+    return replace(base, evidence=evidence, evidence_bias=bias, track_model=_constant_model())
 
 
 def fit_forest(X: np.ndarray, y: np.ndarray, forest: Mapping[str, Any] | None = None

@@ -5,9 +5,10 @@ An addition of ours (the paper stops at per-method labels). At each update of a 
 how it has moved, how big it looks); this model maps those features to the log-odds that
 the track lies on a moving object. It is a sum of small regression trees, fitted by
 scikit-learn's ``HistGradientBoostingClassifier`` on dev scenes only (``dynobs fit fusion
---suite dev``, :func:`services.fusion.fit.fit_track_model`; decision:
-docs/decisions/fusion-track-forest.md). At run time nothing but numpy is needed: the trees
-are arrays, walked all at once, one level per step.
+--suite dev``, :func:`services.fusion.fit.fit_forest` on the rows of :mod:`deploy.fit_rows`;
+decisions: docs/decisions/fusion-track-forest.md, docs/decisions/fusion-fit-rows.md). At run
+time nothing but numpy is needed: the trees are arrays, walked all at once, one level per
+step.
 
 Tree semantics are scikit-learn's: at an inner node a row goes left when
 ``features[feature] <= threshold``; the raw prediction is ``base`` plus the leaf value of

@@ -40,6 +40,7 @@ from services.fusion.fit import (
     fit_config,
     fit_evidence,
     fit_track_model,
+    track_fit_config,
     track_rows,
 )
 from services.fusion.track_model import TRACK_MODEL_FILE, load_track_model
@@ -96,7 +97,7 @@ def test_the_shipped_rows_are_what_the_classifiers_give_on_a_fresh_run(
     picked = [scenarios[n] for n in names]
     scenes = collect(picked, list(FIT_METHODS))
     table, bias = fitted_evidence()
-    track_cfg = dataclasses.replace(fit_config(), evidence=table, evidence_bias=bias)
+    track_cfg = track_fit_config(table, bias)
     for name, samples in zip(names, scenes, strict=True):
         X, y = track_rows([samples], track_cfg)
         want_X, want_y = shipped_rows.scene_tracks(name)
