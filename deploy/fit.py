@@ -67,9 +67,10 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                         metavar="ROWS", help="refit from recorded rows instead of running the "
                         "classifiers (default the shipped rows file)")
     fusion.set_defaults(func=run_fusion)
-    from deploy import fit_cba, fit_fusion_settings, fit_parked
+    from deploy import fit_cba, fit_controller_settings, fit_fusion_settings, fit_parked
 
     fit_cba.add_parser(sub)
+    fit_controller_settings.add_parser(sub)
     fit_fusion_settings.add_parser(sub)
     fit_fusion_settings.add_forest_parser(sub)
     fit_parked.add_parser(sub)

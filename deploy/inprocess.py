@@ -34,6 +34,7 @@ the codec's float64 round trip.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -67,12 +68,18 @@ Controller = Callable[[PoseEstimate, Sequence[Segment], Sequence[FusedTrack]], C
 ground truth) -> the command for the next step, or None for the scenario's own motion."""
 
 
-def avoidance_controller(scenario: Scenario, *, treat_all_static: bool = False) -> Controller:
-    """The avoidance controller of a goal-driven `scenario` (ValueError for a scripted one)."""
+def avoidance_controller(
+    scenario: Scenario, *, treat_all_static: bool = False,
+    overrides: Mapping[str, Any] | None = None,
+) -> Controller:
+    """The avoidance controller of a goal-driven `scenario` (ValueError for a scripted one);
+    `overrides` replace fields of its ``ControllerConfig`` (``dynobs fit controller-settings``)."""
     goal = scenario.robot.goal
     if goal is None:
         raise ValueError(f"scenario {scenario.name!r} is scripted: there is no goal to drive to")
     config = config_for_robot(scenario.robot, treat_all_static=treat_all_static)
+    if overrides:
+        config = dataclasses.replace(config, **overrides)
     target = (float(goal[0]), float(goal[1]))
 
     def control(

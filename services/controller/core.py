@@ -3,10 +3,14 @@
 The paper shows avoidance only as an illustration (Fig. 27); this is dynobs' choice, the
 dynamic-window approach (Fox, Burgard & Thrun 1997) adapted to moving obstacles:
 
-- Candidate commands are a grid of forward speeds in [0, cruise_speed] and turn rates in
+- Candidate commands are a grid of forward speeds in [0, cruise_speed], ``reverse_steps``
+  reverse speeds down to -``reverse_speed_share`` x cruise_speed, and turn rates in
   [-max_turn, max_turn] per sample (within the robot's limits, which the simulator clips to).
   The robot never speeds up beyond its cruise speed: outrunning a walker is not avoiding it,
-  and the paper's scenes are set at the robot's cruise speed.
+  and the paper's scenes are set at the robot's cruise speed. Backing away is an addition of
+  ours (the paper's robot only drives at it): a stopped robot cannot get out of the way of a
+  walker heading at it, and the sonar ring sees behind as well as ahead. A reverse candidate
+  earns no progress toward the goal, so the robot backs off only to keep clear.
 - Each candidate is rolled out for ``horizon_samples`` with the unicycle midpoint rule.
   Obstacles are the feature extractor's edges (static, sampled as points) and the fused
   tracks. A *dynamic* track is predicted forward by its velocity, so the rollout is tested
@@ -16,7 +20,10 @@ dynamic-window approach (Fox, Burgard & Thrun 1997) adapted to moving obstacles:
 - The first future sample at which the robot's disc comes within ``safety_margin_px`` of an
   obstacle is the candidate's time to collision (TTC). Costs: heading error to the goal and
   progress toward it, both taken where the rollout comes closest to the goal (a rollout at
-  constant speed overshoots a near goal), 1/TTC, and low clearance. The cheapest wins.
+  constant speed overshoots a near goal), 1/TTC, low clearance, and the depth of the deepest
+  predicted intrusion into the safety margin (an addition of ours: among candidates that all
+  predict a contact, the one that keeps farthest from the obstacle wins, not the one nearest
+  the goal). The cheapest wins.
 - Within ``goal_tolerance_px`` of the goal the robot stops.
 """
 
@@ -69,6 +76,14 @@ class ControllerConfig:
     """Ignore track velocities: every object is predicted to stand still."""
     edge_sample_px: float = 2.0
     """Spacing of points sampled along static edges."""
+    reverse_steps: int = 3
+    """Reverse speeds in the window, evenly spaced down to the slowest (0 for none)."""
+    reverse_speed_share: float = 1.0
+    """The fastest reverse speed as a share of cruise_speed (chosen on dev:
+    docs/decisions/controller-reverse-and-contact-depth.md)."""
+    contact_depth_weight: float = 4.0
+    """Cost of the deepest predicted intrusion into the safety margin, per
+    (safety_margin_px + robot_radius_px) of depth (chosen on dev, the same decision)."""
 
     def __post_init__(self) -> None:
         for name in ("robot_radius_px", "max_speed", "max_turn_rad", "edge_sample_px"):
@@ -79,6 +94,12 @@ class ControllerConfig:
         for name in ("speed_steps", "turn_steps", "horizon_samples"):
             if getattr(self, name) < 2:
                 raise ValueError(f"{name}: must be >= 2")
+        if self.reverse_steps < 0:
+            raise ValueError("reverse_steps: must be >= 0")
+        if not 0 <= self.reverse_speed_share <= self.max_speed / self.cruise_speed:
+            raise ValueError("reverse_speed_share: must be in [0, max_speed / cruise_speed]")
+        if not self.contact_depth_weight >= 0:
+            raise ValueError("contact_depth_weight: must be >= 0")
 
 
 def config_for_robot(robot: Any, *, treat_all_static: bool = False) -> ControllerConfig:
@@ -143,7 +164,9 @@ def plan(
     if dist_goal <= cfg.goal_tolerance_px:
         return Command(0.0, 0.0, "goal reached")
 
-    speeds = np.linspace(0.0, cfg.cruise_speed, cfg.speed_steps)
+    fastest_reverse = cfg.reverse_speed_share * cfg.cruise_speed
+    reverse = -fastest_reverse * np.arange(cfg.reverse_steps, 0, -1) / max(cfg.reverse_steps, 1)
+    speeds = np.concatenate([reverse, np.linspace(0.0, cfg.cruise_speed, cfg.speed_steps)])
     turns = np.linspace(-cfg.max_turn_rad, cfg.max_turn_rad, cfg.turn_steps)
     sv, tw = (a.ravel() for a in np.meshgrid(speeds, turns, indexing="ij"))
     # Never plan to overshoot the goal within one sample.
@@ -185,6 +208,7 @@ def plan(
     hit = clear < cfg.safety_margin_px
     first_hit = np.where(hit.any(axis=1), hit.argmax(axis=1) + 1, H + 1)  # samples to collision
     min_clear = np.clip(clear.min(axis=1), 0.0, 50.0)
+    depth = np.maximum(cfg.safety_margin_px - clear, 0.0).max(axis=1)  # px into the margin
 
     d_goal = np.hypot(goal[0] - traj[:, :, 0], goal[1] - traj[:, :, 1])  # (C, H)
     nearest = d_goal.argmin(axis=1)
@@ -193,12 +217,16 @@ def plan(
     heading_err = np.abs(np.angle(np.exp(1j * (goal_dir - end[:, 2]))))
     heading_err = np.where(d_goal.min(axis=1) <= cfg.goal_tolerance_px, 0.0, heading_err)
     progress = (dist_goal - d_goal.min(axis=1)) / (cfg.cruise_speed * H)
+    # Backing away is for getting out of the way, never a way to the goal: a reverse
+    # candidate earns no progress (without this the robot would reverse to a goal behind it).
+    progress = np.where(sv < 0.0, np.minimum(progress, 0.0), progress)
     cost = (
         cfg.heading_weight * heading_err / np.pi
         - cfg.progress_weight * progress
         + cfg.ttc_weight * np.where(first_hit <= H, 1.0 / first_hit, 0.0)
         + cfg.clearance_weight / (1.0 + min_clear)
         + 0.1 * np.abs(sv - cfg.cruise_speed) / cfg.cruise_speed
+        + cfg.contact_depth_weight * depth / (cfg.safety_margin_px + cfg.robot_radius_px)
     )
     best = int(np.argmin(cost))
     reason = "goal"

@@ -341,3 +341,19 @@ def test_fit_fusion_forest_refits_the_rows_per_tree_count_and_judges_on_another_
                 ["--trees", "x"], ["--families", "-1"]):
         assert main(["fit", "fusion-forest", "--count", "1", *bad]) == 2
         assert "Traceback" not in capsys.readouterr().err
+
+
+def test_fit_controller_settings_prints_every_setting_on_dev_only(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    from deploy.fit_controller_settings import settings
+
+    assert main(["fit", "controller-settings", "--seeds", "1000", "--count", "4"]) == 0
+    out = capsys.readouterr().out
+    assert "dev seeds 1000, 2 goal-driven scenes of 4 each" in out
+    shipped = [line for line in out.splitlines() if "(shipped)" in line]
+    assert len(shipped) == 1 and "reverse_speed_share 1, contact_depth_weight 4" in shipped[0]
+    for label, _ in settings():
+        row = next(line for line in out.splitlines() if line.strip().startswith(label))
+        assert int(row[len("  ") + 62:].split()[0]) >= 0, row
+    assert main(["fit", "controller-settings", "--seeds", "2"]) == 2
+    assert "not dev data" in capsys.readouterr().err

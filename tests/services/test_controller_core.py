@@ -55,6 +55,45 @@ def test_prediction_of_a_crossing_walker_changes_the_command() -> None:
     assert (aware.speed, aware.omega_rad) != pytest.approx((blind.speed, blind.omega_rad))
 
 
+def _closest_approach_px(cmd_speed: float, cmd_omega: float, walker: ObstacleTrack,
+                         samples: int) -> float:
+    """Least centre distance between the robot holding (speed, omega) from START and the
+    walker holding its velocity, over `samples` samples (the planner's midpoint rule)."""
+    x, y, th = START.x, START.y, START.theta_rad
+    least = math.inf
+    for k in range(1, samples + 1):
+        mid = th + cmd_omega / 2
+        x, y, th = x + cmd_speed * math.cos(mid), y + cmd_speed * math.sin(mid), th + cmd_omega
+        wx = walker.position[0] + k * walker.velocity[0]
+        wy = walker.position[1] + k * walker.velocity[1]
+        least = min(least, math.hypot(x - wx, y - wy))
+    return least
+
+
+def test_a_walker_heading_at_the_robot_makes_it_back_away() -> None:
+    # Straight ahead, 22 px off and coming at 3 px/sample, beside the goal's line: every
+    # forward command meets it within the horizon, backing off keeps the robot clear longest.
+    walker = ObstacleTrack(position=(2.0, 22.0), velocity=(0.0, -3.0), dynamic=True)
+    cmd = plan(START, (0.0, 100.0), [], [walker], CFG)
+    assert cmd.speed < 0.0
+    forward_only = ControllerConfig(reverse_steps=0, contact_depth_weight=0.0)
+    old = plan(START, (0.0, 100.0), [], [walker], forward_only)
+    assert old.speed >= 0.0
+    assert (_closest_approach_px(cmd.speed, cmd.omega_rad, walker, CFG.horizon_samples)
+            > _closest_approach_px(old.speed, old.omega_rad, walker, CFG.horizon_samples))
+
+
+def test_without_obstacles_the_window_never_reverses() -> None:
+    for goal in ((0.0, 100.0), (0.0, -100.0), (80.0, 10.0)):
+        assert plan(START, goal, [], [], CFG).speed >= 0.0
+
+
 def test_config_checks_name_the_field() -> None:
     with pytest.raises(ValueError, match="cruise_speed"):
         ControllerConfig(cruise_speed=9.0)
+    with pytest.raises(ValueError, match="reverse_speed_share"):
+        ControllerConfig(reverse_speed_share=2.0)
+    with pytest.raises(ValueError, match="reverse_steps"):
+        ControllerConfig(reverse_steps=-1)
+    with pytest.raises(ValueError, match="contact_depth_weight"):
+        ControllerConfig(contact_depth_weight=-1.0)
