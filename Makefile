@@ -43,6 +43,13 @@ eval: $(STAMP)
 		$(BIN)/dynobs eval --suite random --count 100 --seed $$seed \
 			--json docs/eval/random-$$seed/eval.json --report docs/eval/random-$$seed || exit 1; \
 	done
+	# Collisions over 200 random goal-driven scenes, and the everything-static controller's.
+	for seed in 2 3; do \
+		$(BIN)/dynobs eval --suite goal --count 100 --seed $$seed \
+			--json docs/eval/goal-$$seed/eval.json --report docs/eval/goal-$$seed || exit 1; \
+		$(BIN)/dynobs eval --suite goal --count 100 --seed $$seed --treat-all-static \
+			--json docs/eval/goal-$$seed/all-static.json || exit 1; \
+	done
 
 clean:
 	rm -rf $(VENV) .mypy_cache .pytest_cache .ruff_cache

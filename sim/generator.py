@@ -318,3 +318,24 @@ def random_suite(count: int, seed: int = 0, config: GeneratorConfig | None = Non
     if count < 0:
         raise ValueError(f"count: must be >= 0, got {count}")
     return [random_scenario(seed, i, config) for i in range(count)]
+
+
+def goal_suite(count: int, seed: int = 0, config: GeneratorConfig | None = None
+               ) -> list[Scenario]:
+    """The first ``count`` goal-driven scenarios of :func:`random_suite` with ``seed``, in
+    order and under their own names (``random-SEED-INDEX``): the closed-loop scenes of that
+    suite, the scripted ones skipped. ValueError if the generator cannot make that many (it
+    makes a scripted scene with ``scripted_probability``, so 1 never gives one)."""
+    if count < 0:
+        raise ValueError(f"count: must be >= 0, got {count}")
+    cfg = config or GeneratorConfig()
+    if count and cfg.scripted_probability >= 1.0:
+        raise ValueError("goal-driven scenes: scripted_probability is 1, so there are none")
+    out: list[Scenario] = []
+    index = 0
+    while len(out) < count:
+        scenario = random_scenario(seed, index, cfg)
+        if scenario.robot.goal is not None:
+            out.append(scenario)
+        index += 1
+    return out

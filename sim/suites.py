@@ -12,6 +12,11 @@
   chosen on (docs/evaluation.md).
 - ``test``: random seeds 2 and 3 (100 scenes each), then ``paper`` and ``rotation``. Only
   reported, never fitted or chosen on (docs/evaluation.md).
+- ``goal``: the first COUNT goal-driven scenes of the ``random`` generator with SEED
+  (:func:`sim.generator.goal_suite`; default :data:`GOAL_COUNT` of seed :data:`GOAL_SEED`):
+  the closed-loop scenes of ``random`` alone, for counting collisions. Seeds 2 and 3 are
+  test data (their first 100 scenes hold 56 goal-driven ones each, these among them), seeds
+  >= :data:`DEV_MIN_SEED` dev data.
 - ``crossing``, ``long-edge``, ``turning``: the failure-class families of
   :mod:`sim.families`, :data:`FAMILY_COUNT` scenes of seed :data:`FAMILY_SEED` by default
   (reported); their seeds >= :data:`DEV_MIN_SEED` are dev data.
@@ -26,7 +31,7 @@ import re
 from pathlib import Path
 
 from sim.families import FAMILIES, family_suite
-from sim.generator import random_suite
+from sim.generator import goal_suite, random_suite
 from sim.scenario import Scenario, load_scenario
 
 __all__ = [
@@ -37,6 +42,8 @@ __all__ = [
     "DEV_SEED",
     "FAMILY_COUNT",
     "FAMILY_SEED",
+    "GOAL_COUNT",
+    "GOAL_SEED",
     "SCENARIO_DIR",
     "SUITES",
     "TEST_RANDOM",
@@ -47,7 +54,7 @@ __all__ = [
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 """Where the scenario files live (``paper/`` and ``rotation/`` below it)."""
-SUITES = ("paper", "rotation", "random", "dev", "test", *FAMILIES)
+SUITES = ("paper", "rotation", "random", "goal", "dev", "test", *FAMILIES)
 """Every suite name :func:`get_suite` accepts."""
 DEFAULT_RANDOM_COUNT = 20
 """Scenarios in the ``random`` suite when no count is given (paper silent)."""
@@ -67,9 +74,13 @@ FAMILY_COUNT = 30
 """Scenes of a failure-class family when no count is given."""
 FAMILY_SEED = 2
 """A family's seed when none is given: its reported (test) scenes."""
+GOAL_COUNT = 100
+"""Scenes of the ``goal`` suite when no count is given."""
+GOAL_SEED = 2
+"""The ``goal`` suite's seed when none is given: the goal-driven scenes of test seed 2."""
 
 _FILE_SUITES = {"paper", "rotation"}
-_SEEDED = {"random", "dev", *FAMILIES}
+_SEEDED = {"random", "goal", "dev", *FAMILIES}
 
 
 def _natural_key(path: Path) -> tuple[object, ...]:
@@ -91,7 +102,8 @@ def _parse_spec(spec: str, count: int | None, seed: int | None) -> tuple[str, in
         raise ValueError(f"suite: only {sorted(_SEEDED)} take ':COUNT[:SEED]', got {spec!r}")
     if len(args) > 2 or not all(a.isdigit() for a in args):
         raise ValueError(f"suite: expected '{name}:COUNT' or '{name}:COUNT:SEED', got {spec!r}")
-    default_count, default_seed = {"dev": (DEV_COUNT, DEV_SEED)}.get(
+    default_count, default_seed = {"dev": (DEV_COUNT, DEV_SEED),
+                                   "goal": (GOAL_COUNT, GOAL_SEED)}.get(
         name, (FAMILY_COUNT, FAMILY_SEED) if name in FAMILIES
         else (DEFAULT_RANDOM_COUNT, DEFAULT_RANDOM_SEED))
     if args and count is not None:
@@ -135,5 +147,7 @@ def get_suite(spec: str, count: int | None = None, seed: int | None = None) -> l
                              "(lower seeds are not dev data)")
         if name in FAMILIES:
             return family_suite(name, n, s)
+        if name == "goal":
+            return goal_suite(n, s)
         return random_suite(n, s)
     raise ValueError(f"suite: unknown suite {spec!r} (known: {', '.join(SUITES)})")

@@ -14,9 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from sim.generator import GeneratorConfig, goal_suite
 from sim.scenario import Scenario, load_scenario
 from sim.simulation import SimSample, Simulation
-from sim.suites import SUITES, get_suite, scenario_paths
+from sim.suites import SUITES, get_suite, is_dev, scenario_paths
 from sim.world import ObjectState
 
 PAPER_STEMS = {
@@ -358,8 +359,8 @@ def test_rotation_scene_turns_a_lot_among_static_and_dynamic(path: Path) -> None
 
 
 def test_suites() -> None:
-    assert SUITES == ("paper", "rotation", "random", "dev", "test", "crossing", "long-edge",
-                      "turning")
+    assert SUITES == ("paper", "rotation", "random", "goal", "dev", "test", "crossing",
+                      "long-edge", "turning")
     assert [sc.name for sc in get_suite("paper")] == [p.stem for p in scenario_paths("paper")]
     assert len(get_suite("rotation")) == len(scenario_paths("rotation"))
     assert get_suite("random:3:5") == get_suite("random", count=3, seed=5)
@@ -371,3 +372,17 @@ def test_suites() -> None:
         get_suite("random:3", count=4)
     with pytest.raises(ValueError, match="suite"):
         get_suite("paper", count=3)
+
+
+def test_goal_suite_is_the_goal_driven_scenes_of_random_in_order() -> None:
+    random_scenes = get_suite("random", 40, 2)
+    goal = get_suite("goal", 12, 2)
+    assert [s.name for s in goal] == [s.name for s in random_scenes
+                                      if s.robot.goal is not None][:12]
+    assert goal == [s for s in random_scenes if s.robot.goal is not None][:12]
+    assert get_suite("goal:3:1000") == get_suite("goal", count=3, seed=1000)
+    assert [s.name for s in get_suite("goal", 3)] == [s.name for s in goal[:3]]  # seed 2
+    assert not is_dev("goal", 5, 2) and not is_dev("goal", 5, 3) and is_dev("goal", 5, 1000)
+    assert get_suite("goal", 0, 2) == []
+    with pytest.raises(ValueError, match="scripted_probability"):
+        goal_suite(1, 2, GeneratorConfig(scripted_probability=1.0))
