@@ -56,9 +56,9 @@ def _one(job: tuple[int, int, int, dict[str, Any]]) -> tuple[int, str, int, floa
     from deploy.inprocess import avoidance_controller, run_scenario
     from services.classifiers import registry
     from services.fusion.core import Fusion
-    from sim.suites import get_suite
+    from sim.generator import random_scenario
 
-    scenario = get_suite("dev", index + 1, seed)[index]
+    scenario = random_scenario(seed, index)  # scene `index` of get_suite("dev", count, seed)
     result = run_scenario(scenario, [registry.create(m) for m in METHODS], fusion=Fusion(),
                           controller=avoidance_controller(scenario, overrides=overrides))
     return number, scenario.name, result.collisions, result.min_clearance_px
@@ -100,4 +100,3 @@ def run_settings(args: argparse.Namespace) -> int:
         print(f"  {label:62s} {sum(r[2] for r in rows):10d} {clearance:25.1f}  "
               f"{', '.join(hits) or '-'}", flush=True)
     return 0
-
