@@ -83,6 +83,21 @@ def test_a_walker_heading_at_the_robot_makes_it_back_away() -> None:
             > _closest_approach_px(old.speed, old.omega_rad, walker, CFG.horizon_samples))
 
 
+def test_among_commands_that_all_meet_a_walker_the_shallowest_contact_wins() -> None:
+    # Forward only: every command predicts a contact, so without the depth cost the goal
+    # terms pick the command (slow, straight on, 2.6 px from the walker's centre); with it
+    # the robot turns away and passes ~10 px from it.
+    walker = ObstacleTrack(position=(2.0, 22.0), velocity=(0.0, -3.0), dynamic=True)
+    no_depth = plan(START, (0.0, 100.0), [], [walker],
+                    ControllerConfig(reverse_steps=0, contact_depth_weight=0.0))
+    depth = plan(START, (0.0, 100.0), [], [walker], ControllerConfig(reverse_steps=0))
+    assert no_depth.reason.startswith("avoid") and depth.reason.startswith("avoid")
+    h = CFG.horizon_samples
+    assert (_closest_approach_px(depth.speed, depth.omega_rad, walker, h)
+            > _closest_approach_px(no_depth.speed, no_depth.omega_rad, walker, h)
+            + CFG.robot_radius_px)
+
+
 def test_without_obstacles_the_window_never_reverses() -> None:
     for goal in ((0.0, 100.0), (0.0, -100.0), (80.0, 10.0)):
         assert plan(START, goal, [], [], CFG).speed >= 0.0
