@@ -353,7 +353,9 @@ def test_fit_controller_settings_prints_every_setting_on_dev_only(
     shipped = [line for line in out.splitlines() if "(shipped)" in line]
     assert len(shipped) == 1 and "reverse_speed_share 1, contact_depth_weight 4" in shipped[0]
     for label, _ in settings():
-        row = next(line for line in out.splitlines() if line.strip().startswith(label))
-        assert int(row[len("  ") + 62:].split()[0]) >= 0, row
+        row = next(line.strip() for line in out.splitlines()
+                   if line.strip().startswith(label))
+        collisions = row[len(label):].replace("(shipped)", "").split()[0]
+        assert int(collisions) >= 0, row
     assert main(["fit", "controller-settings", "--seeds", "2"]) == 2
     assert "not dev data" in capsys.readouterr().err
