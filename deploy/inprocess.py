@@ -35,6 +35,7 @@ the codec's float64 round trip.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -42,7 +43,7 @@ from typing import Any
 
 from deploy.results import FUSED, RunResult
 from services.classifiers.base import Classifier, classify_within_budget
-from services.controller.core import ObstacleTrack, config_for_robot, plan
+from services.controller.core import DynamicHold, config_for_robot, plan
 from services.convert import (
     observation,
     sample_to_scan_data,
@@ -81,15 +82,13 @@ def avoidance_controller(
     if overrides:
         config = dataclasses.replace(config, **overrides)
     target = (float(goal[0]), float(goal[1]))
+    hold = DynamicHold(config.dynamic_hold_samples)
+    samples = itertools.count()
 
     def control(
         pose: PoseEstimate, segments: Sequence[Segment], tracks: Sequence[FusedTrack]
     ) -> Command:
-        obstacles = [
-            ObstacleTrack(position=t.position, velocity=t.velocity, dynamic=t.label == "dynamic")
-            for t in tracks
-        ]
-        cmd = plan(pose, target, segments, obstacles, config)
+        cmd = plan(pose, target, segments, hold.obstacles(next(samples), tracks), config)
         return (cmd.speed, cmd.omega_rad)
 
     return control

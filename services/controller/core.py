@@ -16,7 +16,12 @@ dynamic-window approach (Fox, Burgard & Thrun 1997) adapted to moving obstacles:
   tracks. A *dynamic* track is predicted forward by its velocity, so the rollout is tested
   against where the object will be at each future sample; a static track stays put.
   ``treat_all_static`` predicts every track as standing still — the switch that shows what
-  classification buys.
+  classification buys. A track fusion called dynamic within the last
+  ``dynamic_hold_samples`` samples is still predicted by its velocity (an addition,
+  :class:`DynamicHold`): fusion may call a walker static for a sample or two (a wall or
+  another walker near it, a vote that flips), and the closer it is the more such a sample
+  costs. Optionally (``velocity_std_gain``, off by default) a moving track's footprint grows
+  with its velocity's uncertainty at each sample ahead.
 - The first future sample at which the robot's disc comes within ``safety_margin_px`` of an
   obstacle is the candidate's time to collision (TTC). Costs: heading error to the goal and
   progress toward it, both taken where the rollout comes closest to the goal (a rollout at
@@ -29,9 +34,10 @@ dynamic-window approach (Fox, Burgard & Thrun 1997) adapted to moving obstacles:
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import math
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -47,6 +53,8 @@ class ObstacleTrack:
     dynamic: bool
     radius_px: float = 6.0
     """Assumed extent of a track around its centre (walkers are ~6 px in the paper's scenes)."""
+    speed_std: float = 0.0
+    """Standard deviation of the velocity estimate, px/sample (from the track's covariance)."""
 
 
 @dataclass(frozen=True)
@@ -84,6 +92,14 @@ class ControllerConfig:
     contact_depth_weight: float = 4.0
     """Cost of the deepest predicted intrusion into the safety margin, per
     (safety_margin_px + robot_radius_px) of depth (chosen on dev, the same decision)."""
+    velocity_std_gain: float = 0.0
+    """A moving track's predicted footprint grows by this many velocity standard deviations
+    per sample ahead (0: the velocity is taken as exact; more collided on dev, the same
+    decision)."""
+    dynamic_hold_samples: int = 3
+    """A track called dynamic within this many samples is predicted by its velocity (0: by
+    its label now only; :class:`DynamicHold`; chosen on dev:
+    docs/decisions/controller-track-prediction.md)."""
 
     def __post_init__(self) -> None:
         for name in ("robot_radius_px", "max_speed", "max_turn_rad", "edge_sample_px"):
@@ -100,6 +116,68 @@ class ControllerConfig:
             raise ValueError("reverse_speed_share: must be in [0, max_speed / cruise_speed]")
         if not self.contact_depth_weight >= 0:
             raise ValueError("contact_depth_weight: must be >= 0")
+        if not self.velocity_std_gain >= 0:
+            raise ValueError("velocity_std_gain: must be >= 0")
+        if self.dynamic_hold_samples < 0:
+            raise ValueError("dynamic_hold_samples: must be >= 0")
+
+
+class TrackLike(Protocol):
+    """What :class:`DynamicHold` reads of a fused track (``protocol.Track`` or
+    ``services.fusion.core.FusedTrack``)."""
+
+    @property
+    def id(self) -> int: ...
+    @property
+    def label(self) -> str: ...
+    @property
+    def position(self) -> tuple[float, float]: ...
+    @property
+    def velocity(self) -> tuple[float, float]: ...
+    @property
+    def covariance(self) -> Any: ...
+
+
+class DynamicHold:
+    """The planner's obstacles from fused tracks, remembering which tracks were dynamic.
+
+    A track is predicted as moving (``ObstacleTrack.dynamic``) while fusion calls it dynamic
+    and for `hold_samples` samples after it last did (an addition of ours; 0 reads the label
+    alone). Samples are counted by the tracks' ``seq``; a ``seq`` that goes back is a new run
+    and forgets everything.
+    """
+
+    def __init__(self, hold_samples: int) -> None:
+        if hold_samples < 0:
+            raise ValueError(f"hold_samples: must be >= 0, got {hold_samples}")
+        self.hold_samples = hold_samples
+        self._last_dynamic: dict[int, int] = {}
+        self._seq: int | None = None
+
+    def obstacles(self, seq: int, tracks: Iterable[TrackLike]) -> list[ObstacleTrack]:
+        """The obstacles of the tracks of sample `seq`."""
+        if self._seq is not None and seq < self._seq:
+            self._last_dynamic.clear()
+        self._seq = seq
+        out = []
+        for t in tracks:
+            if t.label == "dynamic":
+                self._last_dynamic[t.id] = seq
+            last = self._last_dynamic.get(t.id)
+            held = last is not None and seq - last <= self.hold_samples
+            cov = t.covariance
+            out.append(ObstacleTrack(position=(float(t.position[0]), float(t.position[1])),
+                                     velocity=(float(t.velocity[0]), float(t.velocity[1])),
+                                     dynamic=held,
+                                     speed_std=_speed_std(cov[2][2], cov[3][3])))
+        self._last_dynamic = {i: s for i, s in self._last_dynamic.items()
+                              if seq - s < self.hold_samples}
+        return out
+
+
+def _speed_std(var_vx: float, var_vy: float) -> float:
+    """The velocity's standard deviation per axis, averaged over the two (px/sample)."""
+    return math.sqrt(max(0.0, (float(var_vx) + float(var_vy)) / 2.0))
 
 
 def config_for_robot(robot: Any, *, treat_all_static: bool = False) -> ControllerConfig:
@@ -193,7 +271,10 @@ def plan(
             [(0.0, 0.0) if (cfg.treat_all_static or not t.dynamic) else t.velocity for t in tracks]
         )
         future = pos[None] + k[:, :, None] * vel[None]  # (H, T, 2)
-        radii = np.array([t.radius_px for t in tracks])
+        radii = np.array([t.radius_px for t in tracks])[None, :] + (
+            cfg.velocity_std_gain * k
+            * np.array([0.0 if (cfg.treat_all_static or not t.dynamic) else t.speed_std
+                        for t in tracks])[None, :])  # (H, T)
         # |traj - future| per (C, H, T): np.linalg.norm(..., axis=3) is sqrt(add.reduce(
         # x * x)) over the two coordinates, i.e. sqrt(dx * dx + dy * dy), here without its
         # (C, H, T, 2) temporaries: the same numbers.

@@ -57,6 +57,7 @@ from protocol import Features, Pose, Tracks, VelocityCommand, keys
 from services.controller.core import (
     Command,
     ControllerConfig,
+    DynamicHold,
     ObstacleTrack,
     config_for_robot,
     plan,
@@ -130,14 +131,12 @@ class Watchdog:
         )
 
 
-def obstacles(msg: Tracks | None) -> list[ObstacleTrack]:
-    """Every fused track as the planner sees it; ``treat_all_static`` is the planner's own."""
+def obstacles(msg: Tracks | None, hold: DynamicHold) -> list[ObstacleTrack]:
+    """Every fused track as the planner sees it (`hold` remembers which were dynamic);
+    ``treat_all_static`` is the planner's own."""
     if msg is None:
         return []
-    return [
-        ObstacleTrack(position=t.position, velocity=t.velocity, dynamic=t.label == "dynamic")
-        for t in msg.tracks
-    ]
+    return hold.obstacles(msg.seq, msg.tracks)
 
 
 def command_message(cmd: Command, robot: str, seq: int, stamp: float) -> VelocityCommand:
@@ -221,6 +220,7 @@ def _loop(
     robot = node.robot
     period_s = ncfg.sample_period_s
     dog = Watchdog(ncfg.stale_after_s, time.monotonic())
+    hold = DynamicHold(cfg.dynamic_hold_samples)
     last_stop_at = -math.inf
 
     def answer(pose: Pose, now: float) -> None:
@@ -230,7 +230,7 @@ def _loop(
         else:
             segments = features_to_segments(st.features) if st.features is not None else ()
             cpu_started = time.thread_time()
-            cmd = plan(pose_to_estimate(pose), goal, segments, obstacles(st.tracks), cfg)
+            cmd = plan(pose_to_estimate(pose), goal, segments, obstacles(st.tracks, hold), cfg)
             st.compute_cpu_s += time.thread_time() - cpu_started
             st.counts["planned"] += 1
         out.put(command_message(cmd, robot, pose.seq, time.time()))

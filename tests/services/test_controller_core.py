@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from dataclasses import dataclass
 
 import pytest
 
-from services.controller.core import ControllerConfig, ObstacleTrack, plan
+from services.controller.core import ControllerConfig, DynamicHold, ObstacleTrack, plan
 from services.types import PoseEstimate, Segment
 
 CFG = ControllerConfig()
@@ -112,3 +114,77 @@ def test_config_checks_name_the_field() -> None:
         ControllerConfig(reverse_steps=-1)
     with pytest.raises(ValueError, match="contact_depth_weight"):
         ControllerConfig(contact_depth_weight=-1.0)
+    with pytest.raises(ValueError, match="dynamic_hold_samples"):
+        ControllerConfig(dynamic_hold_samples=-1)
+    with pytest.raises(ValueError, match="hold_samples"):
+        DynamicHold(-1)
+
+
+@dataclass(frozen=True)
+class _Track:
+    id: int
+    label: str
+    position: tuple[float, float] = (2.0, 22.0)
+    velocity: tuple[float, float] = (0.0, -3.0)
+    covariance: tuple[tuple[float, ...], ...] = (
+        (9.0, 0, 0, 0), (0, 9.0, 0, 0), (0, 0, 1.0, 0), (0, 0, 0, 4.0))
+
+
+def _moving(hold: DynamicHold, seq: int, *tracks: _Track) -> list[bool]:
+    return [o.dynamic for o in hold.obstacles(seq, tracks)]
+
+
+def test_a_track_called_static_is_still_predicted_moving_for_the_hold() -> None:
+    hold = DynamicHold(3)
+    assert _moving(hold, 10, _Track(1, "dynamic"), _Track(2, "static")) == [True, False]
+    # Track 1 turns static: predicted by its velocity through seq 13, by its label after.
+    assert [_moving(hold, s, _Track(1, "static"))[0] for s in (11, 12, 13, 14, 15)] == [
+        True, True, True, False, False]
+    # Without a hold the label of the sample is all there is.
+    label_only = DynamicHold(0)
+    assert _moving(label_only, 10, _Track(1, "dynamic")) == [True]
+    assert _moving(label_only, 11, _Track(1, "static")) == [False]
+    # Position and velocity pass through as they are.
+    (o,) = hold.obstacles(16, [_Track(3, "dynamic", (1.0, 2.0), (3.0, 4.0))])
+    assert (o.position, o.velocity, o.dynamic) == ((1.0, 2.0), (3.0, 4.0), True)
+
+
+def test_the_hold_forgets_on_a_new_run_and_never_holds_another_id() -> None:
+    hold = DynamicHold(5)
+    assert _moving(hold, 40, _Track(1, "dynamic")) == [True]
+    assert _moving(hold, 41, _Track(2, "static")) == [False]
+    # The seq went back: a new run, in which track 1 is somebody else.
+    assert _moving(hold, 0, _Track(1, "static")) == [False]
+
+
+def test_a_held_walker_heading_at_the_robot_is_avoided_as_a_moving_one() -> None:
+    # Fusion called the walker static for a sample: the held planner still backs away.
+    hold = DynamicHold(3)
+    hold.obstacles(0, [_Track(7, "dynamic")])
+    held = plan(START, (0.0, 100.0), [], hold.obstacles(1, [_Track(7, "static")]), CFG)
+    moving = plan(START, (0.0, 100.0), [],
+                  [ObstacleTrack(position=(2.0, 22.0), velocity=(0.0, -3.0), dynamic=True)], CFG)
+    assert (held.speed, held.omega_rad) == (moving.speed, moving.omega_rad)
+    assert held.speed < 0.0
+
+
+def test_the_speed_std_comes_from_the_velocity_block_of_the_covariance() -> None:
+    (o,) = DynamicHold(3).obstacles(0, [_Track(1, "dynamic")])
+    assert o.speed_std == pytest.approx(math.sqrt((1.0 + 4.0) / 2))
+
+
+def test_an_uncertain_velocity_widens_a_moving_track_only_with_the_gain() -> None:
+    # A walker crossing from the left, far enough ahead that its mean path leaves the robot's
+    # straight line clear; an uncertain velocity makes the robot turn.
+    sure = ObstacleTrack(position=(-45.0, 35.0), velocity=(3.0, 0.0), dynamic=True)
+    unsure = dataclasses.replace(sure, speed_std=1.0)
+    gain = ControllerConfig(velocity_std_gain=1.0)
+    straight = plan(START, (0.0, 100.0), [], [sure], gain)
+    assert straight.omega_rad == 0.0
+    assert plan(START, (0.0, 100.0), [], [unsure], CFG) == plan(
+        START, (0.0, 100.0), [], [sure], CFG)
+    assert plan(START, (0.0, 100.0), [], [unsure], gain).omega_rad != 0.0
+    # A static track stands still whatever its covariance says.
+    standing = dataclasses.replace(unsure, dynamic=False)
+    assert plan(START, (0.0, 100.0), [], [standing], gain) == plan(
+        START, (0.0, 100.0), [], [dataclasses.replace(standing, speed_std=0.0)], gain)

@@ -17,7 +17,7 @@ import pytest
 
 from protocol import Features, Pose, Track, Tracks, VelocityCommand, decode, encode, keys
 from protocol.messages import Label
-from services.controller.core import ControllerConfig, plan
+from services.controller.core import ControllerConfig, DynamicHold, plan
 from services.controller.node import ControllerNodeConfig, Watchdog, main, obstacles
 from services.types import PoseEstimate
 from tests.transport.helpers import client, endpoint, output, process, router, wait_until
@@ -41,8 +41,9 @@ goal = [200.0, 380.0]
 EYE4 = ((1.0, 0.0, 0.0, 0.0), (0.0, 1.0, 0.0, 0.0), (0.0, 0.0, 1.0, 0.0), (0.0, 0.0, 0.0, 1.0))
 
 
-def _track(position: tuple[float, float], velocity: tuple[float, float], label: Label) -> Track:
-    return Track(id=1, label=label, confidence=0.9, votes={"mba": label}, position=position,
+def _track(position: tuple[float, float], velocity: tuple[float, float], label: Label,
+           track_id: int = 1) -> Track:
+    return Track(id=track_id, label=label, confidence=0.9, votes={"mba": label}, position=position,
                  velocity=velocity, covariance=EYE4, state="confirmed")
 
 
@@ -71,11 +72,11 @@ def test_node_config_checks_name_the_field() -> None:
 def test_only_dynamic_tracks_move_as_obstacles() -> None:
     msg = Tracks(robot="r1", seq=1, stamp=0.0, methods=("mba",),
                  tracks=(_track((1.0, 2.0), (3.0, 0.0), "dynamic"),
-                         _track((5.0, 6.0), (0.5, 0.0), "static")))
-    moving, standing = obstacles(msg)
+                         _track((5.0, 6.0), (0.5, 0.0), "static", track_id=2)))
+    moving, standing = obstacles(msg, DynamicHold(0))
     assert moving.dynamic and moving.velocity == (3.0, 0.0) and moving.position == (1.0, 2.0)
     assert not standing.dynamic
-    assert obstacles(None) == []
+    assert obstacles(None, DynamicHold(0)) == []
 
 
 def test_a_scripted_scenario_is_refused_with_a_clear_error(
@@ -207,7 +208,7 @@ def test_treat_all_static_ignores_the_walkers_velocity(tmp_path: Path) -> None:
         cfg = ControllerConfig(robot_radius_px=5.0, max_speed=6.0, cruise_speed=3.0,
                                max_turn_rad=math.radians(30.0), treat_all_static=flag)
         expected = plan(pose, (200.0, 380.0), [], obstacles(Tracks(
-            robot="r1", seq=0, stamp=0.0, tracks=(walker,))), cfg)
+            robot="r1", seq=0, stamp=0.0, tracks=(walker,)), DynamicHold(0)), cfg)
         assert (got.speed, got.omega_rad, got.reason) == (
             expected.speed, expected.omega_rad, expected.reason)
         # Predicted, the walker makes the robot slow down; standing still, it is no threat and
