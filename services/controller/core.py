@@ -16,12 +16,12 @@ dynamic-window approach (Fox, Burgard & Thrun 1997) adapted to moving obstacles:
   tracks. A *dynamic* track is predicted forward by its velocity, so the rollout is tested
   against where the object will be at each future sample; a static track stays put.
   ``treat_all_static`` predicts every track as standing still — the switch that shows what
-  classification buys. A track fusion called dynamic within the last
-  ``dynamic_hold_samples`` samples is still predicted by its velocity (an addition,
-  :class:`DynamicHold`): fusion may call a walker static for a sample or two (a wall or
-  another walker near it, a vote that flips), and the closer it is the more such a sample
-  costs. Optionally (``velocity_std_gain``, off by default) a moving track's footprint grows
-  with its velocity's uncertainty at each sample ahead.
+  classification buys. Two options, additions of ours, both off by default because on dev
+  they collided more (docs/decisions/controller-track-prediction.md): a track fusion called
+  dynamic within the last ``dynamic_hold_samples`` samples is still predicted by its
+  velocity (:class:`DynamicHold`; fusion may call a walker static for a sample or two), and
+  a moving track's footprint grows by ``velocity_std_gain`` velocity standard deviations per
+  sample ahead.
 - The first future sample at which the robot's disc comes within ``safety_margin_px`` of an
   obstacle is the candidate's time to collision (TTC). Costs: heading error to the goal and
   progress toward it, both taken where the rollout comes closest to the goal (a rollout at
@@ -96,9 +96,9 @@ class ControllerConfig:
     """A moving track's predicted footprint grows by this many velocity standard deviations
     per sample ahead (0: the velocity is taken as exact; more collided on dev, the same
     decision)."""
-    dynamic_hold_samples: int = 3
-    """A track called dynamic within this many samples is predicted by its velocity (0: by
-    its label now only; :class:`DynamicHold`; chosen on dev:
+    dynamic_hold_samples: int = 0
+    """A track called dynamic within this many samples is predicted by its velocity (0, the
+    default: by its label now only; :class:`DynamicHold`; 3 collided more on dev:
     docs/decisions/controller-track-prediction.md)."""
 
     def __post_init__(self) -> None:

@@ -357,5 +357,13 @@ def test_fit_controller_settings_prints_every_setting_on_dev_only(
                    if line.strip().startswith(label))
         collisions = row[len(label):].replace("(shipped)", "").split()[0]
         assert int(collisions) >= 0, row
+    assert main(["fit", "controller-settings", "--seeds", "1000", "--count", "4",
+                 "--grid", "track-prediction"]) == 0
+    out = capsys.readouterr().out
+    assert "near misses" in out
+    shipped = [line for line in out.splitlines() if "(shipped)" in line]
+    assert len(shipped) == 1 and "dynamic_hold_samples 0, velocity_std_gain 0" in shipped[0]
+    assert len([line for line in out.splitlines() if "dynamic_hold_samples" in line]) == len(
+        settings("track-prediction"))
     assert main(["fit", "controller-settings", "--seeds", "2"]) == 2
     assert "not dev data" in capsys.readouterr().err
