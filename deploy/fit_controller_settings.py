@@ -2,10 +2,11 @@
 
 The avoidance controller's reverse speeds (``ControllerConfig.reverse_speed_share``), the
 cost of a predicted contact's depth (``contact_depth_weight``) and how it predicts a track
-(``dynamic_hold_samples``, ``velocity_std_gain``) are chosen by hand from collision counts (held-out
-protocol, docs/evaluation.md; decisions: docs/decisions/controller-reverse-and-contact-depth.md,
-docs/decisions/controller-track-prediction.md). This command measures them on dev scenes only
-and prints the figures the decision files record.
+(``dynamic_hold_samples``, ``velocity_std_gain``) are chosen by hand from collision counts
+(held-out protocol, docs/evaluation.md; decisions:
+docs/decisions/controller-reverse-and-contact-depth.md,
+docs/decisions/controller-track-prediction.md). This command measures them on dev scenes
+only and prints the figures the decision files record.
 
 Every goal-driven scene of the given dev seeds runs in process closed loop
 (:func:`deploy.inprocess.run_scenario`) with every shipped classifier and the default fusion,
