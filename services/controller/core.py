@@ -267,14 +267,13 @@ def plan(
     if tracks:
         k = np.arange(1, H + 1)[:, None]
         pos = np.array([t.position for t in tracks])  # (T, 2)
-        vel = np.array(
-            [(0.0, 0.0) if (cfg.treat_all_static or not t.dynamic) else t.velocity for t in tracks]
-        )
+        moving = np.array([t.dynamic and not cfg.treat_all_static for t in tracks])  # (T,)
+        vel = np.where(moving[:, None], np.array([t.velocity for t in tracks]), 0.0)
         future = pos[None] + k[:, :, None] * vel[None]  # (H, T, 2)
-        radii = np.array([t.radius_px for t in tracks])[None, :] + (
-            cfg.velocity_std_gain * k
-            * np.array([0.0 if (cfg.treat_all_static or not t.dynamic) else t.speed_std
-                        for t in tracks])[None, :])  # (H, T)
+        radii = np.array([t.radius_px for t in tracks])  # (T,); (H, T) when it grows
+        if cfg.velocity_std_gain > 0:
+            std = np.where(moving, np.array([t.speed_std for t in tracks]), 0.0)
+            radii = radii[None, :] + cfg.velocity_std_gain * k * std[None, :]
         # |traj - future| per (C, H, T): np.linalg.norm(..., axis=3) is sqrt(add.reduce(
         # x * x)) over the two coordinates, i.e. sqrt(dx * dx + dy * dy), here without its
         # (C, H, T, 2) temporaries: the same numbers.
